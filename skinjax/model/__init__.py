@@ -1,0 +1,132 @@
+"""The UR10e + AIRSKIN + human body-part model and its metadata."""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import pathlib
+
+import mujoco
+import numpy as np
+
+from skinjax.model import build
+from skinjax.model.build import BODY_PARTS, JOINT_NAMES, LINK_NAMES, MASS_SETS_KG, PADS
+
+MJCF_PATH: pathlib.Path = build.MJCF_PATH
+START_POSE_RAD = np.array([0.143, -1.785, 2.148, -0.338, 0.142, -0.032])
+# moving bodies of the robot, in chain order (the RG6 is rigidly on wrist_3)
+CHAIN_BODIES = LINK_NAMES + ("rg6",)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelMeta:
+    """Ids and constants of the compiled model (numpy, static under jit)."""
+
+    n_pads: int
+    pad_geom_ids: np.ndarray  # (P,)
+    pad_site_ids: np.ndarray  # (P,) pad contact-point sites
+    pad_frame_site_ids: np.ndarray  # (P,) URDF pad frames
+    pad_body_ids: np.ndarray  # (P,)
+    pad_body_part: np.ndarray  # (P,) index into BODY_PARTS
+    pad_chain_len: np.ndarray  # (P,) moving bodies from base to the pad's body, inclusive
+    pad_normal_local: np.ndarray  # (P, 3) outward normal in the pad's body frame
+    pad_touch_sensor_adr: np.ndarray  # (P,)
+    joint_qpos_adr: np.ndarray  # (6,)
+    joint_dof_adr: np.ndarray  # (6,)
+    tcp_site_id: int
+    chain_body_ids: np.ndarray  # (7,)
+    chain_body_mass_kg: np.ndarray  # (7,)
+    base_mass_kg: float
+    human_body_id: int
+    human_plate_body_id: int
+    human_qpos_adr: int  # free joint: 7 qpos
+    human_dof_adr: int  # free joint: 6 dofs
+    spring_qpos_adr: int
+    spring_dof_adr: int
+    spring_joint_id: int
+    spring_sensor_adr: int
+    human_touch_sensor_adr: int
+    mass_set: str
+
+    @property
+    def link_masses_kg(self) -> dict[str, float]:
+        return {n: float(mm) for n, mm in zip(CHAIN_BODIES, self.chain_body_mass_kg)}
+
+
+def _sensor_adr(m: mujoco.MjModel, name: str) -> int:
+    return int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)])
+
+
+def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
+    sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
+    bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
+    jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
+    P = len(PADS)
+    pad_sites = np.array([sid(f"pad{i}") for i in range(P)])
+    pad_bodies = m.site_bodyid[pad_sites]
+    chain_ids = np.array([bid(n) for n in CHAIN_BODIES])
+    chain_len = []
+    for i, pad in enumerate(PADS):
+        link = "rg6" if pad.parent == "rg6_base" else pad.parent
+        chain_len.append(CHAIN_BODIES.index(link) + 1)
+    normals = []
+    for i in range(P):
+        q = m.site_quat[pad_sites[i]]
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q)
+        normals.append(mat.reshape(3, 3)[:, 2])
+    joints = [jid(j) for j in JOINT_NAMES]
+    spring = jid("human_spring")
+    free = jid("human_free")
+    return ModelMeta(
+        n_pads=P,
+        pad_geom_ids=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"pad{i}") for i in range(P)]),
+        pad_site_ids=pad_sites,
+        pad_frame_site_ids=np.array([sid(f"pad{i}_frame") for i in range(P)]),
+        pad_body_ids=pad_bodies,
+        pad_body_part=np.array([BODY_PARTS.index(p.body_part) for p in PADS]),
+        pad_chain_len=np.array(chain_len),
+        pad_normal_local=np.array(normals),
+        pad_touch_sensor_adr=np.array([_sensor_adr(m, f"pad{i}_touch") for i in range(P)]),
+        joint_qpos_adr=m.jnt_qposadr[joints].copy(),
+        joint_dof_adr=m.jnt_dofadr[joints].copy(),
+        tcp_site_id=sid("tcp"),
+        chain_body_ids=chain_ids,
+        chain_body_mass_kg=m.body_mass[chain_ids].copy(),
+        base_mass_kg=float(m.body_mass[bid("base_link_inertia")]),
+        human_body_id=bid("human"),
+        human_plate_body_id=bid("human_plate"),
+        human_qpos_adr=int(m.jnt_qposadr[free]),
+        human_dof_adr=int(m.jnt_dofadr[free]),
+        spring_qpos_adr=int(m.jnt_qposadr[spring]),
+        spring_dof_adr=int(m.jnt_dofadr[spring]),
+        spring_joint_id=int(spring),
+        spring_sensor_adr=_sensor_adr(m, "human_spring"),
+        human_touch_sensor_adr=_sensor_adr(m, "human_touch"),
+        mass_set=mass_set,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled_xml(mass_set: str) -> str:
+    return build.build_mjcf(mass_set)
+
+
+def load_model(mass_set: str = "paper") -> tuple[mujoco.MjModel, ModelMeta]:
+    """Compile the MJCF; ``mass_set`` is ``"paper"`` (authors' URDF, default) or ``"ur"``."""
+    if mass_set not in MASS_SETS_KG:
+        raise ValueError(f"mass_set: unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
+    xml = MJCF_PATH.read_text() if mass_set == "paper" else _compiled_xml(mass_set)
+    m = mujoco.MjModel.from_xml_string(xml)
+    return m, make_meta(m, mass_set)
+
+
+def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg: float, stiffness_n_m: float,
+              pad_stiffness_n_m: float) -> None:
+    """Write the body-part mass and the series tissue + pad spring into ``m`` (in place)."""
+    m.body_mass[meta.human_body_id] = human_mass_kg
+    m.jnt_stiffness[meta.spring_joint_id] = series_stiffness(stiffness_n_m, pad_stiffness_n_m)
+
+
+def series_stiffness(stiffness_n_m, pad_stiffness_n_m):
+    """Stiffness (N/m) of the body part's tissue spring and the pad's compliance in series."""
+    return 1.0 / (1.0 / stiffness_n_m + 1.0 / pad_stiffness_n_m)

@@ -1,0 +1,254 @@
+"""Generate the UR10e + AIRSKIN + human body-part MJCF from published parameters.
+
+The kinematic chain follows Universal Robots' ``ur_description`` (``base_link`` is the
+world frame; ``base_link_inertia`` is rotated 180 deg about z; joint origins use the
+URDF's xyz/rpy, written here with ``eulerseq="XYZ"`` so rpy reads exactly as in a URDF).
+Only primitive geoms are used. Only pad-human contacts exist (contype 2 on the pads,
+conaffinity 2 on the human contact sphere).
+
+Run ``python -m skinjax.model.build`` to rewrite ``ur10e_airskin.xml``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+
+# DH parameters of the UR10e (m).
+D1, A2, A3, D4, D5, D6 = 0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655
+TCP_OFFSET_M = 0.1667  # gripper_link along the tool axis from the flange
+GRIPPER_MASS_KG = 1.0  # OnRobot RG6
+
+JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+LINK_NAMES = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+EFFORT_LIMIT_NM = (330.0, 330.0, 150.0, 56.0, 56.0, 56.0)
+VELOCITY_LIMIT_RAD_S = (2.094, 2.094, 3.142, 3.142, 3.142, 3.142)
+# Velocity-servo gains (N m s / rad): tracking time constant of a few ms at the start pose.
+SERVO_KV = (2000.0, 2000.0, 800.0, 150.0, 150.0, 50.0)
+
+MASS_SETS_KG = {
+    # masses of the authors' URDF (shoulder .. wrist_3)
+    "paper": (7.778, 12.93, 3.87, 1.96, 1.96, 0.202),
+    # UR's newer published values
+    "ur": (7.369, 13.051, 3.989, 2.1, 1.98, 0.615),
+}
+BASE_MASS_KG = 4.0  # fixed base; counted only by the paper-compatible "moving mass" quirk
+
+BODY_PARTS = ("upper_arm", "lower_arm", "hand")
+
+
+@dataclasses.dataclass(frozen=True)
+class PadSpec:
+    """One AIRSKIN pad: URDF frame plus our primitive shell (both in the parent link frame)."""
+
+    parent: str
+    frame_xyz: tuple[float, float, float]
+    frame_rpy: tuple[float, float, float]
+    center: tuple[float, float, float]  # capsule centre = the pad's contact point, m
+    axis: tuple[float, float, float]  # capsule long axis (unit)
+    half_length_m: float
+    body_part: str
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Outward normal: the local z axis of the URDF pad frame."""
+        return rpy_matrix(self.frame_rpy)[:, 2]
+
+
+PAD_RADIUS_M = 0.03
+PADS = (
+    # upper arm: tube along -x at z=0.176, radius ~0.075
+    PadSpec("upper_arm_link", (0, 0, 0), (0, 0, 0), (-0.06, 0, 0.28), (1, 0, 0), 0.06, "upper_arm"),
+    PadSpec("upper_arm_link", (-0.325, 0, 0.175), (-1.57, 0, 0), (-0.325, 0.105, 0.176), (1, 0, 0), 0.16, "upper_arm"),
+    PadSpec("upper_arm_link", (-0.325, 0, 0.175), (1.57, 0, 0), (-0.325, -0.105, 0.176), (1, 0, 0), 0.16, "upper_arm"),
+    PadSpec("upper_arm_link", (-0.625, 0, 0.175), (0, 0, 0), (-0.58, 0, 0.28), (1, 0, 0), 0.06, "upper_arm"),
+    # forearm: tube along -x at z=0.04, radius ~0.06
+    PadSpec("forearm_link", (-0.01, 0, 0.04), (0, 3.14, 0), (-0.04, 0, -0.06), (1, 0, 0), 0.05, "lower_arm"),
+    PadSpec("forearm_link", (-0.325, 0, 0.04), (-1.57, 0, 0), (-0.3, 0.09, 0.04), (1, 0, 0), 0.16, "lower_arm"),
+    PadSpec("forearm_link", (-0.325, 0, 0.04), (1.57, 0, 0), (-0.3, -0.09, 0.04), (1, 0, 0), 0.16, "lower_arm"),
+    PadSpec("forearm_link", (-0.575, 0, 0.04), (0, 3.14, 0), (-0.54, 0, -0.05), (1, 0, 0), 0.05, "lower_arm"),
+    # wrists: housings along their joint axis z, radius ~0.05
+    PadSpec("wrist_1_link", (0, 0, 0), (-1.57, 0, 0), (0, 0.08, 0), (0, 0, 1), 0.04, "lower_arm"),
+    PadSpec("wrist_2_link", (0, 0, 0), (1.57, 0, 0), (0, -0.08, 0), (0, 0, 1), 0.04, "lower_arm"),
+    # RG6 cover; frame given in the gripper base (= tool0) frame, converted below
+    PadSpec("rg6_base", (0, 0, 0.1), (0, 1.57, 0), (0.075, 0, 0.1), (0, 0, 1), 0.05, "hand"),
+)
+
+HUMAN_PARK_POS = (0.0, 0.0, -5.0)  # where the body part waits before and after its contact
+HUMAN_CONTACT_RADIUS_M = 0.04
+HUMAN_PLATE_MASS_KG = 0.05  # light plate between pad and tissue spring
+DEFAULT_HUMAN_MASS_KG = 5.6
+DEFAULT_STIFFNESS_N_M = 75_000.0
+DEFAULT_PAD_STIFFNESS_N_M = 25_000.0
+TIMESTEP_S = 0.0005
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+# tool0 (= RG6 base) in the wrist_3_link frame: wrist_3 -> flange -> tool0 of ur_description.
+TOOL0_R = rpy_matrix((0, -np.pi / 2, -np.pi / 2)) @ rpy_matrix((np.pi / 2, 0, np.pi / 2))
+
+
+def _mat_to_quat(r: np.ndarray) -> np.ndarray:
+    w = np.sqrt(max(1e-12, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+
+
+def _vec(v) -> str:
+    return " ".join(f"{float(x):.6g}" for x in v)
+
+
+def pad_in_link_frame(pad: PadSpec) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(link, frame position, frame rotation, centre, axis) of a pad in its MJCF body frame."""
+    rot = rpy_matrix(pad.frame_rpy)
+    xyz, center, axis = np.array(pad.frame_xyz, float), np.array(pad.center, float), np.array(pad.axis, float)
+    if pad.parent == "rg6_base":
+        return "wrist_3_link", TOOL0_R @ xyz, TOOL0_R @ rot, TOOL0_R @ center, TOOL0_R @ axis
+    return pad.parent, xyz, rot, center, axis
+
+
+def _cylinder_inertia(mass: float, radius: float, length: float, axis: int) -> np.ndarray:
+    """Diagonal inertia (kg m^2) of a solid cylinder along the given axis index."""
+    i_ax = 0.5 * mass * radius**2
+    i_tr = mass * (3 * radius**2 + length**2) / 12
+    d = np.full(3, i_tr)
+    d[axis] = i_ax
+    return d
+
+
+def build_mjcf(mass_set: str = "paper") -> str:
+    """Return the MJCF text of the robot, its skin and the human body part."""
+    if mass_set not in MASS_SETS_KG:
+        raise ValueError(f"mass_set: unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
+    m = MASS_SETS_KG[mass_set]
+    # Link inertials: UR-style cylinder approximations (COM in link frame).
+    inertials = {
+        "shoulder_link": ((0, 0, 0), _cylinder_inertia(m[0], 0.075, 0.178, 2)),
+        "upper_arm_link": ((A2 / 2, 0, 0.176), _cylinder_inertia(m[1], 0.075, abs(A2), 0)),
+        "forearm_link": ((A3 / 2, 0, 0.04), _cylinder_inertia(m[2], 0.06, abs(A3), 0)),
+        "wrist_1_link": ((0, 0, 0), _cylinder_inertia(m[3], 0.06, 0.12, 2)),
+        "wrist_2_link": ((0, 0, 0), _cylinder_inertia(m[4], 0.06, 0.12, 2)),
+        "wrist_3_link": ((0, 0, -0.0229), _cylinder_inertia(m[5], 0.0375, 0.0345, 2)),
+    }
+    vis = 'contype="0" conaffinity="0" group="1" rgba="0.7 0.7 0.75 1"'
+    visuals = {
+        "shoulder_link": f'<geom type="capsule" fromto="0 0 -0.08 0 0 0.08" size="0.075" {vis}/>',
+        "upper_arm_link": f'<geom type="capsule" fromto="0 0 0.176 {A2} 0 0.176" size="0.075" {vis}/>',
+        "forearm_link": f'<geom type="capsule" fromto="0 0 0.04 {A3} 0 0.04" size="0.06" {vis}/>',
+        "wrist_1_link": f'<geom type="capsule" fromto="0 0 -0.05 0 0 0.05" size="0.05" {vis}/>',
+        "wrist_2_link": f'<geom type="capsule" fromto="0 0 -0.05 0 0 0.05" size="0.05" {vis}/>',
+        "wrist_3_link": f'<geom type="cylinder" fromto="0 0 -0.03 0 0 0" size="0.045" {vis}/>',
+    }
+    joints = {
+        "shoulder_link": ("shoulder_pan", (0, 0, D1), (0, 0, 0)),
+        "upper_arm_link": ("shoulder_lift", (0, 0, 0), (np.pi / 2, 0, 0)),
+        "forearm_link": ("elbow", (A2, 0, 0), (0, 0, 0)),
+        "wrist_1_link": ("wrist_1", (A3, 0, D4), (0, 0, 0)),
+        "wrist_2_link": ("wrist_2", (0, -D5, 0), (np.pi / 2, 0, 0)),
+        "wrist_3_link": ("wrist_3", (0, D6, 0), (np.pi / 2, np.pi, np.pi)),
+    }
+    pads_by_link: dict[str, list[str]] = {n: [] for n in LINK_NAMES}
+    for i, pad in enumerate(PADS):
+        link, fxyz, frot, center, axis = pad_in_link_frame(pad)
+        a = axis * pad.half_length_m
+        pads_by_link[link].append(
+            f'<geom name="pad{i}" type="capsule" fromto="{_vec(center - a)} {_vec(center + a)}" size="{PAD_RADIUS_M}"'
+            f' contype="2" conaffinity="0" condim="1" group="2" rgba="0.2 0.4 0.9 0.6"/>\n'
+            f'<site name="pad{i}" pos="{_vec(center)}" quat="{_vec(_mat_to_quat(frot))}" size="0.01"/>\n'
+            f'<site name="pad{i}_touch" type="capsule" fromto="{_vec(center - a)} {_vec(center + a)}"'
+            f' size="{PAD_RADIUS_M + 0.004}" group="4" rgba="0 0 0 0"/>\n'
+            f'<site name="pad{i}_frame" pos="{_vec(fxyz)}" quat="{_vec(_mat_to_quat(frot))}" size="0.005" group="4"/>'
+        )
+    tool = TOOL0_R
+    gripper_com = tool @ np.array([0, 0, 0.08])
+    extra = {
+        "wrist_3_link": (
+            f'<body name="rg6" pos="0 0 0">\n'
+            f'<inertial pos="{_vec(gripper_com)}" mass="{GRIPPER_MASS_KG}" diaginertia="0.004 0.004 0.002"/>\n'
+            f'<geom type="box" pos="{_vec(tool @ np.array([0, 0, 0.08]))}" size="0.04 0.04 0.07" {vis}/>\n'
+            f'</body>\n'
+            f'<site name="tcp" pos="{_vec(tool @ np.array([0, 0, TCP_OFFSET_M]))}" size="0.01"/>\n'
+            f'<site name="tool0" pos="0 0 0" quat="{_vec(_mat_to_quat(tool))}" size="0.005"/>'
+        )
+    }
+
+    def link_xml(idx: int) -> str:
+        name = LINK_NAMES[idx]
+        jname, pos, rpy = joints[name]
+        com, inertia = inertials[name]
+        inner = link_xml(idx + 1) if idx + 1 < len(LINK_NAMES) else ""
+        rng = 2 * np.pi if idx != 2 else np.pi
+        return (
+            f'<body name="{name}" pos="{_vec(pos)}" euler="{_vec(rpy)}">\n'
+            f'<inertial pos="{_vec(com)}" mass="{m[idx]}" diaginertia="{_vec(inertia)}"/>\n'
+            f'<joint name="{jname}" axis="0 0 1" range="{-rng:.6g} {rng:.6g}"/>\n'
+            f'<site name="{name}_origin" pos="0 0 0" size="0.005" group="4"/>\n'
+            + visuals[name] + "\n"
+            + "\n".join(pads_by_link[name]) + "\n"
+            + extra.get(name, "") + "\n"
+            + inner
+            + "</body>\n"
+        )
+
+    actuators = "\n".join(
+        f'<velocity name="{j}" joint="{j}" kv="{kv}" ctrlrange="{-v} {v}" forcerange="{-e} {e}"/>'
+        for j, kv, v, e in zip(JOINT_NAMES, SERVO_KV, VELOCITY_LIMIT_RAD_S, EFFORT_LIMIT_NM)
+    )
+    touch = "\n".join(f'<touch name="pad{i}_touch" site="pad{i}_touch"/>' for i in range(len(PADS)))
+    k_series = 1.0 / (1.0 / DEFAULT_STIFFNESS_N_M + 1.0 / DEFAULT_PAD_STIFFNESS_N_M)
+    return f"""<mujoco model="ur10e_airskin">
+<!-- generated by skinjax/model/build.py (mass set: {mass_set}); do not edit by hand -->
+<compiler angle="radian" eulerseq="XYZ" autolimits="true"/>
+<option timestep="{TIMESTEP_S}" gravity="0 0 0" integrator="implicitfast" solver="Newton" iterations="4" ls_iterations="8">
+<flag eulerdamp="disable"/>
+</option>
+<default>
+<geom solref="0.001 1" solimp="0.95 0.99 0.001"/>
+</default>
+<worldbody>
+<body name="base_link_inertia" pos="0 0 0" euler="0 0 3.14159265358979">
+<inertial pos="0 0 0" mass="{BASE_MASS_KG}" diaginertia="0.0061 0.0061 0.011"/>
+<geom type="cylinder" fromto="0 0 0 0 0 0.09" size="0.09" {vis}/>
+{link_xml(0)}</body>
+<body name="human" pos="{_vec(HUMAN_PARK_POS)}">
+<freejoint name="human_free"/>
+<inertial pos="0 0 0" mass="{DEFAULT_HUMAN_MASS_KG}" diaginertia="0.02 0.02 0.02"/>
+<body name="human_plate" pos="0 0 0">
+<joint name="human_spring" type="slide" axis="1 0 0" stiffness="{k_series:.6g}" range="-0.2 0.2" limited="false"/>
+<inertial pos="0 0 0" mass="{HUMAN_PLATE_MASS_KG}" diaginertia="2e-5 2e-5 2e-5"/>
+<geom name="human_contact" type="sphere" size="{HUMAN_CONTACT_RADIUS_M}" contype="0" conaffinity="2" condim="1" rgba="0.9 0.6 0.5 1"/>
+<site name="human_contact" pos="0 0 0" size="{HUMAN_CONTACT_RADIUS_M + 0.004}" group="4"/>
+</body>
+</body>
+</worldbody>
+<actuator>
+{actuators}
+</actuator>
+<sensor>
+{touch}
+<jointpos name="human_spring" joint="human_spring"/>
+<touch name="human_touch" site="human_contact"/>
+</sensor>
+</mujoco>
+"""
+
+
+MJCF_PATH = pathlib.Path(__file__).with_name("ur10e_airskin.xml")
+
+
+def main() -> None:
+    MJCF_PATH.write_text(build_mjcf("paper"))
+    print(MJCF_PATH)
+
+
+if __name__ == "__main__":
+    main()
