@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from skinjax._mjx import mjx as _mjx
 from skinjax._pytree import pytree_dataclass
 from skinjax.model import ModelMeta
 
@@ -28,6 +28,7 @@ class Kinematics:
     pad_pos: jax.Array  # (P, 3) pad contact points, m
     pad_jacp: jax.Array  # (P, 3, 6)
     pad_normal: jax.Array  # (P, 3) outward unit normals
+    pad_axis: jax.Array  # (P, 3) long axis of the pad's capsule
     pad_frame_pos: jax.Array  # (P, 3) URDF pad-frame origins (paper quirk e)
     pad_frame_jacp: jax.Array  # (P, 3, 6)
     mass_matrix: jax.Array  # (6, 6) kg m^2
@@ -70,6 +71,7 @@ def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: b
         pad_pos=d.site_xpos[meta.pad_site_ids].copy(),
         pad_jacp=np.stack(pads),
         pad_normal=np.einsum("pij,pj->pi", xmat, meta.pad_normal_local),
+        pad_axis=np.einsum("pij,pj->pi", xmat, meta.pad_axis_local),
         pad_frame_pos=d.site_xpos[meta.pad_frame_site_ids].copy(),
         pad_frame_jacp=np.stack(frames),
         mass_matrix=full[np.ix_(dof, dof)],
@@ -79,8 +81,9 @@ def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: b
     )
 
 
-def refresh_mjx(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def refresh_mjx(m, d):
     """Position-dependent quantities for the current qpos (after a step they lag by one substep)."""
+    _mjx()
     from mujoco.mjx._src import smooth
 
     d = smooth.kinematics(m, d)
@@ -88,8 +91,9 @@ def refresh_mjx(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return smooth.crb(m, d)
 
 
-def from_mjx(m: mjx.Model, d: mjx.Data, meta: ModelMeta) -> Kinematics:
+def from_mjx(m, d, meta: ModelMeta) -> Kinematics:
     """Fill ``Kinematics`` from MJX data whose kinematics, com_pos and crb are current."""
+    mjx = _mjx()
     dof = jnp.asarray(meta.joint_dof_adr)
 
     def jac_at(point, body):
@@ -116,6 +120,7 @@ def from_mjx(m: mjx.Model, d: mjx.Data, meta: ModelMeta) -> Kinematics:
         pad_pos=d.site_xpos[pad_sites],
         pad_jacp=pads,
         pad_normal=jnp.einsum("pij,pj->pi", xmat, jnp.asarray(meta.pad_normal_local, dtype=xmat.dtype)),
+        pad_axis=jnp.einsum("pij,pj->pi", xmat, jnp.asarray(meta.pad_axis_local, dtype=xmat.dtype)),
         pad_frame_pos=d.site_xpos[frame_sites],
         pad_frame_jacp=frames,
         mass_matrix=full[dof][:, dof],

@@ -29,6 +29,10 @@ class ModelMeta:
     pad_body_part: np.ndarray  # (P,) index into BODY_PARTS
     pad_chain_len: np.ndarray  # (P,) moving bodies from base to the pad's body, inclusive
     pad_normal_local: np.ndarray  # (P, 3) outward normal in the pad's body frame
+    pad_axis_local: np.ndarray  # (P, 3) capsule long axis in the pad's body frame
+    pad_radius_m: float
+    pad_half_length_m: np.ndarray  # (P,)
+    human_radius_m: float
     pad_touch_sensor_adr: np.ndarray  # (P,)
     joint_qpos_adr: np.ndarray  # (6,)
     joint_dof_adr: np.ndarray  # (6,)
@@ -86,6 +90,10 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
         pad_body_part=np.array([BODY_PARTS.index(p.body_part) for p in PADS]),
         pad_chain_len=np.array(chain_len),
         pad_normal_local=np.array(normals),
+        pad_axis_local=np.array([build.pad_in_link_frame(p)[4] for p in PADS]),
+        pad_radius_m=build.PAD_RADIUS_M,
+        pad_half_length_m=np.array([p.half_length_m for p in PADS]),
+        human_radius_m=build.HUMAN_CONTACT_RADIUS_M,
         pad_touch_sensor_adr=np.array([_sensor_adr(m, f"pad{i}_touch") for i in range(P)]),
         joint_qpos_adr=m.jnt_qposadr[joints].copy(),
         joint_dof_adr=m.jnt_dofadr[joints].copy(),

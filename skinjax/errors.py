@@ -1,0 +1,8 @@
+"""One error type for bad input: it names the offending field and prints as one line."""
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}")

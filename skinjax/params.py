@@ -1,0 +1,172 @@
+"""Rollout parameter tables: a pandas frame (one row per rollout) <-> batched ``RolloutParams``.
+
+Every sweepable quantity is a column; validation happens here, before anything compiles.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from skinjax import iso, policies, skin
+from skinjax.errors import InputError
+from skinjax.model import BODY_PARTS
+from skinjax.rollout import REACTIONS, RolloutParams
+
+SCENARIO_PHASES = {"+y": 0, "-z": 1, "-x": 3}
+PART_ALIASES = {"upper": "upper_arm", "upper_arm": "upper_arm", "lower": "lower_arm", "lower_arm": "lower_arm",
+                "hand": "hand"}
+STOP_OBSTACLE_LIFETIME_S = 1.0
+
+DEFAULTS = dict(
+    policy="uniform", reaction="stop", scenario="+y:hand", v_max_m_s=0.5, human_mass_kg=5.6,
+    stiffness_n_m=75_000.0, pad_stiffness_n_m=25_000.0, force_limit_n=iso.DEFAULT_FORCE_LIMIT_N,
+    region_force_limit_n=iso.DEFAULT_FORCE_LIMIT_N, level0=skin.DEFAULT_LEVEL_FRACTIONS[0],
+    level1=skin.DEFAULT_LEVEL_FRACTIONS[1], level2=skin.DEFAULT_LEVEL_FRACTIONS[2], upper_arm_level=1,
+    lower_arm_level=0, hand_level=0, pressure_range_n=skin.DEFAULT_PRESSURE_RANGE_N,
+    pressure_tau_s=skin.DEFAULT_PRESSURE_TAU_S, noise_std=skin.DEFAULT_NOISE_STD, trigger_progress=0.5,
+    trigger_jitter=0.1, obstacle_lifetime_s=float("nan"), seed=0, region="",
+)
+SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
+
+
+def parse_scenario(text: str) -> tuple[int, int]:
+    """'+y:hand' -> (task phase, body part index); 'none' -> (-1, -1)."""
+    if str(text).strip().lower() == "none":
+        return -1, -1
+    try:
+        ph, part = str(text).split(":")
+    except ValueError:
+        raise InputError("scenario", f"{text!r} is not PHASE:PART (e.g. +y:hand)") from None
+    if ph not in SCENARIO_PHASES:
+        raise InputError("scenario", f"unknown phase {ph!r}; choose one of {', '.join(SCENARIO_PHASES)}")
+    if part not in PART_ALIASES:
+        raise InputError("scenario", f"unknown body part {part!r}; choose upper, lower or hand")
+    return SCENARIO_PHASES[ph], BODY_PARTS.index(PART_ALIASES[part])
+
+
+def _reaction_id(name: str) -> int:
+    key = str(name).lower()
+    if key not in REACTIONS:
+        raise InputError("reaction", f"unknown {name!r}; choose one of {', '.join(REACTIONS)}")
+    return REACTIONS.index(key)
+
+
+def _policy_id(name: str) -> int:
+    try:
+        return policies.policy_id(str(name))
+    except ValueError as e:
+        raise InputError("policy", str(e).split(": ", 1)[1]) from None
+
+
+def _numeric(df: pd.DataFrame, col: str) -> np.ndarray:
+    try:
+        v = pd.to_numeric(df[col]).to_numpy(np.float64)
+    except (ValueError, TypeError):
+        raise InputError(col, "must be a number") from None
+    return v
+
+
+def _check(col, v, *, positive=False, nonneg=False, finite=True, lo=None, hi=None):
+    if finite and not np.all(np.isfinite(v)):
+        raise InputError(col, "must be finite (got NaN or inf)")
+    if positive and np.any(v <= 0):
+        raise InputError(col, f"must be > 0 (got {v[v <= 0][0]:g})")
+    if nonneg and np.any(v < 0):
+        raise InputError(col, f"must be >= 0 (got {v[v < 0][0]:g})")
+    if lo is not None and np.any(v < lo):
+        raise InputError(col, f"must be >= {lo} (got {v[v < lo][0]:g})")
+    if hi is not None and np.any(v > hi):
+        raise InputError(col, f"must be <= {hi} (got {v[v > hi][0]:g})")
+
+
+def grid(**columns) -> pd.DataFrame:
+    """Cartesian product of the given column values (scalars or lists), defaults filled in."""
+    keys = list(columns)
+    unknown = [k for k in keys if k not in DEFAULTS and k != "rep"]
+    if unknown:
+        raise InputError(unknown[0], "unknown parameter")
+    vals = [v if isinstance(v, (list, tuple, np.ndarray)) else [v] for v in columns.values()]
+    idx = pd.MultiIndex.from_product(vals, names=keys) if keys else None
+    df = idx.to_frame(index=False) if idx is not None else pd.DataFrame([{}])
+    return with_defaults(df)
+
+
+def with_defaults(df: pd.DataFrame) -> pd.DataFrame:
+    df = df.copy()
+    for k, v in DEFAULTS.items():
+        if k not in df:
+            df[k] = v
+    if "rep" not in df:
+        df["rep"] = 0
+    return df
+
+
+def apply_regions(df: pd.DataFrame) -> pd.DataFrame:
+    """Rows naming an ISO/TS 15066 region take its stiffness and transient limit (SPEC section 8)."""
+    df = df.copy()
+    for i, name in df["region"].items():
+        if isinstance(name, str) and name:
+            try:
+                r = iso.body_region(name)
+            except ValueError as e:
+                raise InputError("region", str(e).split(": ", 1)[1]) from None
+            df.at[i, "stiffness_n_m"] = r.stiffness_n_m
+            df.at[i, "region_force_limit_n"] = r.transient_force_limit_n
+            df.at[i, "force_limit_n"] = r.transient_force_limit_n
+    return df
+
+
+def to_params(df: pd.DataFrame) -> RolloutParams:
+    """Validate a parameter frame and turn it into batched ``RolloutParams`` (numpy arrays)."""
+    df = apply_regions(with_defaults(df))
+    n = len(df)
+    if n == 0:
+        raise InputError("rollouts", "no rollouts to run")
+    pol = np.array([_policy_id(x) for x in df["policy"]], np.int32)
+    rea = np.array([_reaction_id(x) for x in df["reaction"]], np.int32)
+    sc = np.array([parse_scenario(x) for x in df["scenario"]], np.int32).reshape(n, 2)
+    num = {c: _numeric(df, c) for c in list(DEFAULTS) + ["rep"] if c not in ("policy", "reaction", "scenario", "region")}
+    _check("v_max_m_s", num["v_max_m_s"], positive=True, hi=3.0)
+    _check("human_mass_kg", num["human_mass_kg"], positive=True)
+    _check("stiffness_n_m", num["stiffness_n_m"], positive=True)
+    _check("pad_stiffness_n_m", num["pad_stiffness_n_m"], positive=True)
+    _check("force_limit_n", num["force_limit_n"], positive=True)
+    _check("region_force_limit_n", num["region_force_limit_n"], nonneg=True)
+    _check("pressure_range_n", num["pressure_range_n"], positive=True)
+    _check("pressure_tau_s", num["pressure_tau_s"], positive=True)
+    _check("noise_std", num["noise_std"], nonneg=True)
+    _check("trigger_progress", num["trigger_progress"], lo=0.0, hi=1.0)
+    _check("trigger_jitter", num["trigger_jitter"], lo=0.0, hi=0.5)
+    fr = np.stack([num["level0"], num["level1"], num["level2"]], axis=1)
+    for c in ("level0", "level1", "level2"):
+        _check(c, num[c], lo=0.0, hi=1.0)
+    if np.any(np.diff(fr, axis=1) <= 0):
+        raise InputError("level_fractions", "threshold fractions must increase: level0 < level1 < level2")
+    bpl = np.stack([num["upper_arm_level"], num["lower_arm_level"], num["hand_level"]], axis=1)
+    for c in ("upper_arm_level", "lower_arm_level", "hand_level"):
+        if not np.all(np.isin(num[c], (0, 1, 2))):
+            raise InputError(c, "must be 0, 1 or 2")
+    seed = num["seed"]
+    _check("seed", seed, nonneg=True)
+    life = num["obstacle_lifetime_s"]
+    life = np.where(np.isnan(life), np.where(rea == 0, STOP_OBSTACLE_LIFETIME_S, np.inf), life)
+    if np.any(life <= 0):
+        raise InputError("obstacle_lifetime_s", "must be > 0")
+    # seeded jitter of the trigger point, so repetitions differ as in the paper
+    jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in zip(seed, num["rep"])])
+    trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
+    f = lambda x: np.asarray(x, np.float32)
+    return RolloutParams(
+        policy=pol, reaction=rea, phase=sc[:, 0], body_part=sc[:, 1], v_max_m_s=f(num["v_max_m_s"]),
+        human_mass_kg=f(num["human_mass_kg"]), stiffness_n_m=f(num["stiffness_n_m"]),
+        pad_stiffness_n_m=f(num["pad_stiffness_n_m"]), force_limit_n=f(num["force_limit_n"]),
+        region_force_limit_n=f(num["region_force_limit_n"]), level_fractions=f(fr), body_part_levels=bpl.astype(np.int32),
+        pressure_range_n=f(num["pressure_range_n"]), pressure_tau_s=f(num["pressure_tau_s"]),
+        noise_std=f(num["noise_std"]), trigger_progress=f(trig), obstacle_lifetime_s=f(life),
+        seed=(seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32),
+    )
+
+
+def table(df: pd.DataFrame) -> pd.DataFrame:
+    """The validated parameter frame as it will run (defaults and regions applied)."""
+    return apply_regions(with_defaults(df))
