@@ -160,3 +160,115 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
     if traces is not None:
         traces = {k: np.stack(v, axis=1) for k, v in traces.items()}
     return Result(cs, params, traces)
+
+
+# ----------------------------------------------------------------------------- MJX backend
+def batched_model(mx, meta: ModelMeta, params: RolloutParams):
+    """Model with per-rollout human mass and spring stiffness, plus its ``in_axes`` tree."""
+    B = jnp.asarray(params.human_mass_kg).shape[0]
+    body_mass = jnp.tile(jnp.asarray(mx.body_mass)[None], (B, 1)).at[:, meta.human_body_id].set(
+        jnp.asarray(params.human_mass_kg, jnp.float32))
+    k = series_stiffness(jnp.asarray(params.stiffness_n_m, jnp.float32), jnp.asarray(params.pad_stiffness_n_m, jnp.float32))
+    stiffness = jnp.tile(jnp.asarray(mx.jnt_stiffness)[None], (B, 1)).at[:, meta.spring_joint_id].set(k)
+    mxb = mx.tree_replace({"body_mass": body_mass, "jnt_stiffness": stiffness})
+    in_axes = jax.tree_util.tree_map(lambda _: None, mx)
+    in_axes = in_axes.tree_replace({"body_mass": 0, "jnt_stiffness": 0})
+    return mxb, in_axes
+
+
+def _apply_human_jax(d, cmd, pose, meta: ModelMeta):
+    park = jnp.asarray(list(rollout_park()) + [1.0, 0.0, 0.0, 0.0], d.qpos.dtype)
+    a, v = meta.human_qpos_adr, meta.human_dof_adr
+    new_pose = jnp.where(cmd == rollout.HUMAN_SPAWN, pose, park)
+    change = cmd != rollout.HUMAN_NONE
+    qpos = d.qpos.at[a:a + 7].set(jnp.where(change, new_pose, d.qpos[a:a + 7]))
+    qpos = qpos.at[meta.spring_qpos_adr].set(jnp.where(change, 0.0, qpos[meta.spring_qpos_adr]))
+    qvel = d.qvel.at[v:v + 6].set(jnp.where(change, 0.0, d.qvel[v:v + 6]))
+    qvel = qvel.at[meta.spring_dof_adr].set(jnp.where(change, 0.0, qvel[meta.spring_dof_adr]))
+    return d.replace(qpos=qpos, qvel=qvel)
+
+
+def _physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta):
+    """``cfg.substeps`` MJX steps under one command; returns data and the reduced sensors."""
+    mjx = _mjx()
+    dt = mx.opt.timestep
+    pad_adr = jnp.asarray(meta.pad_touch_sensor_adr)
+    d = d.replace(ctrl=qd_cmd.astype(d.ctrl.dtype))
+
+    def sub(carry, i):
+        d, pad_max, f_max, impulse, defl, onset = carry
+        d = mjx.step(mx, d)
+        sd = d.sensordata
+        f = sd[meta.human_touch_sensor_adr]
+        onset = jnp.where((onset < 0) & (f > 1.0), (i + 1) * dt, onset)
+        return (d, jnp.maximum(pad_max, sd[pad_adr]), jnp.maximum(f_max, f), impulse + f * dt,
+                jnp.maximum(defl, sd[meta.spring_sensor_adr]), onset), None
+
+    z = jnp.zeros((), jnp.float32)
+    init = (d, jnp.zeros(meta.n_pads, jnp.float32), z, z, z, jnp.asarray(-1.0, jnp.float32))
+    (d, pad_max, f_max, impulse, defl, onset), _ = jax.lax.scan(sub, init, jnp.arange(cfg.substeps))
+    onset = jnp.where(onset < 0, cfg.substeps * dt, onset)
+    return d, TickSensors(pad_max, f_max, impulse, defl, onset)
+
+
+@functools.lru_cache(maxsize=8)
+def _mjx_fns(cfg: SimConfig, impl: str, chunk_ticks: int):
+    mjx = _mjx()
+    m, meta = load_model(cfg.mass_set)
+    mx = mjx.put_model(m, impl=impl)
+
+    def tick_one(mxi, d, cs, p):
+        d, sens = _physics_tick(mxi, d, cs.qd_cmd, cfg, meta)
+        d = kinematics.refresh_mjx(mxi, d)
+        kin = kinematics.from_mjx(mxi, d, meta)
+        cs = rollout.update(cs, kin, sens, p, cfg, meta)
+        return _apply_human_jax(d, cs.human_cmd, cs.human_pose, meta), cs
+
+    def initial(mxi):
+        from skinjax.model import START_POSE_RAD
+
+        d = mjx.make_data(mxi)
+        d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(jnp.asarray(START_POSE_RAD, jnp.float32)))
+        d = mjx.forward(mxi, d)
+        kin = kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
+        return d, rollout.init(kin, meta.n_pads)
+
+    @jax.jit
+    def run(params):
+        mxb, axes = batched_model(mx, meta, params)
+        d0, cs0 = jax.vmap(initial, in_axes=(axes,))(mxb)
+        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0))
+        n_chunks = -(-cfg.n_ticks // chunk_ticks)
+
+        def chunk(carry):
+            d, cs, i = carry
+            (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], params), None), (d, cs), None,
+                                      length=chunk_ticks)
+            return d, cs, i + 1
+
+        def more(carry):
+            return (carry[2] < n_chunks) & ~jnp.all(carry[1].done)
+
+        _, cs, _ = jax.lax.while_loop(more, chunk, (d0, cs0, jnp.asarray(0)))
+        return cs
+
+    return run, meta
+
+
+def run_mjx(params: RolloutParams, cfg: SimConfig = SimConfig(), impl: str = "jax", chunk_ticks: int = 50) -> Result:
+    """Run a batch end to end on MJX (one compile per batch size and config)."""
+    run, _ = _mjx_fns(cfg, impl, chunk_ticks)
+    p = jax.tree_util.tree_map(jnp.asarray, params)
+    cs = run(p)
+    return Result(jax.tree_util.tree_map(np.asarray, cs), params)
+
+
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None = None, **kw) -> Result:
+    backend = backend or default_backend()
+    if backend == "mujoco":
+        return run_mujoco(params, cfg, **kw)
+    if backend == "mjx":
+        return run_mjx(params, cfg, **{k: v for k, v in kw.items() if k in ("impl", "chunk_ticks")})
+    from skinjax.errors import InputError
+
+    raise InputError("backend", f"unknown {backend!r}; choose one of {', '.join(BACKENDS)}")

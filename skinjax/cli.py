@@ -1,0 +1,152 @@
+"""Command line: ``skinjax thresholds | model-path | simulate | reproduce``.
+
+Bad input ends with one line ``skinjax: error: <field>: <reason>`` and exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from skinjax.errors import InputError
+
+VECTOR_OPTIONS = ("--q", "--qd")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        if message.startswith("argument ") and ": " in message:
+            field, reason = message[len("argument "):].split(": ", 1)
+            raise InputError(field.split("/")[-1], reason)
+        raise InputError("arguments", message)
+
+
+def _floats(name: str, text: str, n: int | None = None) -> list[float]:
+    parts = [s for s in str(text).replace(" ", "").split(",") if s != ""]
+    if n is not None and len(parts) != n:
+        raise InputError(name, f"expected {n} comma-separated joint values, got {len(parts)}")
+    out = []
+    for s in parts:
+        try:
+            v = float(s)
+        except ValueError:
+            raise InputError(name, f"{s!r} is not a number") from None
+        if not math.isfinite(v):
+            raise InputError(name, f"{s!r} is not finite")
+        out.append(v)
+    return out
+
+
+def _positive(name: str, v: float | None) -> None:
+    if v is not None and (not math.isfinite(v) or v <= 0):
+        raise InputError(name, f"must be a positive number (got {v:g})")
+
+
+def _num(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def _join_negative_vectors(argv: list[str]) -> list[str]:
+    """Let ``--q -1.2,0.3`` work: argparse would read '-1.2,0.3' as an option."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VECTOR_OPTIONS and i + 1 < len(argv) and argv[i + 1][:1] == "-" and any(c.isdigit() for c in argv[i + 1][:3]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def cmd_model_path(args) -> int:
+    from skinjax.model import MJCF_PATH
+
+    print(MJCF_PATH)
+    return 0
+
+
+def cmd_thresholds(args) -> int:
+    from skinjax import realtime
+
+    q = _floats("--q", args.q, 6)
+    qd = _floats("--qd", args.qd, 6)
+    _positive("--human-mass", args.human_mass)
+    _positive("--stiffness", args.stiffness)
+    _positive("--force-limit", args.force_limit)
+    rows = realtime.ThresholdEstimator(
+        policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
+        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set,
+    ).table(q, qd)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print(f"{'pad':>3} {'body_part':<10} {'speed_m_s':>9} {'eff_mass_kg':>11} {'force_n':>8} {'level':>5}")
+        for r in rows:
+            fmt = lambda v, w: f"{v:>{w}.3f}" if v is not None else f"{'-':>{w}}"
+            print(f"{r['pad']:>3} {r['body_part']:<10} {fmt(r['speed_m_s'], 9)} {fmt(r['effective_mass_kg'], 11)}"
+                  f" {fmt(r['force_n'], 8)} {r['level']:>5}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from skinjax import simulate
+
+    return simulate.main(args)
+
+
+def cmd_reproduce(args) -> int:
+    from skinjax import reproduce
+
+    return reproduce.main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="skinjax", description=__doc__)
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    sub.required = True
+
+    mp = sub.add_parser("model-path", help="print the MJCF path")
+    mp.set_defaults(fn=cmd_model_path)
+
+    th = sub.add_parser("thresholds", help="per-pad thresholds for one robot state")
+    th.add_argument("--policy", required=True)
+    th.add_argument("--q", required=True, help="6 joint angles, rad, comma-separated")
+    th.add_argument("--qd", required=True, help="6 joint velocities, rad/s, comma-separated")
+    th.add_argument("--human-mass", type=_num, default=5.6, help="kg (default 5.6)")
+    th.add_argument("--stiffness", type=_num, default=75_000.0, help="N/m (default 75000)")
+    th.add_argument("--force-limit", type=_num, default=280.0, help="N (default 280)")
+    th.add_argument("--mass-set", default="paper", choices=("paper", "ur"))
+    th.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
+    th.add_argument("--json", action="store_true")
+    th.set_defaults(fn=cmd_thresholds)
+
+    from skinjax import simulate, reproduce
+
+    simulate.add_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))
+    reproduce.add_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = _join_negative_vectors(list(sys.argv[1:] if argv is None else argv))
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.fn(args) or 0)
+    except InputError as e:
+        print(f"skinjax: error: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    except KeyboardInterrupt:
+        print("skinjax: interrupted; finished results are kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""Single-robot, real-time threshold logic for deployment (same policy code as the batch path).
+
+``ThresholdEstimator.update(q, qd, stamp_s)`` takes one joint-state message, computes the
+kinematics with MuJoCo C and the policy with one jitted call, and returns per-pad levels.
+It fails safe: a malformed, non-finite or stale message gives every pad level 0.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from skinjax import kinematics, policies
+from skinjax.errors import InputError
+from skinjax.model import BODY_PARTS, load_model
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(mass_set: str, paper_compat: bool):
+    m, meta = load_model(mass_set)
+
+    @jax.jit
+    def step(pid, kin, pp, stale):
+        return policies.thresholds(pid, kin, meta, pp, stale)
+
+    return m, meta, step
+
+
+class ThresholdEstimator:
+    """Live threshold updates for one robot (the 25 Hz loop of the paper, or faster)."""
+
+    def __init__(self, policy: str = "effective_mass", human_mass_kg: float = 5.6, stiffness_n_m: float = 75_000.0,
+                 force_limit_n: float = 280.0, paper_compat: bool = False, mass_set: str = "paper",
+                 max_age_s: float = 0.1):
+        try:
+            self.policy_id = policies.policy_id(policy)
+        except ValueError as e:
+            raise InputError("policy", str(e).split(": ", 1)[1]) from None
+        for name, v in (("human_mass_kg", human_mass_kg), ("stiffness_n_m", stiffness_n_m),
+                        ("force_limit_n", force_limit_n)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InputError(name, f"must be a positive number (got {v!r})")
+        self.m, self.meta, self._step = _compiled(mass_set, paper_compat)
+        self.d = mujoco.MjData(self.m)
+        self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
+        self.max_age_s = max_age_s
+
+    def kinematics(self, q, qd) -> kinematics.Kinematics:
+        self.d.qpos[self.meta.joint_qpos_adr] = q
+        self.d.qvel[self.meta.joint_dof_adr] = qd
+        return kinematics.from_mujoco(self.m, self.d, self.meta)
+
+    def update(self, q, qd, stamp_s: float | None = None, now_s: float | None = None) -> policies.PolicyOutput:
+        """Levels for one joint-state message. Malformed, non-finite or stale input -> all level 0."""
+        q, qd = np.asarray(q, np.float64).ravel(), np.asarray(qd, np.float64).ravel()
+        now_s = time.monotonic() if now_s is None else now_s
+        stale = stamp_s is not None and (now_s - stamp_s > self.max_age_s or not math.isfinite(stamp_s))
+        ok = q.shape == (6,) and qd.shape == (6,) and np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+        if not ok:
+            P = self.meta.n_pads
+            nan = np.full(P, np.nan)
+            return policies.PolicyOutput(np.zeros(P, np.int32), nan, nan, nan)
+        out = self._step(self.policy_id, self.kinematics(q, qd), self.params, jnp.asarray(bool(stale)))
+        return jax.tree_util.tree_map(np.asarray, out)
+
+    def table(self, q, qd) -> list[dict]:
+        out = self.update(q, qd)
+        none = lambda v: None if not np.isfinite(v) else float(v)
+        return [
+            dict(pad=i, body_part=BODY_PARTS[self.meta.pad_body_part[i]], speed_m_s=none(out.speed_m_s[i]),
+                 effective_mass_kg=none(out.effective_mass_kg[i]), force_n=none(out.force_n[i]), level=int(out.levels[i]))
+            for i in range(self.meta.n_pads)
+        ]

@@ -1,0 +1,1 @@
+"""Sweep grids, a resumable chunked runner, and Pareto fronts."""

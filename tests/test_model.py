@@ -1,0 +1,77 @@
+import mujoco
+import numpy as np
+import pytest
+
+from skinjax.model import START_POSE_RAD, build, load_model
+
+D = build
+
+
+def dh_frames(q):
+    """Independent UR DH forward kinematics (UR controller 'base' frame)."""
+    a = [0, D.A2, D.A3, 0, 0, 0]
+    d = [D.D1, 0, 0, D.D4, D.D5, D.D6]
+    alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
+    T, out = np.eye(4), []
+    for i in range(6):
+        ct, st, ca, sa = np.cos(q[i]), np.sin(q[i]), np.cos(alpha[i]), np.sin(alpha[i])
+        T = T @ np.array([[ct, -st * ca, st * sa, a[i] * ct], [st, ct * ca, -ct * sa, a[i] * st], [0, sa, ca, d[i]],
+                          [0, 0, 0, 1]])
+        out.append(T.copy())
+    return out
+
+
+BASE_LINK_FROM_BASE = np.diag([-1.0, -1.0, 1.0])  # ur_description: base_link = Rz(pi) base
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_fk_matches_dh_within_1mm(model, seed):
+    m, meta = model
+    d = mujoco.MjData(m)
+    q = START_POSE_RAD if seed == 0 else np.random.default_rng(seed).uniform(-np.pi, np.pi, 6)
+    d.qpos[meta.joint_qpos_adr] = q
+    mujoco.mj_kinematics(m, d)
+    T = dh_frames(q)
+    for i, link in zip((3, 4, 5), ("wrist_1_link", "wrist_2_link", "wrist_3_link")):
+        assert np.linalg.norm(BASE_LINK_FROM_BASE @ T[i][:3, 3] - d.site(f"{link}_origin").xpos) < 1e-3
+    tcp = BASE_LINK_FROM_BASE @ (T[5][:3, 3] + D.TCP_OFFSET_M * T[5][:3, 2])
+    assert np.linalg.norm(tcp - d.site_xpos[meta.tcp_site_id]) < 1e-3
+    # tool frame orientation too (tool0 = DH frame 6)
+    np.testing.assert_allclose(BASE_LINK_FROM_BASE @ T[5][:3, :3], d.site("tool0").xmat.reshape(3, 3), atol=1e-4)
+
+
+def test_committed_mjcf_is_generated():
+    assert build.MJCF_PATH.read_text() == build.build_mjcf("paper")
+
+
+def test_metadata_and_mass_sets():
+    m, meta = load_model("paper")
+    assert meta.n_pads == 11
+    assert list(meta.pad_body_part) == [0] * 4 + [1] * 6 + [2]
+    np.testing.assert_allclose(meta.chain_body_mass_kg[:6], build.MASS_SETS_KG["paper"])
+    assert meta.chain_body_mass_kg[6] == pytest.approx(1.0)
+    _, meta_ur = load_model("ur")
+    np.testing.assert_allclose(meta_ur.chain_body_mass_kg[:6], build.MASS_SETS_KG["ur"])
+    with pytest.raises(ValueError, match="mass_set"):
+        load_model("bogus")
+
+
+def test_primitives_only_and_contacts_only_pad_human(model):
+    m, meta = model
+    primitive = {mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_BOX,
+                 mujoco.mjtGeom.mjGEOM_CYLINDER}
+    assert all(int(t) in {int(p) for p in primitive} for t in m.geom_type)
+    human = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "human_contact")
+    pads = set(meta.pad_geom_ids.tolist())
+    for i in range(m.ngeom):
+        for j in range(i + 1, m.ngeom):
+            can = (m.geom_contype[i] & m.geom_conaffinity[j]) or (m.geom_contype[j] & m.geom_conaffinity[i])
+            assert bool(can) == ({i, j} & {human} != set() and {i, j} & pads != set()), (i, j)
+    # pad boxes are avoided: MJX treats boxes as meshes
+    assert all(m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE for g in meta.pad_geom_ids)
+
+
+def test_velocity_actuators_with_ur_limits(model):
+    m, _ = model
+    np.testing.assert_allclose(m.actuator_forcerange[:, 1], build.EFFORT_LIMIT_NM)
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], build.VELOCITY_LIMIT_RAD_S)
