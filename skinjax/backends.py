@@ -111,7 +111,7 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
     dt_phys = m.opt.timestep
     nthread = nthread or os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
-    traces = {"t_s": [], "levels": [], "firing": [], "mode": []} if trace else None
+    traces = {"t_s": [], "levels": [], "firing": [], "mode": [], "tcp_pos": [], "phase": [], "pressure": []} if trace else None
     with mj_rollout.Rollout(nthread=nthread) as runner:
         for tick in range(cfg.n_ticks):
             done = np.asarray(cs.done)
@@ -155,6 +155,9 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
                 traces["levels"].append(np.asarray(cs.levels))
                 traces["firing"].append(np.asarray(cs.firing))
                 traces["mode"].append(np.asarray(cs.mode))
+                traces["tcp_pos"].append(np.asarray(kin_b.tcp_pos))
+                traces["phase"].append(np.asarray(cs.phase))
+                traces["pressure"].append(np.asarray(cs.sample))
             if progress is not None:
                 progress(tick)
     if traces is not None:

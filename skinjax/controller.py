@@ -14,12 +14,13 @@ CROSS_TRACK_GAIN_1_S = 5.0
 VELOCITY_LIMIT_RAD_S = np.array([2.094, 2.094, 3.142, 3.142, 3.142, 3.142])
 
 
-def waypoints(start_tcp_m):
-    """(5, 3) corners of the task path from the start TCP position (m)."""
-    pts = [start_tcp_m]
-    for axis, dist in TASK_SEGMENTS:
-        pts.append(pts[-1].at[axis].add(dist))
-    return jnp.stack(pts)
+def segment_target(start_tcp_m, phase):
+    """End point (3,) of task phase ``phase`` started at ``start_tcp_m``: each phase moves a fixed
+    distance along its axis from wherever the previous phase ended (within 7.5 mm)."""
+    seg = jnp.asarray(TASK_SEGMENTS, jnp.float32)
+    k = jnp.clip(phase, 0, len(TASK_SEGMENTS) - 1)
+    axis = seg[k, 0].astype(jnp.int32)
+    return start_tcp_m + jnp.zeros(3, start_tcp_m.dtype).at[axis].set(seg[k, 1])
 
 
 def phase_speed_m_s(remaining_m, v_max_m_s):
@@ -40,21 +41,21 @@ def limit_joint_speed(qd):
     return qd * scale
 
 
-def task_velocity(tcp_pos_m, phase, wps, v_max_m_s):
+def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s):
     """Cartesian TCP velocity (3,) of the task, the remaining distance (m) and the phase axis (3,).
 
     The command is along the phase axis; a proportional cross-track term keeps the TCP on the
-    segment after reactions have pushed it off.
+    phase's line (through its target along its axis) after reactions have pushed it off.
     """
     seg = jnp.asarray(TASK_SEGMENTS, jnp.float32)
     k = jnp.clip(phase, 0, len(TASK_SEGMENTS) - 1)
     axis = seg[k, 0].astype(jnp.int32)
     sign = jnp.sign(seg[k, 1])
     direction = jnp.zeros(3, tcp_pos_m.dtype).at[axis].set(sign)
-    target = wps[k + 1]
-    remaining = sign * (target[axis] - tcp_pos_m[axis])
+    to_target = target_m - tcp_pos_m
+    remaining = jnp.dot(to_target, direction)
     speed = phase_speed_m_s(remaining, v_max_m_s)
-    off_line = (target - tcp_pos_m) - direction * jnp.dot(target - tcp_pos_m, direction)
+    off_line = to_target - direction * remaining
     return speed * direction + CROSS_TRACK_GAIN_1_S * off_line, remaining, direction
 
 

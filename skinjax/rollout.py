@@ -100,7 +100,8 @@ class CtrlState:
     timed_out: jax.Array
     nonfinite: jax.Array
     total_time_s: jax.Array
-    wps: jax.Array  # (5, 3)
+    seg_start: jax.Array  # (3,) TCP where the current phase began
+    seg_target: jax.Array  # (3,) where it ends
     levels: jax.Array  # (P,)
     est_force_n: jax.Array  # (P,)
     est_mass_kg: jax.Array  # (P,)
@@ -146,7 +147,8 @@ def init(kin: Kinematics, n_pads: int) -> CtrlState:
     nanv = f(jnp.nan)
     return CtrlState(
         t_s=f(), tick=i(), phase=i(), mode=i(TASK), done=b(), timed_out=b(), nonfinite=b(), total_time_s=nanv,
-        wps=controller.waypoints(jnp.asarray(kin.tcp_pos, jnp.float32)),
+        seg_start=jnp.asarray(kin.tcp_pos, jnp.float32),
+        seg_target=controller.segment_target(jnp.asarray(kin.tcp_pos, jnp.float32), 0),
         levels=jnp.zeros(n_pads, jnp.int32), est_force_n=jnp.full(n_pads, jnp.nan, jnp.float32),
         est_mass_kg=jnp.full(n_pads, jnp.nan, jnp.float32), pressure=jnp.zeros(n_pads, jnp.float32),
         sample=jnp.zeros(n_pads, jnp.float32), firing=b(), n_detections=i(), spawned=b(), removed=b(),
@@ -252,10 +254,13 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
     avoid_dist = cs.avoid_distance_m + jnp.where(cs.mode == AVOID_AWAY, jnp.linalg.norm(pad_vel[cp]) * dt, 0.0)
 
     # --- task progress
-    _, remaining, _ = controller.task_velocity(kin.tcp_pos, cs.phase, cs.wps, p.v_max_m_s)
-    phase = cs.phase + ((mode == TASK) & (remaining < controller.PHASE_END_M)).astype(jnp.int32)
+    _, remaining, _ = controller.task_velocity(kin.tcp_pos, cs.phase, cs.seg_target, p.v_max_m_s)
+    advance = (mode == TASK) & (remaining < controller.PHASE_END_M)
+    phase = cs.phase + advance.astype(jnp.int32)
+    seg_start = jnp.where(advance, kin.tcp_pos, cs.seg_start)
+    seg_target = jnp.where(advance, controller.segment_target(kin.tcp_pos, phase), cs.seg_target)
     task_done = phase >= len(controller.TASK_SEGMENTS)
-    v_task, remaining, direction = controller.task_velocity(kin.tcp_pos, phase, cs.wps, p.v_max_m_s)
+    v_task, remaining, direction = controller.task_velocity(kin.tcp_pos, phase, seg_target, p.v_max_m_s)
     seg_len = jnp.abs(jnp.asarray([s[1] for s in controller.TASK_SEGMENTS], f32))[jnp.clip(phase, 0, 3)]
     progress = 1.0 - remaining / seg_len
 
@@ -292,7 +297,7 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
     live_now = live | want_spawn
     new = CtrlState(
         t_s=t, tick=cs.tick + 1, phase=phase, mode=mode, done=done, timed_out=timed_out, nonfinite=cs.nonfinite,
-        total_time_s=jnp.where(done, t, cs.total_time_s), wps=cs.wps, levels=levels, est_force_n=est_force,
+        total_time_s=jnp.where(done, t, cs.total_time_s), seg_start=seg_start, seg_target=seg_target, levels=levels, est_force_n=est_force,
         est_mass_kg=est_mass, pressure=pressure, sample=sample, firing=fire,
         n_detections=cs.n_detections + rising.astype(jnp.int32), spawned=spawned, removed=cs.removed | withdraw,
         spawn_t_s=spawn_t, target_pad=jnp.where(want_spawn, target, cs.target_pad), had_contact=had_contact,
