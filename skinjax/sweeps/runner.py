@@ -99,3 +99,12 @@ def finite_rows(df: pd.DataFrame) -> pd.DataFrame:
     return df[~df["nonfinite"].astype(bool)]
 
 
+
+
+def atomic_write_bytes(data: bytes, path: pathlib.Path) -> None:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
