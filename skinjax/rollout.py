@@ -198,7 +198,7 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
     f32 = jnp.float32
     kin = jax.tree_util.tree_map(lambda x: jnp.asarray(x, f32), kin)
     dt = f32(cfg.dt_s)
-    t = cs.t_s + dt
+    t = (cs.tick + 1).astype(f32) * dt  # from the tick count: no float32 drift over long runs
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((kin, sens))]))
 
     # --- contact bookkeeping (the body part is live between spawn and removal)
@@ -278,8 +278,7 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
     contact_end_t = jnp.where(ends_now, t, cs.contact_end_t_s)
     withdraw = (spawned & ~cs.removed & ~want_spawn
                 & (((t - spawn_t) > p.obstacle_lifetime_s)
-                   | (contact_ended & ((t - contact_end_t) >= cfg.release_delay_s - 1e-6))
-                   | ((p.reaction == 1) & fire & had_contact)))
+                   | (contact_ended & ((t - contact_end_t) >= cfg.release_delay_s - 1e-6))))
     human_cmd = jnp.where(want_spawn, HUMAN_SPAWN, jnp.where(withdraw, HUMAN_PARK, HUMAN_NONE)).astype(jnp.int32)
 
     # --- joint-velocity command for the next tick
@@ -290,7 +289,7 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
         [controller.rrmc_tcp(kin.tcp_jac, v_task), jnp.zeros(6, f32), controller.rrmc_point(jac_hit, -u_avoid * s_avoid)],
         controller.rrmc_point(jac_hit, 0.5 * s_avoid * u_avoid),
     )
-    timed_out = (t >= cfg.max_time_s - 1e-6) & ~task_done
+    timed_out = (cs.tick + 1 >= cfg.n_ticks) & ~task_done
     done = task_done | timed_out
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 DEFAULT_LEVEL_FRACTIONS = (0.05, 0.75, 0.95)  # level 0 sits 5 sigma above the default noise
 DEFAULT_NOISE_STD = 0.01
 DEFAULT_PRESSURE_RANGE_N = 150.0
-DEFAULT_PRESSURE_TAU_S = 0.02
+DEFAULT_PRESSURE_TAU_S = 0.005
 SKIN_RATE_HZ = 30.0
 
 

@@ -37,7 +37,7 @@ def test_task_without_disturbance_traces_four_segments(free_run):
 @pytest.fixture(scope="session")
 def stiffness_mass_sweep():
     # never-firing thresholds: the contact runs its course undetected
-    df = P.grid(policy="uniform", scenario="-x:lower", level0=0.97, level1=0.98, level2=0.99,
+    df = P.grid(policy="uniform", scenario="-x:lower", pressure_range_n=1e7,
                 stiffness_n_m=[25_000.0, 75_000.0, 150_000.0], human_mass_kg=[2.0, 5.6, 20.0])
     return runner.run_frame(df)
 

@@ -1,0 +1,131 @@
+"""Threshold-update latency and throughput (writes results/bench/thresholds.json).
+
+CPU: one 11-pad EFFECTIVE_MASS update for one robot, jitted, against the reference
+implementation's approach (a per-pad MuJoCo C + numpy loop) in the same run.
+GPU: batched pad-updates/s of the same jitted policy under vmap.
+
+    python bench/thresholds.py            # section named after the platform (cpu / gpu)
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import RESULTS, device_info, write_section  # noqa: E402
+
+from skinjax import kinematics, policies  # noqa: E402
+from skinjax.model import START_POSE_RAD, load_model  # noqa: E402
+
+
+def _median_time(fn, n) -> float:
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def reference_loop(m, d, meta, q, qd, k=75_000.0, m_h=5.6, f_lim=280.0):
+    """The authors' approach in plain numpy: per pad, Jacobian + inertia + Khatib mass + ISO force."""
+    d.qpos[meta.joint_qpos_adr] = q
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_crb(m, d)
+    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    mm = full[np.ix_(meta.joint_dof_adr, meta.joint_dof_adr)]
+    minv = np.linalg.inv(mm)
+    jp = np.zeros((3, m.nv))
+    levels = np.zeros(meta.n_pads, int)
+    for i, sid in enumerate(meta.pad_site_ids):
+        mujoco.mj_jacSite(m, d, jp, None, sid)
+        j = jp[:, meta.joint_dof_adr]
+        v = j @ qd
+        speed = np.linalg.norm(v)
+        if speed < 1e-3:
+            continue
+        u = v / speed
+        m_u = 1.0 / (u @ j @ minv @ j.T @ u)
+        f = speed * np.sqrt(k / (1 / m_u + 1 / m_h))
+        levels[i] = 0 if f >= f_lim else (1 if f >= f_lim / 2 else 2)
+    return levels
+
+
+def cpu_section(n: int) -> dict:
+    from skinjax.realtime import ThresholdEstimator
+
+    est = ThresholdEstimator("effective_mass")
+    q, qd = START_POSE_RAD, np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
+    kin = jax.tree_util.tree_map(jnp.asarray, est.kinematics(q, qd))
+    pid = policies.policy_id("effective_mass")
+    stale = jnp.asarray(False)
+    jax.block_until_ready(est._step(pid, kin, est.params, stale))
+    policy_only = _median_time(lambda: jax.block_until_ready(est._step(pid, kin, est.params, stale)), n)
+    full_update = _median_time(lambda: est.update(q, qd), n)
+    m, meta = load_model()
+    d = mujoco.MjData(m)
+    ref = _median_time(lambda: reference_loop(m, d, meta, q, qd), n)
+    ref_levels = reference_loop(m, d, meta, q, qd)
+    ours = np.asarray(est.update(q, qd).levels)
+    return {
+        "policy_update_jit_s": policy_only, "full_update_s": full_update, "reference_loop_s": ref,
+        "speedup_full_update_vs_reference": ref / full_update, "speedup_policy_vs_reference": ref / policy_only,
+        "levels_agree_with_reference": bool(np.array_equal(ref_levels, ours)), "iterations": n,
+        "note": "median of n calls; full_update = MuJoCo C kinematics (12 site Jacobians, 7 body Jacobians, M) "
+                "+ jitted policy; policy_update_jit = the jitted policy on precomputed kinematics",
+    }
+
+
+def batched_section(batches) -> dict:
+    m, meta = load_model()
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    samples = []
+    for _ in range(64):
+        d.qpos[meta.joint_qpos_adr] = rng.uniform(-np.pi, np.pi, 6)
+        d.qvel[meta.joint_dof_adr] = rng.uniform(-1, 1, 6)
+        samples.append(kinematics.from_mujoco(m, d, meta))
+    stack = jax.tree_util.tree_map(lambda *x: np.stack(x), *samples)
+    pp = policies.policy_params()
+    pid = policies.policy_id("effective_mass")
+    f = jax.jit(jax.vmap(lambda k: policies.thresholds(pid, k, meta, pp).levels))
+    rows = []
+    for b in batches:
+        idx = rng.integers(0, 64, b)
+        kb = jax.tree_util.tree_map(lambda x: jnp.asarray(x[idx], jnp.float32), stack)
+        t = time.perf_counter()
+        jax.block_until_ready(f(kb))
+        compile_s = time.perf_counter() - t
+        dt = _median_time(lambda: jax.block_until_ready(f(kb)), 10)
+        rows.append({"batch_robots": b, "pad_updates_per_s": b * meta.n_pads / dt, "call_s": dt,
+                     "first_call_s": compile_s})
+        print(rows[-1], flush=True)
+    return {"policy": "effective_mass", "rows": rows, "best_pad_updates_per_s": max(r["pad_updates_per_s"] for r in rows)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--out", default=str(RESULTS / "thresholds.json"))
+    args = ap.parse_args()
+    info = device_info()
+    payload = {"device": info}
+    if info["platform"] == "cpu":
+        payload["single_robot"] = cpu_section(args.n)
+        payload["batched"] = batched_section([1, 64, 1024, 8192])
+    else:
+        payload["batched"] = batched_section([1024, 16384, 131072, 524288, 1048576, 2097152])
+    print(write_section(args.out, info["platform"], payload))
+    print(payload)
+
+
+if __name__ == "__main__":
+    main()
