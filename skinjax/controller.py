@@ -41,6 +41,14 @@ def limit_joint_speed(qd):
     return qd * scale
 
 
+def limit_joint_accel(qd_target, qd_prev, max_accel_rad_s2, dt_s):
+    """Rate-limit a joint-velocity command (the robot's acceleration limit), scaling the whole
+    change uniformly so a Cartesian direction is kept; keeps the servo inside its torque limits."""
+    delta = qd_target - qd_prev
+    scale = jnp.minimum(1.0, max_accel_rad_s2 * dt_s / jnp.maximum(jnp.max(jnp.abs(delta)), 1e-9))
+    return qd_prev + delta * scale
+
+
 def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s):
     """Cartesian TCP velocity (3,) of the task, the remaining distance (m) and the phase axis (3,).
 

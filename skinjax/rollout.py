@@ -40,6 +40,7 @@ class SimConfig:
     release_delay_s: float = 0.05  # the body part withdraws this long after its first contact ends
     contact_threshold_n: float = 1.0
     return_timeout_s: float = 2.0
+    max_joint_accel_rad_s2: float = 10.0  # command rate limit, as a UR velocity interface applies
 
     @property
     def dt_s(self) -> float:
@@ -289,6 +290,7 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
         [controller.rrmc_tcp(kin.tcp_jac, v_task), jnp.zeros(6, f32), controller.rrmc_point(jac_hit, -u_avoid * s_avoid)],
         controller.rrmc_point(jac_hit, 0.5 * s_avoid * u_avoid),
     )
+    qd_cmd = controller.limit_joint_accel(qd_cmd, cs.qd_cmd, cfg.max_joint_accel_rad_s2, dt)
     timed_out = (cs.tick + 1 >= cfg.n_ticks) & ~task_done
     done = task_done | timed_out
     qd_cmd = jnp.where(done, 0.0, qd_cmd)

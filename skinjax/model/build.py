@@ -24,8 +24,9 @@ JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "
 LINK_NAMES = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
 EFFORT_LIMIT_NM = (330.0, 330.0, 150.0, 56.0, 56.0, 56.0)
 VELOCITY_LIMIT_RAD_S = (2.094, 2.094, 3.142, 3.142, 3.142, 3.142)
-# Velocity-servo gains (N m s / rad): tracking time constant of a few ms at the start pose.
-SERVO_KV = (2000.0, 2000.0, 800.0, 150.0, 150.0, 50.0)
+# Velocity-servo gains (N m s / rad): a tracking time constant of about 5-10 ms at the start pose,
+# low enough that ordinary stops stay inside the torque limits.
+SERVO_KV = (400.0, 400.0, 250.0, 10.0, 10.0, 2.0)
 
 MASS_SETS_KG = {
     # masses of the authors' URDF (shoulder .. wrist_3)

@@ -116,12 +116,12 @@
 </body>
 </worldbody>
 <actuator>
-<velocity name="shoulder_pan" joint="shoulder_pan" kv="2000.0" ctrlrange="-2.094 2.094" forcerange="-330.0 330.0"/>
-<velocity name="shoulder_lift" joint="shoulder_lift" kv="2000.0" ctrlrange="-2.094 2.094" forcerange="-330.0 330.0"/>
-<velocity name="elbow" joint="elbow" kv="800.0" ctrlrange="-3.142 3.142" forcerange="-150.0 150.0"/>
-<velocity name="wrist_1" joint="wrist_1" kv="150.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
-<velocity name="wrist_2" joint="wrist_2" kv="150.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
-<velocity name="wrist_3" joint="wrist_3" kv="50.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
+<velocity name="shoulder_pan" joint="shoulder_pan" kv="400.0" ctrlrange="-2.094 2.094" forcerange="-330.0 330.0"/>
+<velocity name="shoulder_lift" joint="shoulder_lift" kv="400.0" ctrlrange="-2.094 2.094" forcerange="-330.0 330.0"/>
+<velocity name="elbow" joint="elbow" kv="250.0" ctrlrange="-3.142 3.142" forcerange="-150.0 150.0"/>
+<velocity name="wrist_1" joint="wrist_1" kv="10.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
+<velocity name="wrist_2" joint="wrist_2" kv="10.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
+<velocity name="wrist_3" joint="wrist_3" kv="2.0" ctrlrange="-3.142 3.142" forcerange="-56.0 56.0"/>
 </actuator>
 <sensor>
 <touch name="pad0_touch" site="pad0_touch"/>
