@@ -174,7 +174,7 @@ DIFFERENCES = """\
   times are tens of milliseconds, not hundreds.
 * **Pressure comes from force.** The pad's pressure is its compression (contact force over pad
   stiffness) as a fraction of its range, lagged pneumatically and read at 30 Hz with noise. The
-  paper does not publish its pressure range, so the range (150 N by default) is our choice; the
+  paper does not publish its pressure range, so the range (80 N by default) is our choice; the
   level-1 and level-2 thresholds (75 % and 95 % of the range) then sit at fixed forces.
 * **Physically correct estimates by default.** Our EFFECTIVE_MASS uses the whole arm's inertia and
   the pad contact point, and fails safe (level 0) where the estimate is undefined (a pad at rest).
