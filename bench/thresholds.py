@@ -64,11 +64,10 @@ def cpu_section(n: int) -> dict:
 
     est = ThresholdEstimator("effective_mass")
     q, qd = START_POSE_RAD, np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
-    kin = jax.tree_util.tree_map(jnp.asarray, est.kinematics(q, qd))
-    pid = policies.policy_id("effective_mass")
-    stale = jnp.asarray(False)
-    jax.block_until_ready(est._step(pid, kin, est.params, stale))
-    policy_only = _median_time(lambda: jax.block_until_ready(est._step(pid, kin, est.params, stale)), n)
+    jac, mm = est._pad_jacobians_and_inertia(q)
+    stale = np.asarray(False)
+    jax.block_until_ready(est._lean_step(qd, jac, mm, est.params, stale))
+    policy_only = _median_time(lambda: jax.block_until_ready(est._lean_step(qd, jac, mm, est.params, stale)), n)
     full_update = _median_time(lambda: est.update(q, qd), n)
     m, meta = load_model()
     d = mujoco.MjData(m)
@@ -79,8 +78,8 @@ def cpu_section(n: int) -> dict:
         "policy_update_jit_s": policy_only, "full_update_s": full_update, "reference_loop_s": ref,
         "speedup_full_update_vs_reference": ref / full_update, "speedup_policy_vs_reference": ref / policy_only,
         "levels_agree_with_reference": bool(np.array_equal(ref_levels, ours)), "iterations": n,
-        "note": "median of n calls; full_update = MuJoCo C kinematics (12 site Jacobians, 7 body Jacobians, M) "
-                "+ jitted policy; policy_update_jit = the jitted policy on precomputed kinematics",
+        "note": "median of n calls; full_update = ThresholdEstimator.update: MuJoCo C pad Jacobians and M + the "
+                "jitted policy; policy_update_jit = the jitted policy alone on precomputed Jacobians and M",
     }
 
 

@@ -11,20 +11,37 @@ import jax.scipy.linalg as jsl
 def inverse_inertia_linear(mass_matrix, jacp):
     """A = J_p M^-1 J_p^T.
 
-    mass_matrix: (..., nv, nv) joint-space inertia (SPD), broadcast against jacp's leading dims.
-    jacp: (..., 3, nv) linear Jacobian of the point. Returns (..., 3, 3) in 1/kg.
+    mass_matrix: (nv, nv) joint-space inertia (SPD) shared by all points, or (..., nv, nv) one
+    per point; jacp: (..., 3, nv) linear Jacobians. Returns (..., 3, 3) in 1/kg. A shared M is
+    factored once for all points.
     """
+    if mass_matrix.ndim == 2:
+        nv = mass_matrix.shape[-1]
+        lead = jacp.shape[:-2]
+        rhs = jnp.reshape(jacp, (-1, nv)).T  # (nv, 3 * points)
+        x = jsl.cho_solve((jnp.linalg.cholesky(mass_matrix), True), rhs).T.reshape(lead + (3, nv))
+        return jacp @ jnp.swapaxes(x, -1, -2)
     chol = jnp.linalg.cholesky(mass_matrix)
     x = jsl.cho_solve((chol, True), jnp.swapaxes(jacp, -1, -2))  # (..., nv, 3)
     return jacp @ x
 
 
 def effective_mass_kg(mass_matrix, jacp, direction):
-    """Effective mass (kg) along ``direction`` (..., 3), normalised here; NaN for a zero direction."""
+    """Effective mass (kg) along ``direction`` (..., 3), normalised here; NaN for a zero direction.
+
+    Computed as 1 / |L^-1 J_p^T u|^2 with M = L L^T (same value as 1 / (u^T A u), fewer flops).
+    mass_matrix: (nv, nv) shared, or (..., nv, nv) one per point; jacp: (..., 3, nv).
+    """
     n = jnp.linalg.norm(direction, axis=-1, keepdims=True)
     u = direction / n
-    a = inverse_inertia_linear(mass_matrix, jacp)
-    return 1.0 / jnp.einsum("...i,...ij,...j->...", u, a, u)
+    w = jnp.sum(u[..., :, None] * jacp, axis=-2)  # (..., nv) = J_p^T u
+    chol = jnp.linalg.cholesky(mass_matrix)
+    if mass_matrix.ndim == 2:
+        lead = w.shape[:-1]
+        y = jsl.solve_triangular(chol, jnp.reshape(w, (-1, w.shape[-1])).T, lower=True)  # (nv, points)
+        return jnp.reshape(1.0 / jnp.sum(y * y, axis=0), lead)
+    y = jsl.solve_triangular(chol, w[..., None], lower=True)[..., 0]
+    return 1.0 / jnp.sum(y * y, axis=-1)
 
 
 def chain_mass_matrix(body_jacp, body_jacr, body_inertia, body_mass, chain_len):

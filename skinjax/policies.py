@@ -47,7 +47,7 @@ class PolicyInputs:
 
     pad_vel_m_s: jax.Array  # (P, 3) pad point velocity
     pad_jacp: jax.Array  # (P, 3, 6)
-    pad_mass_matrix: jax.Array  # (P, 6, 6) M seen by each pad (full, or chain-truncated)
+    pad_mass_matrix: jax.Array  # (6, 6) the arm's M shared by all pads, or (P, 6, 6) chain-truncated
     moving_mass_kg: jax.Array  # (P,) mass of the chain from the base up to the pad
     pad_body_part: jax.Array  # (P,) int
     stale: jax.Array  # () bool: estimate older than allowed
@@ -72,9 +72,9 @@ def make_inputs(kin: Kinematics, meta: ModelMeta, paper_compat: bool = False, st
         moving = cum_mass + meta.base_mass_kg  # (d) KDL's chain includes the fixed base
     else:
         jacp = kin.pad_jacp
-        mmat = jnp.broadcast_to(kin.mass_matrix, (meta.n_pads,) + kin.mass_matrix.shape)
+        mmat = kin.mass_matrix
         moving = cum_mass
-    vel = jnp.einsum("pij,j->pi", jacp, kin.qd)
+    vel = jnp.sum(jacp * kin.qd, axis=-1)  # elementwise: XLA CPU runs this batched matvec far faster
     return PolicyInputs(vel, jacp, mmat, moving, jnp.asarray(meta.pad_body_part), jnp.asarray(stale))
 
 
@@ -139,8 +139,12 @@ def policy_id(name: str) -> int:
 
 
 def evaluate(pid, inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
-    """Run policy number ``pid`` (traced int allowed) and apply the fail-safe guard."""
-    out = jax.lax.switch(jnp.asarray(pid, jnp.int32), list(POLICIES.values()), inp, params)
+    """Run policy number ``pid`` and apply the fail-safe guard. A Python int calls that policy
+    alone; a traced int (a batched parameter) dispatches with ``lax.switch``."""
+    if isinstance(pid, (int, np.integer)):
+        out = list(POLICIES.values())[int(pid)](inp, params)
+    else:
+        out = jax.lax.switch(jnp.asarray(pid, jnp.int32), list(POLICIES.values()), inp, params)
     if not params.paper_compat:
         bad_input = ~jnp.all(jnp.isfinite(inp.pad_vel_m_s), axis=-1) | inp.stale
         out = PolicyOutput(jnp.where(bad_input, iso.LEVEL_MOST_SENSITIVE, out.levels), out.force_n,
@@ -153,9 +157,8 @@ def thresholds(pid, kin: Kinematics, meta: ModelMeta, params: PolicyParams, stal
     return evaluate(pid, make_inputs(kin, meta, params.paper_compat, stale), params)
 
 
-def policy_names() -> list[str]:
-    return list(POLICIES)
-
-
-def levels_numpy(out: PolicyOutput) -> np.ndarray:
-    return np.asarray(out.levels)
+def pad_inputs(qd, pad_jacp, mass_matrix, meta: ModelMeta, stale=False) -> PolicyInputs:
+    """``PolicyInputs`` from the minimum a full-arm policy needs (the real-time path)."""
+    cum_mass = np.cumsum(meta.chain_body_mass_kg)[meta.pad_chain_len - 1]
+    return PolicyInputs(jnp.sum(pad_jacp * qd, axis=-1), pad_jacp, mass_matrix,
+                        jnp.asarray(cum_mass, jnp.float32), jnp.asarray(meta.pad_body_part), jnp.asarray(stale))

@@ -20,15 +20,19 @@ from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS, load_model
 
 
-@functools.lru_cache(maxsize=8)
-def _compiled(mass_set: str, paper_compat: bool):
+@functools.lru_cache(maxsize=16)
+def _compiled(mass_set: str, paper_compat: bool, pid: int):
     m, meta = load_model(mass_set)
 
     @jax.jit
-    def step(pid, kin, pp, stale):
+    def full_step(kin, pp, stale):
         return policies.thresholds(pid, kin, meta, pp, stale)
 
-    return m, meta, step
+    @jax.jit
+    def lean_step(qd, pad_jacp, mass_matrix, pp, stale):
+        return policies.evaluate(pid, policies.pad_inputs(qd, pad_jacp, mass_matrix, meta, stale), pp)
+
+    return m, meta, full_step, lean_step
 
 
 class ThresholdEstimator:
@@ -45,8 +49,10 @@ class ThresholdEstimator:
                         ("force_limit_n", force_limit_n)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InputError(name, f"must be a positive number (got {v!r})")
-        self.m, self.meta, self._step = _compiled(mass_set, paper_compat)
+        self.m, self.meta, self._full_step, self._lean_step = _compiled(mass_set, paper_compat, self.policy_id)
         self.d = mujoco.MjData(self.m)
+        self._jp = np.zeros((3, self.m.nv))
+        self._full_m = np.zeros((self.m.nv, self.m.nv))
         self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
         self.max_age_s = max_age_s
 
@@ -65,8 +71,27 @@ class ThresholdEstimator:
             P = self.meta.n_pads
             nan = np.full(P, np.nan)
             return policies.PolicyOutput(np.zeros(P, np.int32), nan, nan, nan)
-        out = self._step(self.policy_id, self.kinematics(q, qd), self.params, jnp.asarray(bool(stale)))
+        stale = np.asarray(bool(stale))
+        if self.params.paper_compat:  # truncated chains need every body's Jacobian
+            out = self._full_step(self.kinematics(q, qd), self.params, stale)
+        else:
+            out = self._lean_step(qd, *self._pad_jacobians_and_inertia(q), self.params, stale)
         return jax.tree_util.tree_map(np.asarray, out)
+
+    def _pad_jacobians_and_inertia(self, q):
+        """Pad-point Jacobians (P, 3, 6) and the arm's M (6, 6) from MuJoCo C, nothing more."""
+        m, d, meta = self.m, self.d, self.meta
+        d.qpos[meta.joint_qpos_adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        dof = meta.joint_dof_adr
+        jac = np.empty((meta.n_pads, 3, 6))
+        for i, sid in enumerate(meta.pad_site_ids):
+            mujoco.mj_jacSite(m, d, self._jp, None, sid)
+            jac[i] = self._jp[:, dof]
+        mujoco.mj_fullM(m, d, self._full_m)
+        return jac, self._full_m[np.ix_(dof, dof)]
 
     def table(self, q, qd) -> list[dict]:
         out = self.update(q, qd)
