@@ -73,7 +73,7 @@ def pipeline_mjx(batch: int, ticks: int, impl: str) -> dict:
 def pipeline_c(batch: int, ticks: int) -> dict:
     cfg = SimConfig(max_time_s=ticks / 100.0)
     prm = grid_for(batch)
-    backends.run_mujoco(grid_for(8), SimConfig(max_time_s=0.05))  # jit the controller once
+    backends.run_mujoco(prm, SimConfig(max_time_s=ticks / 100.0), nthread=None)  # jit the controller for this batch
     t = time.perf_counter()
     backends.run_mujoco(prm, cfg)
     dt = time.perf_counter() - t

@@ -108,6 +108,7 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
     kin0 = kinematics.from_mujoco(m, d, meta)
     kin_b = jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (B,) + np.shape(x)).copy(), kin0)
     cs = init_fn(kin_b)
+    scratch: dict = {}
     dt_phys = m.opt.timestep
     nthread = nthread or os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
@@ -129,19 +130,12 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
             # MuJoCo C resets unstable data (time jumps back): mark as non-finite
             expected_t = state[active, 0] + cfg.substeps * dt_phys
             unstable = ~np.isclose(st[:, -1, 0], expected_t, atol=1e-9) | ~np.all(np.isfinite(st[:, -1, :]), axis=1)
-            kin_list = {}
             for j, i in enumerate(active):
                 d.qpos[:] = new_state[i, qa:qa + m.nq]
                 d.qvel[:] = new_state[i, va:va + m.nv]
-                kin_list[i] = kinematics.from_mujoco(m, d, meta)
-            kin_np = jax.tree_util.tree_map(lambda x: np.array(x), kin_b)
-            for i, k in kin_list.items():
-                for f in dataclasses.fields(k):
-                    getattr(kin_np, f.name)[i] = getattr(k, f.name)
-            for j, i in enumerate(active):
+                kinematics.fill_from_mujoco(m, d, meta, kin_b, i, chains=cfg.paper_compat, scratch=scratch)
                 if unstable[j]:
-                    kin_np.q[i] = np.nan
-            kin_b = kin_np
+                    kin_b.q[i] = np.nan
             cs = upd(cs, kin_b, TickSensors(**{k: np.asarray(v, np.float32) for k, v in sens.items()}), params)
             cmd, pose = np.asarray(cs.human_cmd), np.asarray(cs.human_pose, np.float64)
             qpos = new_state[:, qa:qa + m.nq]
@@ -155,7 +149,7 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
                 traces["levels"].append(np.asarray(cs.levels))
                 traces["firing"].append(np.asarray(cs.firing))
                 traces["mode"].append(np.asarray(cs.mode))
-                traces["tcp_pos"].append(np.asarray(kin_b.tcp_pos))
+                traces["tcp_pos"].append(kin_b.tcp_pos.copy())  # kin_b is refilled in place
                 traces["phase"].append(np.asarray(cs.phase))
                 traces["pressure"].append(np.asarray(cs.sample))
             if progress is not None:

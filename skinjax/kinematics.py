@@ -37,48 +37,67 @@ class Kinematics:
     body_inertia: jax.Array  # (B, 3, 3) world-frame inertia about the COM
 
 
-def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: bool = True) -> Kinematics:
-    """Fill ``Kinematics`` from MuJoCo C. With ``compute`` it runs kinematics, comPos and CRB first."""
+def empty_batch(meta: ModelMeta, batch: int) -> Kinematics:
+    """Zeroed numpy ``Kinematics`` with a leading batch axis, for ``fill_from_mujoco``."""
+    P, B, nb = meta.n_pads, batch, len(meta.chain_body_ids)
+    z = lambda *shape: np.zeros((B,) + shape)
+    return Kinematics(q=z(6), qd=z(6), tcp_pos=z(3), tcp_jac=z(6, 6), pad_pos=z(P, 3), pad_jacp=z(P, 3, 6),
+                      pad_normal=z(P, 3), pad_axis=z(P, 3), pad_frame_pos=z(P, 3), pad_frame_jacp=z(P, 3, 6),
+                      mass_matrix=z(6, 6), body_jacp=z(nb, 3, 6), body_jacr=z(nb, 3, 6), body_inertia=z(nb, 3, 3))
+
+
+def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: Kinematics, i: int,
+                     chains: bool = True, compute: bool = True, scratch: dict | None = None) -> None:
+    """Write row ``i`` of a batched numpy ``Kinematics`` from MuJoCo C (float64).
+
+    ``compute`` runs kinematics, comPos and CRB first. ``chains`` also fills the URDF pad frames
+    and the per-body Jacobians and inertias that only the paper-compatible policies read; without
+    it those rows are left as they are, which saves 18 of 30 Jacobians on the hot path.
+    """
     if compute:
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_crb(m, d)
+    if scratch is None:
+        scratch = {}
+    jp = scratch.setdefault("jp", np.zeros((3, m.nv)))
+    jr = scratch.setdefault("jr", np.zeros((3, m.nv)))
+    full = scratch.setdefault("full", np.zeros((m.nv, m.nv)))
     dof = meta.joint_dof_adr
-    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-
-    def site_jac(sid):
-        mujoco.mj_jacSite(m, d, jp, jr, sid)
-        return jp[:, dof].copy(), jr[:, dof].copy()
-
-    tp, tr = site_jac(meta.tcp_site_id)
-    pads = [site_jac(s)[0] for s in meta.pad_site_ids]
-    frames = [site_jac(s)[0] for s in meta.pad_frame_site_ids]
-    bjp, bjr, binert = [], [], []
-    for b in meta.chain_body_ids:
-        mujoco.mj_jacBodyCom(m, d, jp, jr, b)
-        bjp.append(jp[:, dof].copy())
-        bjr.append(jr[:, dof].copy())
-        r = d.ximat[b].reshape(3, 3)
-        binert.append(r @ (m.body_inertia[b][:, None] * r.T))
-    full = np.zeros((m.nv, m.nv))
+    mujoco.mj_jacSite(m, d, jp, jr, meta.tcp_site_id)
+    out.tcp_jac[i, :3] = jp[:, dof]
+    out.tcp_jac[i, 3:] = jr[:, dof]
+    for k, sid in enumerate(meta.pad_site_ids):
+        mujoco.mj_jacSite(m, d, jp, None, sid)
+        out.pad_jacp[i, k] = jp[:, dof]
     mujoco.mj_fullM(m, d, full)
+    out.mass_matrix[i] = full[np.ix_(dof, dof)]
+    out.q[i] = d.qpos[meta.joint_qpos_adr]
+    out.qd[i] = d.qvel[dof]
+    out.tcp_pos[i] = d.site_xpos[meta.tcp_site_id]
+    out.pad_pos[i] = d.site_xpos[meta.pad_site_ids]
     xmat = d.xmat[meta.pad_body_ids].reshape(-1, 3, 3)
-    return Kinematics(
-        q=d.qpos[meta.joint_qpos_adr].copy(),
-        qd=d.qvel[dof].copy(),
-        tcp_pos=d.site_xpos[meta.tcp_site_id].copy(),
-        tcp_jac=np.concatenate([tp, tr], axis=0),
-        pad_pos=d.site_xpos[meta.pad_site_ids].copy(),
-        pad_jacp=np.stack(pads),
-        pad_normal=np.einsum("pij,pj->pi", xmat, meta.pad_normal_local),
-        pad_axis=np.einsum("pij,pj->pi", xmat, meta.pad_axis_local),
-        pad_frame_pos=d.site_xpos[meta.pad_frame_site_ids].copy(),
-        pad_frame_jacp=np.stack(frames),
-        mass_matrix=full[np.ix_(dof, dof)],
-        body_jacp=np.stack(bjp),
-        body_jacr=np.stack(bjr),
-        body_inertia=np.stack(binert),
-    )
+    out.pad_normal[i] = np.einsum("pij,pj->pi", xmat, meta.pad_normal_local)
+    out.pad_axis[i] = np.einsum("pij,pj->pi", xmat, meta.pad_axis_local)
+    if not chains:
+        return
+    out.pad_frame_pos[i] = d.site_xpos[meta.pad_frame_site_ids]
+    for k, sid in enumerate(meta.pad_frame_site_ids):
+        mujoco.mj_jacSite(m, d, jp, None, sid)
+        out.pad_frame_jacp[i, k] = jp[:, dof]
+    for k, b in enumerate(meta.chain_body_ids):
+        mujoco.mj_jacBodyCom(m, d, jp, jr, b)
+        out.body_jacp[i, k] = jp[:, dof]
+        out.body_jacr[i, k] = jr[:, dof]
+        r = d.ximat[b].reshape(3, 3)
+        out.body_inertia[i, k] = r @ (m.body_inertia[b][:, None] * r.T)
+
+
+def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: bool = True) -> Kinematics:
+    """All of ``Kinematics`` for one robot from MuJoCo C (numpy, float64)."""
+    out = empty_batch(meta, 1)
+    fill_from_mujoco(m, d, meta, out, 0, chains=True, compute=compute)
+    return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
 def refresh_mjx(m, d):
