@@ -21,7 +21,8 @@ import numpy as np
 
 from skinjax import kinematics, rollout
 from skinjax._mjx import mjx as _mjx
-from skinjax.model import ModelMeta, load_model, series_stiffness
+from skinjax.model import START_POSE_RAD, ModelMeta, load_model, series_stiffness
+from skinjax.model.build import HUMAN_PARK_POS
 from skinjax.rollout import CtrlState, RolloutParams, SimConfig, TickSensors
 
 BACKENDS = ("mujoco", "mjx")
@@ -33,19 +34,13 @@ def default_backend() -> str:
 
 def _apply_human_numpy(qpos, qvel, cmd, pose, meta: ModelMeta):
     """Spawn or park the body part in numpy state arrays (rows = rollouts)."""
-    park = np.array(list(rollout_park()) + [1.0, 0.0, 0.0, 0.0])
+    park = np.array(list(HUMAN_PARK_POS) + [1.0, 0.0, 0.0, 0.0])
     for i in np.nonzero(cmd != rollout.HUMAN_NONE)[0]:
         a, v = meta.human_qpos_adr, meta.human_dof_adr
         qpos[i, a:a + 7] = pose[i] if cmd[i] == rollout.HUMAN_SPAWN else park
         qvel[i, v:v + 6] = 0.0
         qpos[i, meta.spring_qpos_adr] = 0.0
         qvel[i, meta.spring_dof_adr] = 0.0
-
-
-def rollout_park():
-    from skinjax.model.build import HUMAN_PARK_POS
-
-    return HUMAN_PARK_POS
 
 
 def _reduce_sensors_numpy(sd: np.ndarray, meta: ModelMeta, dt_phys: float) -> dict:
@@ -89,8 +84,6 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
 
     m, meta, upd, init_fn = _mujoco_fns(cfg)
     B = int(np.asarray(params.policy).shape[0])
-    from skinjax.model import START_POSE_RAD
-
     models = []
     for i in range(B):
         mi = copy.copy(m)
@@ -123,8 +116,8 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
             st, sd = runner.rollout([models[i] for i in active], datas, state[active], ctrl, nstep=cfg.substeps)
             new_state = state.copy()
             new_state[active] = st[:, -1, :]
-            sens = {k: np.zeros((B,) + np.shape(v)[1:]) for k, v in _reduce_sensors_numpy(sd[:1], meta, dt_phys).items()}
             red = _reduce_sensors_numpy(sd, meta, dt_phys)
+            sens = {k: np.zeros((B,) + v.shape[1:], np.float32) for k, v in red.items()}  # done rows stay 0
             for k, v in red.items():
                 sens[k][active] = v
             # MuJoCo C resets unstable data (time jumps back): mark as non-finite
@@ -136,7 +129,7 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
                 kinematics.fill_from_mujoco(m, d, meta, kin_b, i, chains=cfg.paper_compat, scratch=scratch)
                 if unstable[j]:
                     kin_b.q[i] = np.nan
-            cs = upd(cs, kin_b, TickSensors(**{k: np.asarray(v, np.float32) for k, v in sens.items()}), params)
+            cs = upd(cs, kin_b, TickSensors(**sens), params)
             cmd, pose = np.asarray(cs.human_cmd), np.asarray(cs.human_pose, np.float64)
             qpos = new_state[:, qa:qa + m.nq]
             qvel = new_state[:, va:va + m.nv]
@@ -174,7 +167,7 @@ def batched_model(mx, meta: ModelMeta, params: RolloutParams):
 
 
 def _apply_human_jax(d, cmd, pose, meta: ModelMeta):
-    park = jnp.asarray(list(rollout_park()) + [1.0, 0.0, 0.0, 0.0], d.qpos.dtype)
+    park = jnp.asarray(list(HUMAN_PARK_POS) + [1.0, 0.0, 0.0, 0.0], d.qpos.dtype)
     a, v = meta.human_qpos_adr, meta.human_dof_adr
     new_pose = jnp.where(cmd == rollout.HUMAN_SPAWN, pose, park)
     change = cmd != rollout.HUMAN_NONE
@@ -222,8 +215,6 @@ def _mjx_fns(cfg: SimConfig, impl: str, chunk_ticks: int):
         return _apply_human_jax(d, cs.human_cmd, cs.human_pose, meta), cs
 
     def initial(mxi):
-        from skinjax.model import START_POSE_RAD
-
         d = mjx.make_data(mxi)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(jnp.asarray(START_POSE_RAD, jnp.float32)))
         d = mjx.forward(mxi, d)

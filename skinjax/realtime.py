@@ -11,7 +11,6 @@ import math
 import time
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -75,7 +74,7 @@ class ThresholdEstimator:
         if self.params.paper_compat:  # truncated chains need every body's Jacobian
             out = self._full_step(self.kinematics(q, qd), self.params, stale)
         else:
-            out = self._lean_step(qd, *self._pad_jacobians_and_inertia(q), self.params, stale)
+            out = self._lean_step(qd.astype(np.float32), *self._pad_jacobians_and_inertia(q), self.params, stale)
         return jax.tree_util.tree_map(np.asarray, out)
 
     def _pad_jacobians_and_inertia(self, q):
@@ -86,12 +85,12 @@ class ThresholdEstimator:
         mujoco.mj_comPos(m, d)
         mujoco.mj_crb(m, d)
         dof = meta.joint_dof_adr
-        jac = np.empty((meta.n_pads, 3, 6))
+        jac = np.empty((meta.n_pads, 3, 6), np.float32)  # float32 in: no host-side cast per call
         for i, sid in enumerate(meta.pad_site_ids):
             mujoco.mj_jacSite(m, d, self._jp, None, sid)
             jac[i] = self._jp[:, dof]
         mujoco.mj_fullM(m, d, self._full_m)
-        return jac, self._full_m[np.ix_(dof, dof)]
+        return jac, self._full_m[np.ix_(dof, dof)].astype(np.float32)
 
     def table(self, q, qd) -> list[dict]:
         out = self.update(q, qd)

@@ -183,9 +183,15 @@ DIFFERENCES = """\
 * **Task timing.** Our undisturbed task takes about 4.9 s; the paper's totals imply a longer base
   time (their ROS loop), so absolute totals are lower here while the +5 s detection penalty is the same.
 * **Measured forces.** The paper could only measure forces on the real robot. The simulator measures
-  every contact: the peak contact force sits well below the ISO estimate when the pad's compliance is
-  in series (as the real measurements did), but the stiff velocity servo can push it above the
-  estimate for the light wrist and hand.
+  every contact: with the pad's compliance in series the peak contact force is about half the ISO
+  estimate, as the paper's real measurements were, except where the Khatib mass is small (the hand
+  moving down): there the velocity servo keeps pushing during the impact and the peak exceeds the
+  passive-robot estimate.
+* **Reaction time vs estimated force.** The paper's -0.86 comes from a pressure that grows with
+  penetration into a static ball, so slow (low-force) pads take long to fire. In a transient impact
+  every threshold is crossed within a few milliseconds, and the 30 Hz readout (0-33 ms wait for the
+  next sample) dominates the reaction time, so the correlation is near zero. The mechanism behind
+  the paper's finding remains: contacts on a pad at level 0 are detected sooner than at levels 1-2.
 """
 
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from skinjax import controller, iso, policies, skin
+from skinjax import controller, policies, skin
 from skinjax._pytree import pytree_dataclass
 from skinjax.kinematics import Kinematics
 from skinjax.model import ModelMeta, series_stiffness
@@ -295,7 +295,6 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
     done = task_done | timed_out
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
-    live_now = live | want_spawn
     new = CtrlState(
         t_s=t, tick=cs.tick + 1, phase=phase, mode=mode, done=done, timed_out=timed_out, nonfinite=cs.nonfinite,
         total_time_s=jnp.where(done, t, cs.total_time_s), seg_start=seg_start, seg_target=seg_target, levels=levels, est_force_n=est_force,
@@ -318,7 +317,6 @@ def update(cs: CtrlState, kin: Kinematics, sens: TickSensors, p: RolloutParams, 
         u_avoid=u_avoid, q_impact=q_impact, avoid_distance_m=avoid_dist, away_time_s=away_time,
         return_time_s=return_time, qd_cmd=qd_cmd, human_cmd=human_cmd, human_pose=spawn_pose,
     )
-    del live_now
     keep = ~cs.done & finite
     merged = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), new, cs)
     bad = ~cs.done & ~finite
