@@ -85,7 +85,7 @@ def grid(**columns) -> pd.DataFrame:
     unknown = [k for k in keys if k not in DEFAULTS and k != "rep"]
     if unknown:
         raise InputError(unknown[0], "unknown parameter")
-    vals = [v if isinstance(v, (list, tuple, np.ndarray)) else [v] for v in columns.values()]
+    vals = [list(v) if isinstance(v, (list, tuple, range, np.ndarray, pd.Series)) else [v] for v in columns.values()]
     idx = pd.MultiIndex.from_product(vals, names=keys) if keys else None
     df = idx.to_frame(index=False) if idx is not None else pd.DataFrame([{}])
     return with_defaults(df)

@@ -311,8 +311,6 @@ def _subset(text: str, allowed, field: str) -> list[str]:
 
 
 def main(args) -> int:
-    import sys
-
     from skinjax import backends
     from skinjax.sweeps import runner
 
@@ -340,7 +338,12 @@ def main(args) -> int:
     }
     for name, t in tables.items():
         runner.atomic_write_text(t.to_csv(index=False), out / f"{name}.csv")
-    meta = dict(command="skinjax " + " ".join(sys.argv[1:]) if sys.argv[1:] else "skinjax reproduce",
+    command = " ".join(["skinjax reproduce"] + ([f"--reps {args.reps}"] if args.reps != 10 else [])
+                       + (["--paper-compat"] if args.paper_compat else []) + ([f"--backend {backend}"] if args.backend else [])
+                       + ([f"--scenarios {args.scenarios}"] if args.scenarios != "all" else [])
+                       + ([f"--policies {args.policies}"] if args.policies != "all" else [])
+                       + ([f"--out {out}"] if args.out else []))
+    meta = dict(command=command,
                 backend=backend, paper_compat=args.paper_compat, reps=args.reps,
                 n_nonfinite=int(res.nonfinite.sum()), wall_s=time.time() - t0,
                 reaction_force_correlation=reaction_force_correlation(good))
