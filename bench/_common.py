@@ -7,7 +7,6 @@ import os
 import pathlib
 import platform
 import subprocess
-import tempfile
 
 import jax
 
@@ -39,10 +38,9 @@ def write_section(path: pathlib.Path, section: str, payload: dict) -> pathlib.Pa
     path.parent.mkdir(parents=True, exist_ok=True)
     data = json.loads(path.read_text()) if path.exists() else {}
     data[section] = payload
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1, default=float)
-    os.replace(tmp, path)
+    from skinjax.sweeps.runner import atomic_write_text
+
+    atomic_write_text(json.dumps(data, indent=1, default=float), path)
     return path
 
 

@@ -58,6 +58,11 @@ def total_time_table(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _beside(row: dict, key: str, ours: float, ref: float) -> None:
+    """Put our value, the paper's and the difference side by side in a table row."""
+    row[f"{key}_pct"], row[f"{key}_paper_pct"], row[f"{key}_diff_pct"] = ours, ref, ours - ref
+
+
 def reacted_table(df: pd.DataFrame) -> pd.DataFrame:
     df = _with_part(df)
     rows = []
@@ -68,10 +73,7 @@ def reacted_table(df: pd.DataFrame) -> pd.DataFrame:
         row = dict(policy=paper.POLICY_LABELS[pol])
         for i, part in enumerate(BODY_PARTS):
             gp = g[g.body_part == part]["reacted"]
-            val = 100.0 * gp.mean() if len(gp) else np.nan
-            row[f"{part}_pct"] = val
-            row[f"{part}_paper_pct"] = paper.REACTED_PCT[pol][i]
-            row[f"{part}_diff_pct"] = val - paper.REACTED_PCT[pol][i]
+            _beside(row, part, 100.0 * gp.mean() if len(gp) else np.nan, paper.REACTED_PCT[pol][i])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -84,10 +86,7 @@ def level_share_table(df: pd.DataFrame) -> pd.DataFrame:
             continue
         row = dict(policy=paper.POLICY_LABELS[pol], n_contacts=len(lv))
         for k in range(3):
-            val = 100.0 * (lv == k).mean()
-            row[f"level{k}_pct"] = val
-            row[f"level{k}_paper_pct"] = paper.LEVEL_SHARE_PCT[pol][k]
-            row[f"level{k}_diff_pct"] = val - paper.LEVEL_SHARE_PCT[pol][k]
+            _beside(row, f"level{k}", 100.0 * (lv == k).mean(), paper.LEVEL_SHARE_PCT[pol][k])
         rows.append(row)
     return pd.DataFrame(rows)
 

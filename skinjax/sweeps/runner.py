@@ -18,26 +18,31 @@ from skinjax import backends, params as P, rollout
 from skinjax.errors import InputError
 
 
-def atomic_write_parquet(df: pd.DataFrame, path: pathlib.Path) -> None:
+def atomic_write(path: pathlib.Path, write) -> None:
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place, so
+    a reader (or a killed run) sees the old file or the new one, never half of one."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        df.to_parquet(tmp, index=False)
+        write(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
 
 
+def atomic_write_parquet(df: pd.DataFrame, path: pathlib.Path) -> None:
+    atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
+
+
 def atomic_write_text(text: str, path: pathlib.Path) -> None:
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: pathlib.Path(tmp).write_text(text))
+
+
+def atomic_write_bytes(data: bytes, path: pathlib.Path) -> None:
+    atomic_write(path, lambda tmp: pathlib.Path(tmp).write_bytes(data))
 
 
 def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
@@ -98,13 +103,3 @@ def finite_rows(df: pd.DataFrame) -> pd.DataFrame:
     """Rows whose physics stayed finite (flagged rows are reported, never averaged in)."""
     return df[~df["nonfinite"].astype(bool)]
 
-
-
-
-def atomic_write_bytes(data: bytes, path: pathlib.Path) -> None:
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
