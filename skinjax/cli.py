@@ -11,7 +11,7 @@ import sys
 
 from skinjax.errors import InputError
 
-VECTOR_OPTIONS = ("--q", "--qd")
+DASH_VALUE_OPTIONS = ("--q", "--qd", "--scenario", "--scenarios")  # values may start with a dash
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,13 +50,14 @@ def _num(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
 
 
-def _join_negative_vectors(argv: list[str]) -> list[str]:
-    """Let ``--q -1.2,0.3`` work: argparse would read '-1.2,0.3' as an option."""
+def _join_dash_values(argv: list[str]) -> list[str]:
+    """Let ``--q -1.2,0.3`` and ``--scenario -x:hand`` work: argparse would read the value as an option."""
     out, i = [], 0
     while i < len(argv):
         a = argv[i]
-        if a in VECTOR_OPTIONS and i + 1 < len(argv) and argv[i + 1][:1] == "-" and any(c.isdigit() for c in argv[i + 1][:3]):
-            out.append(f"{a}={argv[i + 1]}")
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in DASH_VALUE_OPTIONS and nxt.startswith("-") and not nxt.startswith("--"):
+            out.append(f"{a}={nxt}")
             i += 2
             continue
         out.append(a)
@@ -134,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = _join_negative_vectors(list(sys.argv[1:] if argv is None else argv))
+    argv = _join_dash_values(list(sys.argv[1:] if argv is None else argv))
     try:
         args = build_parser().parse_args(argv)
         return int(args.fn(args) or 0)

@@ -55,3 +55,22 @@ def test_no_traceback_in_a_real_process():
 def test_model_path(capsys):
     rc, out, _ = run_cli(capsys, "model-path")
     assert rc == 0 and out.strip().endswith("ur10e_airskin.xml")
+
+
+def test_dash_values_are_values():
+    from skinjax.cli import _join_dash_values
+
+    assert _join_dash_values(["simulate", "--scenario", "-x:hand", "--q", "-1,2", "--reps", "2"]) == [
+        "simulate", "--scenario=-x:hand", "--q=-1,2", "--reps", "2"]
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--scenario", "-x:foot"], "scenario"),
+    (["--scenario", "-x:hand", "--human-mass", "nan"], "human_mass_kg"),
+    (["--scenario", "-x:hand", "--backend", "gpu"], "backend"),
+    (["--scenario", "-x:hand", "--reps", "0"], "--reps"),
+])
+def test_simulate_bad_input_one_line(capsys, args, field):
+    rc, _, err = run_cli(capsys, "simulate", "--policy", "uniform", "--reaction", "stop", *args)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and field in lines[0]
