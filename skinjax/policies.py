@@ -74,7 +74,7 @@ def make_inputs(kin: Kinematics, meta: ModelMeta, paper_compat: bool = False, st
         jacp = kin.pad_jacp
         mmat = kin.mass_matrix
         moving = cum_mass
-    vel = jnp.sum(jacp * kin.qd, axis=-1)  # elementwise: XLA CPU runs this batched matvec far faster
+    vel = jnp.sum(jnp.asarray(jacp) * jnp.asarray(kin.qd), axis=-1)  # elementwise: XLA CPU runs this matvec faster
     return PolicyInputs(vel, jacp, mmat, moving, jnp.asarray(meta.pad_body_part), jnp.asarray(stale))
 
 
