@@ -86,11 +86,6 @@ class TickSensors:
     contact_onset_s: jax.Array  # () time into the tick of the first substep in contact (dt if none)
 
 
-def zero_sensors(n_pads: int, dt_s: float) -> TickSensors:
-    z = jnp.zeros((), jnp.float32)
-    return TickSensors(jnp.zeros(n_pads, jnp.float32), z, z, z, jnp.asarray(dt_s, jnp.float32))
-
-
 @pytree_dataclass
 class CtrlState:
     t_s: jax.Array
