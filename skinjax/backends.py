@@ -43,12 +43,13 @@ def _apply_human_numpy(qpos, qvel, cmd, pose, meta: ModelMeta):
         qvel[i, meta.spring_dof_adr] = 0.0
 
 
-def _reduce_sensors_numpy(sd: np.ndarray, meta: ModelMeta, dt_phys: float) -> dict:
+def _reduce_sensors_numpy(sd: np.ndarray, meta: ModelMeta, dt_phys: float, contact_n: float) -> dict:
     """(B, nstep, nsensor) -> TickSensors fields as numpy (B, ...)."""
     pads = sd[:, :, meta.pad_touch_sensor_adr]
     human = sd[:, :, meta.human_touch_sensor_adr]
     spring = sd[:, :, meta.spring_sensor_adr]
-    onset_idx = np.where(np.any(human > 1.0, axis=1), np.argmax(human > 1.0, axis=1) + 1, sd.shape[1])
+    touching = human > contact_n
+    onset_idx = np.where(np.any(touching, axis=1), np.argmax(touching, axis=1) + 1, sd.shape[1])
     return dict(
         pad_force_max_n=pads.max(axis=1), contact_force_max_n=human.max(axis=1),
         contact_impulse_ns=human.sum(axis=1) * dt_phys, spring_deflection_max_m=np.maximum(spring.max(axis=1), 0.0),
@@ -114,29 +115,23 @@ def run_mujoco(params: RolloutParams, cfg: SimConfig = SimConfig(), nthread: int
                 break
             ctrl = np.asarray(cs.qd_cmd, np.float64)[active][:, None, :]
             st, sd = runner.rollout([models[i] for i in active], datas, state[active], ctrl, nstep=cfg.substeps)
-            new_state = state.copy()
-            new_state[active] = st[:, -1, :]
-            red = _reduce_sensors_numpy(sd, meta, dt_phys)
-            sens = {k: np.zeros((B,) + v.shape[1:], np.float32) for k, v in red.items()}  # done rows stay 0
-            for k, v in red.items():
-                sens[k][active] = v
             # MuJoCo C resets unstable data (time jumps back): mark as non-finite
             expected_t = state[active, 0] + cfg.substeps * dt_phys
             unstable = ~np.isclose(st[:, -1, 0], expected_t, atol=1e-9) | ~np.all(np.isfinite(st[:, -1, :]), axis=1)
+            state[active] = st[:, -1, :]
+            red = _reduce_sensors_numpy(sd, meta, dt_phys, cfg.contact_threshold_n)
+            sens = {k: np.zeros((B,) + v.shape[1:], np.float32) for k, v in red.items()}  # done rows stay 0
+            for k, v in red.items():
+                sens[k][active] = v
             for j, i in enumerate(active):
-                d.qpos[:] = new_state[i, qa:qa + m.nq]
-                d.qvel[:] = new_state[i, va:va + m.nv]
+                d.qpos[:] = state[i, qa:qa + m.nq]
+                d.qvel[:] = state[i, va:va + m.nv]
                 kinematics.fill_from_mujoco(m, d, meta, kin_b, i, chains=cfg.paper_compat, scratch=scratch)
                 if unstable[j]:
                     kin_b.q[i] = np.nan
             cs = upd(cs, kin_b, TickSensors(**sens), params)
             cmd, pose = np.asarray(cs.human_cmd), np.asarray(cs.human_pose, np.float64)
-            qpos = new_state[:, qa:qa + m.nq]
-            qvel = new_state[:, va:va + m.nv]
-            _apply_human_numpy(qpos, qvel, cmd, pose, meta)
-            new_state[:, qa:qa + m.nq] = qpos
-            new_state[:, va:va + m.nv] = qvel
-            state = new_state
+            _apply_human_numpy(state[:, qa:qa + m.nq], state[:, va:va + m.nv], cmd, pose, meta)  # views
             if traces is not None:
                 traces["t_s"].append(np.asarray(cs.t_s))
                 traces["levels"].append(np.asarray(cs.levels))
@@ -190,7 +185,7 @@ def _physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta):
         d = mjx.step(mx, d)
         sd = d.sensordata
         f = sd[meta.human_touch_sensor_adr]
-        onset = jnp.where((onset < 0) & (f > 1.0), (i + 1) * dt, onset)
+        onset = jnp.where((onset < 0) & (f > cfg.contact_threshold_n), (i + 1) * dt, onset)
         return (d, jnp.maximum(pad_max, sd[pad_adr]), jnp.maximum(f_max, f), impulse + f * dt,
                 jnp.maximum(defl, sd[meta.spring_sensor_adr]), onset), None
 

@@ -46,6 +46,20 @@ def empty_batch(meta: ModelMeta, batch: int) -> Kinematics:
                       mass_matrix=z(6, 6), body_jacp=z(nb, 3, 6), body_jacr=z(nb, 3, 6), body_inertia=z(nb, 3, 3))
 
 
+def pad_jacobians_and_mass(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, jac_out: np.ndarray,
+                           mass_out: np.ndarray, scratch: dict) -> None:
+    """Pad-point Jacobians (P, 3, 6) and the arm's M (6, 6) into the given arrays (any float dtype),
+    from data whose kinematics, comPos and CRB are current: what a full-arm policy needs, no more."""
+    jp = scratch.setdefault("jp", np.zeros((3, m.nv)))
+    full = scratch.setdefault("full", np.zeros((m.nv, m.nv)))
+    dof = meta.joint_dof_adr
+    for k, sid in enumerate(meta.pad_site_ids):
+        mujoco.mj_jacSite(m, d, jp, None, sid)
+        jac_out[k] = jp[:, dof]
+    mujoco.mj_fullM(m, d, full)
+    mass_out[:] = full[np.ix_(dof, dof)]
+
+
 def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: Kinematics, i: int,
                      chains: bool = True, compute: bool = True, scratch: dict | None = None) -> None:
     """Write row ``i`` of a batched numpy ``Kinematics`` from MuJoCo C (float64).
@@ -60,18 +74,13 @@ def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: 
         mujoco.mj_crb(m, d)
     if scratch is None:
         scratch = {}
-    jp = scratch.setdefault("jp", np.zeros((3, m.nv)))
+    pad_jacobians_and_mass(m, d, meta, out.pad_jacp[i], out.mass_matrix[i], scratch)
+    jp = scratch["jp"]
     jr = scratch.setdefault("jr", np.zeros((3, m.nv)))
-    full = scratch.setdefault("full", np.zeros((m.nv, m.nv)))
     dof = meta.joint_dof_adr
     mujoco.mj_jacSite(m, d, jp, jr, meta.tcp_site_id)
     out.tcp_jac[i, :3] = jp[:, dof]
     out.tcp_jac[i, 3:] = jr[:, dof]
-    for k, sid in enumerate(meta.pad_site_ids):
-        mujoco.mj_jacSite(m, d, jp, None, sid)
-        out.pad_jacp[i, k] = jp[:, dof]
-    mujoco.mj_fullM(m, d, full)
-    out.mass_matrix[i] = full[np.ix_(dof, dof)]
     out.q[i] = d.qpos[meta.joint_qpos_adr]
     out.qd[i] = d.qvel[dof]
     out.tcp_pos[i] = d.site_xpos[meta.tcp_site_id]

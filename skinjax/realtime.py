@@ -50,8 +50,7 @@ class ThresholdEstimator:
                 raise InputError(name, f"must be a positive number (got {v!r})")
         self.m, self.meta, self._full_step, self._lean_step = _compiled(mass_set, paper_compat, self.policy_id)
         self.d = mujoco.MjData(self.m)
-        self._jp = np.zeros((3, self.m.nv))
-        self._full_m = np.zeros((self.m.nv, self.m.nv))
+        self._scratch: dict = {}
         self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
         self.max_age_s = max_age_s
 
@@ -78,19 +77,17 @@ class ThresholdEstimator:
         return jax.tree_util.tree_map(np.asarray, out)
 
     def _pad_jacobians_and_inertia(self, q):
-        """Pad-point Jacobians (P, 3, 6) and the arm's M (6, 6) from MuJoCo C, nothing more."""
+        """Pad-point Jacobians (P, 3, 6) and the arm's M (6, 6) from MuJoCo C, as float32 (no
+        host-side cast per jitted call)."""
         m, d, meta = self.m, self.d, self.meta
         d.qpos[meta.joint_qpos_adr] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_crb(m, d)
-        dof = meta.joint_dof_adr
-        jac = np.empty((meta.n_pads, 3, 6), np.float32)  # float32 in: no host-side cast per call
-        for i, sid in enumerate(meta.pad_site_ids):
-            mujoco.mj_jacSite(m, d, self._jp, None, sid)
-            jac[i] = self._jp[:, dof]
-        mujoco.mj_fullM(m, d, self._full_m)
-        return jac, self._full_m[np.ix_(dof, dof)].astype(np.float32)
+        jac = np.empty((meta.n_pads, 3, 6), np.float32)
+        mass = np.empty((6, 6), np.float32)
+        kinematics.pad_jacobians_and_mass(m, d, meta, jac, mass, self._scratch)
+        return jac, mass
 
     def table(self, q, qd) -> list[dict]:
         out = self.update(q, qd)
