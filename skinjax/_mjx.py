@@ -10,5 +10,4 @@ import io
 def mjx():
     with contextlib.redirect_stdout(io.StringIO()):
         from mujoco import mjx as _mjx
-        from mujoco.mjx._src import smooth  # noqa: F401
     return _mjx

@@ -9,8 +9,10 @@ import dataclasses
 import jax.numpy as jnp
 import pandas as pd
 
+from skinjax.defaults import FORCE_LIMIT_N
+from skinjax.errors import InputError
+
 LEVEL_MOST_SENSITIVE, LEVEL_MEDIUM, LEVEL_LEAST_SENSITIVE = 0, 1, 2
-DEFAULT_FORCE_LIMIT_N = 280.0  # hand, transient (2 x 140 N quasi-static)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +52,7 @@ BODY_REGIONS: dict[str, BodyRegion] = {
 
 def body_region(name: str) -> BodyRegion:
     if name not in BODY_REGIONS:
-        raise ValueError(f"region: unknown body region {name!r}; choose one of {', '.join(BODY_REGIONS)}")
+        raise InputError("region", f"unknown body region {name!r}; choose one of {', '.join(BODY_REGIONS)}")
     return BODY_REGIONS[name]
 
 
@@ -91,7 +93,7 @@ def max_transient_speed_m_s(force_limit_n, robot_mass_kg, human_mass_kg, stiffne
     return force_limit_n / jnp.sqrt(stiffness_n_m * jnp.where(mu > 0, mu, jnp.inf))
 
 
-def force_to_level(force_n, force_limit_n=DEFAULT_FORCE_LIMIT_N):
+def force_to_level(force_n, force_limit_n=FORCE_LIMIT_N):
     """Threshold level from a force estimate: F >= F_lim -> 0; F_lim/2 <= F < F_lim -> 1; else 2.
 
     Non-finite forces give level 0 (fail safe). Returns int32 with the broadcast shape.

@@ -111,12 +111,8 @@ def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: b
 
 def refresh_mjx(m, d):
     """Position-dependent quantities for the current qpos (after a step they lag by one substep)."""
-    _mjx()
-    from mujoco.mjx._src import smooth
-
-    d = smooth.kinematics(m, d)
-    d = smooth.com_pos(m, d)
-    return smooth.crb(m, d)
+    mjx = _mjx()
+    return mjx.crb(m, mjx.com_pos(m, mjx.kinematics(m, d)))
 
 
 def from_mjx(m, d, meta: ModelMeta) -> Kinematics:

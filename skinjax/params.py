@@ -7,24 +7,25 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from skinjax import iso, policies, skin
+from skinjax import defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS
-from skinjax.rollout import REACTIONS, RolloutParams
+from skinjax.rollout.types import (
+    REACTIONS, HumanParams, ReactionParams, RolloutParams, SkinParams, TaskParams,
+)
 
 SCENARIO_PHASES = {"+y": 0, "-z": 1, "-x": 3}
 PART_ALIASES = {"upper": "upper_arm", "upper_arm": "upper_arm", "lower": "lower_arm", "lower_arm": "lower_arm",
                 "hand": "hand"}
-STOP_OBSTACLE_LIFETIME_S = 1.0
 
 DEFAULTS = dict(
-    policy="uniform", reaction="stop", scenario="+y:hand", v_max_m_s=0.5, human_mass_kg=5.6,
-    stiffness_n_m=75_000.0, pad_stiffness_n_m=25_000.0, force_limit_n=iso.DEFAULT_FORCE_LIMIT_N,
-    region_force_limit_n=iso.DEFAULT_FORCE_LIMIT_N, level0=skin.DEFAULT_LEVEL_FRACTIONS[0],
-    level1=skin.DEFAULT_LEVEL_FRACTIONS[1], level2=skin.DEFAULT_LEVEL_FRACTIONS[2], upper_arm_level=1,
-    lower_arm_level=0, hand_level=0, pressure_range_n=skin.DEFAULT_PRESSURE_RANGE_N,
-    pressure_tau_s=skin.DEFAULT_PRESSURE_TAU_S, noise_std=skin.DEFAULT_NOISE_STD, trigger_progress=0.5,
-    trigger_jitter=0.1, obstacle_lifetime_s=float("nan"), seed=0, region="",
+    policy="uniform", reaction="stop", scenario="+y:hand", v_max_m_s=D.V_MAX_M_S, human_mass_kg=D.HUMAN_MASS_KG,
+    stiffness_n_m=D.STIFFNESS_N_M, pad_stiffness_n_m=D.PAD_STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
+    region_force_limit_n=D.FORCE_LIMIT_N, level0=D.LEVEL_FRACTIONS[0], level1=D.LEVEL_FRACTIONS[1],
+    level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
+    hand_level=D.BODY_PART_LEVELS[2], pressure_range_n=D.PRESSURE_RANGE_N, pressure_tau_s=D.PRESSURE_TAU_S,
+    noise_std=D.NOISE_STD, trigger_progress=D.TRIGGER_PROGRESS, trigger_jitter=D.TRIGGER_JITTER,
+    obstacle_lifetime_s=float("nan"), seed=0, region="",
 )
 SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
 
@@ -49,13 +50,6 @@ def _reaction_id(name: str) -> int:
     if key not in REACTIONS:
         raise InputError("reaction", f"unknown {name!r}; choose one of {', '.join(REACTIONS)}")
     return REACTIONS.index(key)
-
-
-def _policy_id(name: str) -> int:
-    try:
-        return policies.policy_id(str(name))
-    except ValueError as e:
-        raise InputError("policy", str(e).split(": ", 1)[1]) from None
 
 
 def _numeric(df: pd.DataFrame, col: str) -> np.ndarray:
@@ -102,14 +96,11 @@ def with_defaults(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def apply_regions(df: pd.DataFrame) -> pd.DataFrame:
-    """Rows naming an ISO/TS 15066 region take its stiffness and transient limit (SPEC section 8)."""
+    """Rows naming an ISO/TS 15066 region take its stiffness and transient limit (docs/method.md §8)."""
     df = df.copy()
     for i, name in df["region"].items():
         if isinstance(name, str) and name:
-            try:
-                r = iso.body_region(name)
-            except ValueError as e:
-                raise InputError("region", str(e).split(": ", 1)[1]) from None
+            r = iso.body_region(name)
             df.at[i, "stiffness_n_m"] = r.stiffness_n_m
             df.at[i, "region_force_limit_n"] = r.transient_force_limit_n
             df.at[i, "force_limit_n"] = r.transient_force_limit_n
@@ -122,11 +113,11 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     n = len(df)
     if n == 0:
         raise InputError("rollouts", "no rollouts to run")
-    pol = np.array([_policy_id(x) for x in df["policy"]], np.int32)
+    pol = np.array([policies.policy_id(str(x)) for x in df["policy"]], np.int32)
     rea = np.array([_reaction_id(x) for x in df["reaction"]], np.int32)
     sc = np.array([parse_scenario(x) for x in df["scenario"]], np.int32).reshape(n, 2)
     num = {c: _numeric(df, c) for c in list(DEFAULTS) + ["rep"] if c not in ("policy", "reaction", "scenario", "region")}
-    _check("v_max_m_s", num["v_max_m_s"], positive=True, hi=3.0)
+    _check("v_max_m_s", num["v_max_m_s"], positive=True, hi=D.V_MAX_LIMIT_M_S)
     _check("human_mass_kg", num["human_mass_kg"], positive=True)
     _check("stiffness_n_m", num["stiffness_n_m"], positive=True)
     _check("pad_stiffness_n_m", num["pad_stiffness_n_m"], positive=True)
@@ -149,21 +140,26 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     seed = num["seed"]
     _check("seed", seed, nonneg=True)
     life = num["obstacle_lifetime_s"]
-    life = np.where(np.isnan(life), np.where(rea == 0, STOP_OBSTACLE_LIFETIME_S, np.inf), life)
+    life = np.where(np.isnan(life), np.where(rea == 0, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)
     if np.any(life <= 0):
         raise InputError("obstacle_lifetime_s", "must be > 0")
     # seeded jitter of the trigger point, so repetitions differ as in the paper
     jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in zip(seed, num["rep"])])
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
     f = lambda x: np.asarray(x, np.float32)
+    seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)
     return RolloutParams(
-        policy=pol, reaction=rea, phase=sc[:, 0], body_part=sc[:, 1], v_max_m_s=f(num["v_max_m_s"]),
-        human_mass_kg=f(num["human_mass_kg"]), stiffness_n_m=f(num["stiffness_n_m"]),
-        pad_stiffness_n_m=f(num["pad_stiffness_n_m"]), force_limit_n=f(num["force_limit_n"]),
-        region_force_limit_n=f(num["region_force_limit_n"]), level_fractions=f(fr), body_part_levels=bpl.astype(np.int32),
-        pressure_range_n=f(num["pressure_range_n"]), pressure_tau_s=f(num["pressure_tau_s"]),
-        noise_std=f(num["noise_std"]), trigger_progress=f(trig), obstacle_lifetime_s=f(life),
-        seed=(seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32),
+        policy_id=pol,
+        policy=policies.PolicyParams(human_mass_kg=f(num["human_mass_kg"]), stiffness_n_m=f(num["stiffness_n_m"]),
+                                     force_limit_n=f(num["force_limit_n"]), body_part_levels=bpl.astype(np.int32)),
+        task=TaskParams(v_max_m_s=f(num["v_max_m_s"])),
+        human=HumanParams(phase=sc[:, 0], body_part=sc[:, 1], mass_kg=f(num["human_mass_kg"]),
+                          stiffness_n_m=f(num["stiffness_n_m"]), pad_stiffness_n_m=f(num["pad_stiffness_n_m"]),
+                          trigger_progress=f(trig), lifetime_s=f(life),
+                          force_limit_n=f(num["region_force_limit_n"])),
+        skin=SkinParams(level_fractions=f(fr), pressure_range_n=f(num["pressure_range_n"]),
+                        pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),
+        reaction=ReactionParams(kind=rea),
     )
 
 

@@ -14,13 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from skinjax import iso
+from skinjax import defaults as D, iso
 from skinjax._pytree import pytree_dataclass
 from skinjax.effective_mass import chain_mass_matrix, effective_mass_kg
+from skinjax.errors import InputError
 from skinjax.kinematics import Kinematics
 from skinjax.model import ModelMeta
-
-MIN_SPEED_M_S = 1e-3  # below this the impact direction is undefined
 
 
 @pytree_dataclass(static=("paper_compat",))
@@ -34,8 +33,8 @@ class PolicyParams:
     paper_compat: bool = False
 
 
-def policy_params(human_mass_kg=5.6, stiffness_n_m=75_000.0, force_limit_n=iso.DEFAULT_FORCE_LIMIT_N,
-                  body_part_levels=(1, 0, 0), paper_compat=False) -> PolicyParams:
+def policy_params(human_mass_kg=D.HUMAN_MASS_KG, stiffness_n_m=D.STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
+                  body_part_levels=D.BODY_PART_LEVELS, paper_compat=False) -> PolicyParams:
     return PolicyParams(jnp.asarray(human_mass_kg, jnp.float32), jnp.asarray(stiffness_n_m, jnp.float32),
                         jnp.asarray(force_limit_n, jnp.float32), jnp.asarray(body_part_levels, jnp.int32),
                         paper_compat)
@@ -98,10 +97,10 @@ def _iso_levels(speed, robot_mass, inp: PolicyInputs, params: PolicyParams) -> P
     force = iso.transient_force_n(speed, robot_mass, params.human_mass_kg, params.stiffness_n_m)
     levels = iso.force_to_level(force, params.force_limit_n)
     if params.paper_compat:
-        force = jnp.where(speed < MIN_SPEED_M_S, 0.0, force)  # (c) at rest: F = 0, level 2
+        force = jnp.where(speed < D.UNDEFINED_SPEED_M_S, 0.0, force)  # (c) at rest: F = 0, level 2
         levels = iso.force_to_level(force, params.force_limit_n)
     else:
-        undefined = (speed < MIN_SPEED_M_S) | ~jnp.isfinite(force) | ~jnp.isfinite(robot_mass) | inp.stale
+        undefined = (speed < D.UNDEFINED_SPEED_M_S) | ~jnp.isfinite(force) | ~jnp.isfinite(robot_mass) | inp.stale
         levels = jnp.where(undefined, iso.LEVEL_MOST_SENSITIVE, levels)
     return PolicyOutput(levels.astype(jnp.int32), force, robot_mass, speed)
 
@@ -134,7 +133,7 @@ POLICIES: dict[str, PolicyFn] = {
 def policy_id(name: str) -> int:
     key = name.lower().replace("-", "_").replace(" ", "_")
     if key not in POLICIES:
-        raise ValueError(f"policy: unknown {name!r}; choose one of {', '.join(POLICIES)}")
+        raise InputError("policy", f"unknown {name!r}; choose one of {', '.join(POLICIES)}")
     return list(POLICIES).index(key)
 
 

@@ -14,7 +14,7 @@ import jax
 import mujoco
 import numpy as np
 
-from skinjax import kinematics, policies
+from skinjax import defaults as D, kinematics, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS, load_model
 
@@ -37,13 +37,11 @@ def _compiled(mass_set: str, paper_compat: bool, pid: int):
 class ThresholdEstimator:
     """Live threshold updates for one robot (the 25 Hz loop of the paper, or faster)."""
 
-    def __init__(self, policy: str = "effective_mass", human_mass_kg: float = 5.6, stiffness_n_m: float = 75_000.0,
-                 force_limit_n: float = 280.0, paper_compat: bool = False, mass_set: str = "paper",
+    def __init__(self, policy: str = "effective_mass", human_mass_kg: float = D.HUMAN_MASS_KG,
+                 stiffness_n_m: float = D.STIFFNESS_N_M, force_limit_n: float = D.FORCE_LIMIT_N,
+                 paper_compat: bool = False, mass_set: str = "paper",
                  max_age_s: float = 0.1):
-        try:
-            self.policy_id = policies.policy_id(policy)
-        except ValueError as e:
-            raise InputError("policy", str(e).split(": ", 1)[1]) from None
+        self.policy_id = policies.policy_id(policy)
         for name, v in (("human_mass_kg", human_mass_kg), ("stiffness_n_m", stiffness_n_m),
                         ("force_limit_n", force_limit_n)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

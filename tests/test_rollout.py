@@ -3,7 +3,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import backends, controller, params as P, rollout
+from skinjax import backends, params as P, rollout
+from skinjax.rollout import task as controller
 from skinjax.errors import InputError
 from skinjax.sweeps import runner
 
@@ -17,7 +18,7 @@ def free_run():
 
 def test_task_without_disturbance_traces_four_segments(free_run):
     res, prm = free_run
-    m = rollout.metrics(res.state, prm)
+    m = rollout.results(res.state, prm)
     assert not m["timed_out"][0] and not m["contact"][0] and m["n_detections"][0] == 0
     # 2.05 m of straight lines at 0.5 m/s with decelerations: a little over 4.1 s
     assert 4.2 < m["total_time_s"][0] < 5.5

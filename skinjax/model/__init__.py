@@ -8,6 +8,7 @@ import pathlib
 import mujoco
 import numpy as np
 
+from skinjax.errors import InputError
 from skinjax.model import build
 from skinjax.model.build import BODY_PARTS, JOINT_NAMES, LINK_NAMES, MASS_SETS_KG, PADS
 
@@ -122,14 +123,13 @@ def _compiled_xml(mass_set: str) -> str:
 def load_model(mass_set: str = "paper") -> tuple[mujoco.MjModel, ModelMeta]:
     """Compile the MJCF; ``mass_set`` is ``"paper"`` (authors' URDF, default) or ``"ur"``."""
     if mass_set not in MASS_SETS_KG:
-        raise ValueError(f"mass_set: unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
+        raise InputError("mass_set", f"unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
     xml = MJCF_PATH.read_text() if mass_set == "paper" else _compiled_xml(mass_set)
     m = mujoco.MjModel.from_xml_string(xml)
     return m, make_meta(m, mass_set)
 
 
-def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg: float, stiffness_n_m: float,
-              pad_stiffness_n_m: float) -> None:
+def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m) -> None:
     """Write the body-part mass and the series tissue + pad spring into ``m`` (in place)."""
     m.body_mass[meta.human_body_id] = human_mass_kg
     m.jnt_stiffness[meta.spring_joint_id] = series_stiffness(stiffness_n_m, pad_stiffness_n_m)

@@ -66,7 +66,7 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(), ba
     """Run every row of a parameter frame; returns the frame with metric columns appended."""
     prm = P.to_params(df)
     res = backends.run(prm, cfg, backend=backend)
-    return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.metrics(res.state, prm))], axis=1)
+    return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
 
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),

@@ -1,0 +1,51 @@
+"""Physics backends behind one registry. Both run the same ``rollout.step`` (controller, skin,
+policies) in JAX; ``common`` holds what they must do alike (sensor reduction, spawn/park).
+
+* ``mujoco`` (``mujoco_c.run``): MuJoCo C physics on all CPU cores through ``mujoco.rollout``;
+  the CPU default.
+* ``mjx`` (``mjx.run``): everything in one jitted ``lax.scan`` over ticks with ``vmap`` over
+  rollouts; swept model fields batched through an ``in_axes`` tree. The GPU default.
+
+Options are keyword-only and per backend; one a backend does not take is an error.
+"""
+from __future__ import annotations
+
+import functools
+import inspect
+
+import jax
+
+from skinjax.backends import mjx, mujoco_c
+from skinjax.backends.mujoco_c import Result
+from skinjax.errors import InputError
+from skinjax.rollout import RolloutParams, SimConfig
+
+REGISTRY = {"mujoco": mujoco_c.run, "mjx": mjx.run}
+BACKENDS = tuple(REGISTRY)
+
+
+def default_backend() -> str:
+    return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "mujoco"
+
+
+def options(backend: str) -> tuple[str, ...]:
+    """The keyword options ``backend`` takes."""
+    sig = inspect.signature(REGISTRY[backend])
+    return tuple(n for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY)
+
+
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None = None, **opts) -> Result:
+    """Run a batch of rollouts on ``backend`` (default: MJX with a GPU, else MuJoCo C)."""
+    backend = backend or default_backend()
+    if backend not in REGISTRY:
+        raise InputError("backend", f"unknown {backend!r}; choose one of {', '.join(BACKENDS)}")
+    unknown = sorted(set(opts) - set(options(backend)))
+    if unknown:
+        raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {', '.join(options(backend))})")
+    return REGISTRY[backend](params, cfg, **opts)
+
+
+run_mujoco = functools.partial(run, backend="mujoco")
+run_mjx = functools.partial(run, backend="mjx")
+
+__all__ = ["BACKENDS", "REGISTRY", "Result", "default_backend", "options", "run", "run_mjx", "run_mujoco"]

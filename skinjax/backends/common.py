@@ -1,0 +1,40 @@
+"""What both physics backends do the same way, written once for numpy and JAX arrays (``xp``)."""
+from __future__ import annotations
+
+import numpy as np
+
+from skinjax.model import ModelMeta
+from skinjax.model.build import HUMAN_PARK_POS
+from skinjax.rollout import HumanCmd, TickSensors
+
+PARK_QPOS = tuple(HUMAN_PARK_POS) + (1.0, 0.0, 0.0, 0.0)  # free-joint pose of the parked body part
+
+
+def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_threshold_n: float, xp=np) -> TickSensors:
+    """Per-substep sensor rows (..., nstep, nsensor) of one tick -> ``TickSensors`` (...)."""
+    pads = sensordata[..., meta.pad_touch_sensor_adr]
+    force = sensordata[..., meta.human_touch_sensor_adr]
+    spring = sensordata[..., meta.spring_sensor_adr]
+    touching = force > contact_threshold_n
+    onset = xp.where(xp.any(touching, axis=-1), xp.argmax(touching, axis=-1) + 1, sensordata.shape[-2])
+    return TickSensors(
+        pad_force_max_n=pads.max(axis=-2), contact_force_max_n=force.max(axis=-1),
+        contact_impulse_ns=force.sum(axis=-1) * dt_phys_s,
+        spring_deflection_max_m=xp.maximum(spring.max(axis=-1), 0.0), contact_onset_s=onset * dt_phys_s,
+    )
+
+
+def apply_human(qpos, qvel, cmd, pose, meta: ModelMeta, xp=np):
+    """Spawn (at ``pose``, at rest) or park the body part where ``cmd`` says; the spring relaxed.
+
+    qpos (..., nq), qvel (..., nv), cmd (...) ``HumanCmd``, pose (..., 7). Returns (qpos, qvel).
+    """
+    a, v = meta.human_qpos_adr, meta.human_dof_adr
+    cmd = xp.asarray(cmd)[..., None]
+    pose = xp.where(cmd == HumanCmd.SPAWN, xp.asarray(pose).astype(qpos.dtype), xp.asarray(PARK_QPOS, qpos.dtype))
+    placed = xp.concatenate([qpos[..., :a], pose, qpos[..., a + 7:]], axis=-1)
+    placed = xp.where(xp.arange(qpos.shape[-1]) == meta.spring_qpos_adr, 0.0, placed)
+    dof = xp.arange(qvel.shape[-1])
+    at_rest = ((dof >= v) & (dof < v + 6)) | (dof == meta.spring_dof_adr)
+    change = cmd != HumanCmd.NONE
+    return xp.where(change, placed, qpos), xp.where(change & at_rest, 0.0, qvel)

@@ -1,0 +1,46 @@
+"""Every default and limit of the simulation, in one place (the method: ``docs/method.md``).
+
+Modules import these names; none writes the numbers again. Units are in the names.
+"""
+from __future__ import annotations
+
+# --- the person (docs/method.md §1, §8): the paper's body part and the ISO/TS 15066 hand limit
+HUMAN_MASS_KG = 5.6
+STIFFNESS_N_M = 75_000.0  # tissue spring of the body part
+PAD_STIFFNESS_N_M = 25_000.0  # the pad's own compliance, in series with the tissue
+FORCE_LIMIT_N = 280.0  # hand, transient (2 x 140 N quasi-static)
+
+# --- task (§2)
+V_MAX_M_S = 0.5
+V_MAX_LIMIT_M_S = 3.0  # the largest TCP speed a parameter row may ask for
+
+# --- control loop (§2, §6)
+CONTROL_RATE_HZ = 100.0
+SUBSTEPS = 20  # physics steps of 0.5 ms per control tick
+MAX_TIME_S = 20.0
+POLICY_RATE_HZ = 25.0
+MAX_JOINT_ACCEL_RAD_S2 = 10.0  # command rate limit, as a UR velocity interface applies
+RETURN_TOLERANCE_RAD = 0.05  # AVOID is back at the impact configuration
+RETURN_TIMEOUT_S = 2.0
+
+# --- disturbance (§3)
+TRIGGER_PROGRESS = 0.5  # fraction of the phase's length at which the body part appears
+TRIGGER_JITTER = 0.1  # seeded +- jitter of that fraction
+STOP_OBSTACLE_LIFETIME_S = 1.0  # STOP runs: the body part stays at most this long
+RELEASE_DELAY_S = 0.05  # the body part withdraws this long after its first contact ends
+CONTACT_THRESHOLD_N = 1.0  # contact force above which a substep counts as touching
+SPAWN_GAP_M = 0.002  # clearance between pad and body part when it appears
+
+# --- skin (§4)
+LEVEL_FRACTIONS = (0.05, 0.75, 0.95)  # level 0 sits 5 sigma above the default noise
+NOISE_STD = 0.01
+PRESSURE_RANGE_N = 80.0
+PRESSURE_TAU_S = 0.01
+SKIN_RATE_HZ = 30.0
+
+# --- policies (§5)
+BODY_PART_LEVELS = (1, 0, 0)  # upper arm, lower arm, hand
+UNDEFINED_SPEED_M_S = 1e-3  # below this a pad's impact direction is undefined
+
+# --- metrics (§7)
+DETECTION_PENALTY_S = 5.0

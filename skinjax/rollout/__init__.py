@@ -1,0 +1,14 @@
+"""One rollout as composed stages over 100 Hz control ticks, shared by both physics backends.
+
+``types`` holds the config, the parameters (grouped by stage) and every state; one module per
+stage (``task``, ``contact``, ``thresholds``, ``detection``, ``reaction``, ``human``, ``metrics``)
+has ``init`` and ``update(sub, inputs, params, cfg) -> (sub, events)``; ``step`` composes them.
+"""
+from skinjax.rollout.metrics import METRIC_COLUMNS, results
+from skinjax.rollout.step import TRACE_FIELDS, init, step, trace_row
+from skinjax.rollout.types import (
+    REACTIONS, HumanCmd, Mode, Reaction, RolloutParams, SimConfig, State, TickSensors,
+)
+
+__all__ = ["METRIC_COLUMNS", "REACTIONS", "TRACE_FIELDS", "HumanCmd", "Mode", "Reaction", "RolloutParams",
+           "SimConfig", "State", "TickSensors", "init", "results", "step", "trace_row"]

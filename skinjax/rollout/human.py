@@ -1,0 +1,91 @@
+"""Stage: the human body part (docs/method.md §3): where and when it appears, when it withdraws.
+
+It appears, at rest, just ahead of the chosen pad of the scenario's robot part, once the task
+has covered ``trigger_progress`` of the scenario's phase; it withdraws ``release_delay_s`` after
+its first contact ends, or when its lifetime is over.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from skinjax import defaults as D
+from skinjax.kinematics import Kinematics
+from skinjax.model import ModelMeta
+from skinjax.rollout.common import unit
+from skinjax.rollout.types import HumanCmd, HumanParams, HumanState, Mode, SimConfig
+
+
+def quat_x_to(n):
+    """Unit quaternion (w, x, y, z) rotating the x axis onto the unit vector n."""
+    q = jnp.stack([1.0 + n[0], jnp.zeros_like(n[0]), -n[2], n[1]])
+    nq = jnp.linalg.norm(q)
+    return jnp.where(nq > 1e-6, q / jnp.where(nq > 1e-6, nq, 1.0), jnp.array([0.0, 0.0, 0.0, 1.0], n.dtype))
+
+
+def ahead_distance_m(u, axis, half_length_m, clearance_m):
+    """Distance s along unit u from a capsule's centre to where a sphere just clears it.
+
+    The capsule's segment has unit ``axis`` and ``half_length_m``; ``clearance_m`` is the sum of
+    radii plus a gap. The side of the capsule is met if |u.a| s <= h, else its end cap.
+    """
+    ua = jnp.abs(jnp.dot(u, axis))
+    perp = jnp.sqrt(jnp.maximum(1.0 - ua**2, 0.0))
+    s_side = clearance_m / jnp.maximum(perp, 1e-9)
+    h = half_length_m
+    s_cap = h * ua + jnp.sqrt(jnp.maximum((h * ua) ** 2 - h**2 + clearance_m**2, 0.0))
+    return jnp.where(ua * s_side <= h, s_side, s_cap)
+
+
+def target_pad(kin: Kinematics, meta: ModelMeta, body_part, direction):
+    """The pad of ``body_part`` whose outward normal is best aligned with the task's direction."""
+    in_part = jnp.asarray(meta.pad_body_part) == body_part
+    return jnp.argmax(jnp.where(in_part, kin.pad_normal @ direction, -jnp.inf)).astype(jnp.int32)
+
+
+def spawn_pose(kin: Kinematics, meta: ModelMeta, pad_vel_m_s, pad):
+    """Free-joint pose (7,) of the body part just clear of ``pad``, along the pad's motion."""
+    u = unit(pad_vel_m_s[pad], kin.pad_normal[pad])
+    s = ahead_distance_m(u, kin.pad_axis[pad], jnp.asarray(meta.pad_half_length_m, jnp.float32)[pad],
+                         meta.pad_radius_m + meta.human_radius_m + D.SPAWN_GAP_M)
+    return jnp.concatenate([kin.pad_pos[pad] + u * s, quat_x_to(u)])
+
+
+class Inputs(NamedTuple):
+    t_s: jax.Array  # () end of this tick
+    kin: Kinematics
+    pad_vel_m_s: jax.Array  # (P, 3) pad point velocities
+    phase: jax.Array  # () task phase after this tick
+    progress: jax.Array  # () fraction of that phase covered
+    direction: jax.Array  # (3,) its axis
+    mode: jax.Array  # () Mode after this tick
+    task_done: jax.Array  # () bool
+    contact_ended: jax.Array  # () bool, the first contact is over
+    contact_end_t_s: jax.Array  # () when it ended
+
+
+def init() -> HumanState:
+    no = jnp.asarray(False)
+    return HumanState(spawned=no, removed=no, spawn_t_s=jnp.asarray(jnp.nan, jnp.float32),
+                      target_pad=jnp.asarray(-1, jnp.int32), cmd=jnp.asarray(HumanCmd.NONE, jnp.int32),
+                      pose=jnp.zeros(7, jnp.float32))
+
+
+def update(hs: HumanState, inp: Inputs, params: HumanParams, cfg: SimConfig, meta: ModelMeta
+           ) -> tuple[HumanState, None]:
+    want = ((params.phase >= 0) & (inp.phase == params.phase) & (inp.progress >= params.trigger_progress)
+            & ~hs.spawned & (inp.mode == Mode.TASK) & ~inp.task_done)
+    pad = target_pad(inp.kin, meta, params.body_part, inp.direction)
+    spawned = hs.spawned | want
+    spawn_t = jnp.where(want, inp.t_s, hs.spawn_t_s)
+    withdraw = (spawned & ~hs.removed & ~want
+                & (((inp.t_s - spawn_t) > params.lifetime_s)
+                   | (inp.contact_ended & ((inp.t_s - inp.contact_end_t_s) >= cfg.release_delay_s - 1e-6))))
+    return HumanState(
+        spawned=spawned, removed=hs.removed | withdraw, spawn_t_s=spawn_t,
+        target_pad=jnp.where(want, pad, hs.target_pad),
+        cmd=jnp.where(want, HumanCmd.SPAWN, jnp.where(withdraw, HumanCmd.PARK, HumanCmd.NONE)).astype(jnp.int32),
+        pose=spawn_pose(inp.kin, meta, inp.pad_vel_m_s, pad),
+    ), None

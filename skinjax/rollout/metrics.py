@@ -1,0 +1,109 @@
+"""Stage: result accumulators (docs/method.md §7), kept apart from the control path, and the
+per-rollout result columns."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from skinjax import defaults as D, policies
+from skinjax.model import series_stiffness
+from skinjax.rollout.types import Mode, MetricsState, Reaction, RolloutParams, TickSensors
+
+
+class Inputs(NamedTuple):
+    sensors: TickSensors
+    live: jax.Array  # () bool, the body part was present during this tick
+    new_contact: jax.Array  # () bool
+    contact_pad: jax.Array  # () int, the hit pad (0 before any contact)
+    pads: policies.PolicyInputs
+    policy: policies.PolicyParams
+    levels_before: jax.Array  # (P,) the thresholds in force when the contact began
+    force_est_before_n: jax.Array  # (P,)
+    mass_est_before_kg: jax.Array  # (P,)
+    impact_speed_m_s: jax.Array  # () the hit pad's speed at impact
+    hit_speed_m_s: jax.Array  # () its speed now
+    mode_before: jax.Array  # () Mode during this tick
+    dt_s: jax.Array
+
+
+def init() -> MetricsState:
+    nan = jnp.asarray(jnp.nan, jnp.float32)
+    z = jnp.asarray(0.0, jnp.float32)
+    return MetricsState(level_at_impact=jnp.asarray(-1, jnp.int32), force_est_at_impact_n=nan,
+                        mass_est_at_impact_kg=nan, speed_at_impact_m_s=nan, iso_lv_force_at_impact_n=nan,
+                        iso_em_force_at_impact_n=nan, em_at_impact_kg=nan, peak_force_n=z, impulse_ns=z,
+                        peak_spring_force_n=z, avoid_distance_m=z)
+
+
+def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[MetricsState, None]:
+    cp, sens = inp.contact_pad, inp.sensors
+    at_impact = lambda new, old: jnp.where(inp.new_contact, new, old)
+    # both ISO estimates whatever the policy, so every run can be compared with the closed form
+    lv = policies.link_velocity(inp.pads, inp.policy)
+    em = policies.effective_mass(inp.pads, inp.policy)
+    k_series = series_stiffness(params.human.stiffness_n_m, params.human.pad_stiffness_n_m)
+    return MetricsState(
+        level_at_impact=at_impact(inp.levels_before[cp], ms.level_at_impact),
+        force_est_at_impact_n=at_impact(inp.force_est_before_n[cp], ms.force_est_at_impact_n),
+        mass_est_at_impact_kg=at_impact(inp.mass_est_before_kg[cp], ms.mass_est_at_impact_kg),
+        speed_at_impact_m_s=inp.impact_speed_m_s,
+        iso_lv_force_at_impact_n=at_impact(lv.force_n[cp], ms.iso_lv_force_at_impact_n),
+        iso_em_force_at_impact_n=at_impact(em.force_n[cp], ms.iso_em_force_at_impact_n),
+        em_at_impact_kg=at_impact(em.effective_mass_kg[cp], ms.em_at_impact_kg),
+        peak_force_n=jnp.maximum(ms.peak_force_n, jnp.where(inp.live, sens.contact_force_max_n, 0.0)),
+        impulse_ns=ms.impulse_ns + jnp.where(inp.live, sens.contact_impulse_ns, 0.0),
+        peak_spring_force_n=jnp.maximum(ms.peak_spring_force_n,
+                                        jnp.where(inp.live, k_series * sens.spring_deflection_max_m, 0.0)),
+        avoid_distance_m=ms.avoid_distance_m + jnp.where(inp.mode_before == Mode.AVOID_AWAY,
+                                                         inp.hit_speed_m_s * inp.dt_s, 0.0),
+    ), None
+
+
+METRIC_COLUMNS = (
+    "total_time_s", "task_time_s", "n_detections", "reacted", "reaction_time_s", "contact", "contact_pad",
+    "target_pad", "level_at_impact", "force_est_at_impact_n", "mass_est_at_impact_kg", "speed_at_impact_m_s",
+    "iso_lv_force_at_impact_n", "iso_em_force_at_impact_n", "effective_mass_at_impact_kg", "peak_force_n",
+    "peak_spring_force_n", "impulse_ns", "energy_j", "avoid_distance_m", "exceeded_limit", "timed_out", "nonfinite",
+)
+
+
+def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
+    """Per-rollout results (docs/method.md §7) as numpy columns; works on batched states."""
+    g = np.asarray
+    ms, det, con = state.metrics, state.detection, state.contact
+    task_time = g(state.total_time_s).astype(np.float64)
+    n_det = g(det.n_detections)
+    contact = g(con.had_contact)
+    reacted = contact & g(det.detected) & (g(det.first_t_s) >= g(con.first_t_s) - 1e-6)
+    out = {
+        "total_time_s": task_time + D.DETECTION_PENALTY_S * n_det,
+        "task_time_s": task_time,
+        "n_detections": n_det,
+        "reacted": reacted,
+        "reaction_time_s": np.where(reacted, g(det.first_t_s) - g(con.first_t_s), np.nan),
+        "contact": contact,
+        "contact_pad": g(con.pad),
+        "target_pad": g(state.human.target_pad),
+        "level_at_impact": g(ms.level_at_impact),
+        "force_est_at_impact_n": g(ms.force_est_at_impact_n),
+        "mass_est_at_impact_kg": g(ms.mass_est_at_impact_kg),
+        "speed_at_impact_m_s": g(ms.speed_at_impact_m_s),
+        "iso_lv_force_at_impact_n": g(ms.iso_lv_force_at_impact_n),
+        "iso_em_force_at_impact_n": g(ms.iso_em_force_at_impact_n),
+        "effective_mass_at_impact_kg": g(ms.em_at_impact_kg),
+        "peak_force_n": g(ms.peak_force_n),
+        "peak_spring_force_n": g(ms.peak_spring_force_n),
+        "impulse_ns": g(ms.impulse_ns),
+        "energy_j": g(ms.peak_spring_force_n).astype(np.float64) ** 2 / (2.0 * g(params.human.stiffness_n_m)),
+        "avoid_distance_m": np.where(g(params.reaction.kind) == Reaction.AVOID, g(ms.avoid_distance_m), np.nan),
+        "exceeded_limit": g(ms.peak_force_n) > g(params.human.force_limit_n),
+        "timed_out": g(state.timed_out),
+        "nonfinite": g(state.nonfinite),
+    }
+    bad = out["nonfinite"]
+    for k in ("total_time_s", "task_time_s", "peak_force_n", "impulse_ns", "energy_j"):
+        out[k] = np.where(bad, np.nan, out[k])
+    return out

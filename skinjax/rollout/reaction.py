@@ -1,0 +1,72 @@
+"""Stage: the reaction state machine, STOP and AVOID (docs/method.md §6), and the joint command.
+
+STOP holds still while a pad fires and resumes the task when it stops firing. AVOID moves the
+hit pad back along its impact direction while a pad fires, then returns at half that speed to
+the impact configuration (or until a timeout) and resumes the task.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from skinjax import defaults as D
+from skinjax.rollout import rrmc
+from skinjax.rollout.common import unit
+from skinjax.rollout.task import MIN_COMMAND_SPEED_M_S
+from skinjax.rollout.types import Mode, Reaction, ReactionParams, ReactionState, SimConfig
+
+
+class Inputs(NamedTuple):
+    q: jax.Array  # (6,) joint configuration, rad
+    fire: jax.Array  # () bool
+    rising: jax.Array  # () bool
+    new_contact: jax.Array  # () bool
+    had_contact: jax.Array  # () bool, after this tick
+    hit_vel_m_s: jax.Array  # (3,) velocity of the contact pad's point
+    hit_normal: jax.Array  # (3,) its outward normal (the direction when it is at rest)
+
+
+def init(q) -> ReactionState:
+    z = lambda: jnp.asarray(0.0, jnp.float32)
+    return ReactionState(mode=jnp.asarray(Mode.TASK, jnp.int32), u_avoid=jnp.zeros(3, jnp.float32),
+                         speed_m_s=jnp.asarray(jnp.nan, jnp.float32), q_impact=jnp.asarray(q, jnp.float32),
+                         away_time_s=z(), return_time_s=z())
+
+
+def next_mode(mode, fire, kind, return_over):
+    """Firing starts the reaction; STOP resumes when firing ends; AVOID turns back, then returns."""
+    react = jnp.where(kind == Reaction.STOP, Mode.STOPPED, Mode.AVOID_AWAY)
+    return jnp.where(fire, react,
+           jnp.where(mode == Mode.STOPPED, Mode.TASK,
+           jnp.where(mode == Mode.AVOID_AWAY, Mode.AVOID_RETURN,
+           jnp.where((mode == Mode.AVOID_RETURN) & return_over, Mode.TASK, mode)))).astype(jnp.int32)
+
+
+def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfig) -> tuple[ReactionState, None]:
+    dt = jnp.float32(cfg.dt_s)
+    returned = jnp.max(jnp.abs(inp.q - rs.q_impact)) < D.RETURN_TOLERANCE_RAD
+    return_over = returned | (rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5))
+    mode = next_mode(rs.mode, inp.fire, params.kind, return_over)
+    return ReactionState(
+        mode=mode,
+        u_avoid=jnp.where(inp.new_contact, unit(inp.hit_vel_m_s, inp.hit_normal), rs.u_avoid),
+        speed_m_s=jnp.where(inp.new_contact, jnp.linalg.norm(inp.hit_vel_m_s), rs.speed_m_s),
+        q_impact=jnp.where(inp.new_contact | (inp.rising & ~inp.had_contact), inp.q, rs.q_impact),
+        away_time_s=jnp.where(inp.rising, 0.0, rs.away_time_s + jnp.where(rs.mode == Mode.AVOID_AWAY, dt, 0.0)),
+        return_time_s=jnp.where(mode == Mode.AVOID_RETURN,
+                                rs.return_time_s + jnp.where(rs.mode == Mode.AVOID_RETURN, dt, 0.0), 0.0),
+    ), None
+
+
+def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimConfig):
+    """Joint-velocity command (6,) for the next tick, rate-limited from the previous one."""
+    s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
+    qd = jnp.select(
+        [rs.mode == Mode.TASK, rs.mode == Mode.STOPPED, rs.mode == Mode.AVOID_AWAY],
+        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s), jnp.zeros(6, jnp.float32),
+         rrmc.rrmc_point(hit_jacp, -rs.u_avoid * s_avoid)],
+        rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid),
+    )
+    return rrmc.limit_joint_accel(qd, qd_prev, cfg.max_joint_accel_rad_s2, jnp.float32(cfg.dt_s))

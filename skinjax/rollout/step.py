@@ -1,0 +1,89 @@
+"""One control tick of one rollout: the stages composed (docs/method.md §2-§7).
+
+``init`` builds the ``State``; ``step`` consumes what physics produced during one tick
+(``Kinematics`` at the tick's end plus ``TickSensors`` reduced over its substeps) and returns the
+next state, which carries the joint-velocity command and the body part's command for the next
+tick. Pure and jit-able; backends ``vmap`` it over rollouts. A done rollout is frozen; a tick
+with non-finite physics flags the rollout and freezes it too.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from skinjax import policies
+from skinjax.kinematics import Kinematics
+from skinjax.model import ModelMeta
+from skinjax.rollout import contact, detection, human, metrics, reaction, task, thresholds
+from skinjax.rollout.common import crossed
+from skinjax.rollout.types import HumanCmd, RolloutParams, SimConfig, State, TickSensors
+
+
+def init(kin: Kinematics, n_pads: int) -> State:
+    f = lambda v=0.0: jnp.asarray(v, jnp.float32)
+    no = jnp.asarray(False)
+    return State(
+        tick=jnp.asarray(0, jnp.int32), t_s=f(), done=no, timed_out=no, nonfinite=no, total_time_s=f(jnp.nan),
+        qd_cmd=jnp.zeros(6, jnp.float32), task=task.init(kin.tcp_pos), contact=contact.init(),
+        thresholds=thresholds.init(n_pads), detection=detection.init(n_pads), reaction=reaction.init(kin.q),
+        human=human.init(), metrics=metrics.init(),
+    )
+
+
+def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: SimConfig, meta: ModelMeta) -> State:
+    """Advance one control tick."""
+    kin = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), kin)
+    t = (s.tick + 1).astype(jnp.float32) * jnp.float32(cfg.dt_s)  # from the tick count: no float32 drift
+    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((kin, sens))]))
+
+    live = s.human.spawned & ~s.human.removed
+    con, cev = contact.update(s.contact, contact.Inputs(sens, live, s.t_s, t), cfg)
+    pads = policies.make_inputs(kin, meta, cfg.paper_compat)
+    due = crossed(s.t_s, t, cfg.policy_hz) | (s.tick == 0)
+    thr, _ = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, cfg)
+    det, dev = detection.update(
+        s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t, crossed(s.t_s, t, cfg.skin_hz)),
+        p.skin, cfg)
+
+    pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
+    cp = jnp.maximum(con.pad, 0)
+    rea, _ = reaction.update(
+        s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact, pad_vel[cp],
+                                    kin.pad_normal[cp]), p.reaction, cfg)
+    tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
+    hum, _ = human.update(
+        s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
+                              con.ended, con.end_t_s), p.human, cfg, meta)
+
+    timed_out = (s.tick + 1 >= cfg.n_ticks) & ~tev.done
+    done = tev.done | timed_out
+    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg)
+    qd_cmd = jnp.where(done, 0.0, qd_cmd)
+
+    met, _ = metrics.update(s.metrics, metrics.Inputs(
+        sens, live, cev.new, cp, pads, thresholds.policy_params(p, cfg), s.thresholds.levels,
+        s.thresholds.force_n, s.thresholds.mass_kg, rea.speed_m_s, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
+        jnp.float32(cfg.dt_s)), p)
+
+    new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,
+                total_time_s=jnp.where(done, t, s.total_time_s), qd_cmd=qd_cmd, task=tsk, contact=con,
+                thresholds=thr, detection=det, reaction=rea, human=hum, metrics=met)
+    keep = ~s.done & finite
+    merged = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), new, s)
+    bad = ~s.done & ~finite
+    return dataclasses.replace(
+        merged, nonfinite=s.nonfinite | bad, done=merged.done | bad,
+        qd_cmd=jnp.where(keep, merged.qd_cmd, 0.0),
+        human=dataclasses.replace(merged.human, cmd=jnp.where(keep, merged.human.cmd, HumanCmd.NONE).astype(jnp.int32)),
+    )
+
+
+TRACE_FIELDS = ("t_s", "levels", "firing", "mode", "tcp_pos", "phase", "pressure")
+
+
+def trace_row(s: State, kin: Kinematics) -> dict:
+    """What a trace records after each tick (numpy or JAX arrays; batched or not)."""
+    return {"t_s": s.t_s, "levels": s.thresholds.levels, "firing": s.detection.firing, "mode": s.reaction.mode,
+            "tcp_pos": kin.tcp_pos, "phase": s.task.phase, "pressure": s.detection.sample}

@@ -1,0 +1,80 @@
+"""Stage: the pick-and-place task (docs/method.md §2): four straight TCP lines at a speed profile."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from skinjax.rollout.types import Mode, SimConfig, TaskParams, TaskState
+
+# The task in ur_description's base_link frame: (axis, signed distance m).
+TASK_SEGMENTS = ((1, 0.60), (2, -0.35), (2, 0.35), (0, -0.75))
+PHASE_NAMES = ("+y", "-z", "+z", "-x")
+N_PHASES = len(TASK_SEGMENTS)
+PHASE_END_M = 0.0075  # a phase ends this close to its target
+MIN_COMMAND_SPEED_M_S = 0.05  # slowest commanded speed: end of a phase, and AVOID
+DECEL_GAIN_1_M = 12.5
+CROSS_TRACK_GAIN_1_S = 5.0
+
+
+def segment_target(start_tcp_m, phase):
+    """End point (3,) of task phase ``phase`` started at ``start_tcp_m``: each phase moves a fixed
+    distance along its axis from wherever the previous phase ended (within 7.5 mm)."""
+    seg = jnp.asarray(TASK_SEGMENTS, jnp.float32)
+    k = jnp.clip(phase, 0, N_PHASES - 1)
+    axis = seg[k, 0].astype(jnp.int32)
+    return start_tcp_m + jnp.zeros(3, start_tcp_m.dtype).at[axis].set(seg[k, 1])
+
+
+def phase_speed_m_s(remaining_m, v_max_m_s):
+    """v = max(v_max * min(12.5 d, 1), 0.05) m/s; d the remaining distance along the axis."""
+    return jnp.maximum(v_max_m_s * jnp.minimum(DECEL_GAIN_1_M * remaining_m, 1.0), MIN_COMMAND_SPEED_M_S)
+
+
+def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s):
+    """Cartesian TCP velocity (3,) of the task, the remaining distance (m) and the phase axis (3,).
+
+    The command is along the phase axis; a proportional cross-track term keeps the TCP on the
+    phase's line (through its target along its axis) after reactions have pushed it off.
+    """
+    seg = jnp.asarray(TASK_SEGMENTS, jnp.float32)
+    k = jnp.clip(phase, 0, N_PHASES - 1)
+    axis = seg[k, 0].astype(jnp.int32)
+    sign = jnp.sign(seg[k, 1])
+    direction = jnp.zeros(3, tcp_pos_m.dtype).at[axis].set(sign)
+    to_target = target_m - tcp_pos_m
+    remaining = jnp.dot(to_target, direction)
+    speed = phase_speed_m_s(remaining, v_max_m_s)
+    off_line = to_target - direction * remaining
+    return speed * direction + CROSS_TRACK_GAIN_1_S * off_line, remaining, direction
+
+
+class Inputs(NamedTuple):
+    tcp_pos_m: jax.Array  # (3,)
+    mode: jax.Array  # () Mode after this tick's reaction update
+
+
+class Events(NamedTuple):
+    done: jax.Array  # () bool, the last phase has ended
+    v_task_m_s: jax.Array  # (3,) TCP velocity the task asks for
+    direction: jax.Array  # (3,) unit axis of the current phase
+    progress: jax.Array  # () fraction of the current phase covered
+
+
+def init(tcp_pos_m) -> TaskState:
+    tcp = jnp.asarray(tcp_pos_m, jnp.float32)
+    return TaskState(phase=jnp.asarray(0, jnp.int32), target_m=segment_target(tcp, 0))
+
+
+def update(ts: TaskState, inp: Inputs, params: TaskParams, cfg: SimConfig) -> tuple[TaskState, Events]:
+    """Advance to the next phase when the current one has ended (only while doing the task)."""
+    _, remaining, _ = task_velocity(inp.tcp_pos_m, ts.phase, ts.target_m, params.v_max_m_s)
+    advance = (inp.mode == Mode.TASK) & (remaining < PHASE_END_M)
+    phase = ts.phase + advance.astype(jnp.int32)
+    target = jnp.where(advance, segment_target(inp.tcp_pos_m, phase), ts.target_m)
+    v_task, remaining, direction = task_velocity(inp.tcp_pos_m, phase, target, params.v_max_m_s)
+    seg_len = jnp.abs(jnp.asarray([s[1] for s in TASK_SEGMENTS], jnp.float32))[jnp.clip(phase, 0, N_PHASES - 1)]
+    events = Events(done=phase >= N_PHASES, v_task_m_s=v_task, direction=direction,
+                    progress=1.0 - remaining / seg_len)
+    return TaskState(phase=phase, target_m=target), events

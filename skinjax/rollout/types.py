@@ -1,0 +1,324 @@
+"""Types of one rollout: static config, per-rollout parameters, sensors and the state of each stage.
+
+Shapes are for one rollout; backends ``vmap`` over a leading batch axis. P is the number of pads.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+
+import jax
+
+from skinjax import defaults as D
+from skinjax._pytree import pytree_dataclass
+from skinjax.policies import PolicyParams
+
+
+class Mode(enum.IntEnum):
+    """What the robot is doing (docs/method.md §6)."""
+
+    TASK = 0
+    STOPPED = 1
+    AVOID_AWAY = 2
+    AVOID_RETURN = 3
+
+
+class Reaction(enum.IntEnum):
+    STOP = 0
+    AVOID = 1
+
+
+REACTIONS = tuple(r.name.lower() for r in Reaction)
+
+
+class HumanCmd(enum.IntEnum):
+    """What the physics backend does with the body part before the next tick."""
+
+    NONE = 0
+    SPAWN = 1  # place it at ``HumanState.pose``, at rest
+    PARK = 2  # move it out of reach
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings (changing one recompiles the MJX path)."""
+
+    control_hz: float = D.CONTROL_RATE_HZ
+    substeps: int = D.SUBSTEPS
+    max_time_s: float = D.MAX_TIME_S
+    policy_hz: float = D.POLICY_RATE_HZ
+    skin_hz: float = D.SKIN_RATE_HZ
+    paper_compat: bool = False
+    mass_set: str = "paper"
+    release_delay_s: float = D.RELEASE_DELAY_S
+    contact_threshold_n: float = D.CONTACT_THRESHOLD_N
+    return_timeout_s: float = D.RETURN_TIMEOUT_S
+    max_joint_accel_rad_s2: float = D.MAX_JOINT_ACCEL_RAD_S2
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def n_ticks(self) -> int:
+        return int(math.ceil(self.max_time_s * self.control_hz))
+
+
+# ----------------------------------------------------------------------------- parameters
+@pytree_dataclass
+class TaskParams:
+    """Attributes:
+    v_max_m_s: () TCP speed of the task, m/s.
+    """
+
+    v_max_m_s: jax.Array
+
+
+@pytree_dataclass
+class HumanParams:
+    """The body part and its contact (docs/method.md §1, §3).
+
+    Attributes:
+      phase: () int task phase of the disturbance (0 +y, 1 -z, 3 -x), -1 none.
+      body_part: () int index into ``model.BODY_PARTS`` of the robot part that is hit, -1 none.
+      mass_kg: () mass of the body part, kg.
+      stiffness_n_m: () tissue spring, N/m.
+      pad_stiffness_n_m: () the pad's compliance in series with the tissue, N/m.
+      trigger_progress: () fraction of the phase's length at which the body part appears.
+      lifetime_s: () longest time the body part stays, s (inf: until its contact ends).
+      force_limit_n: () the limit the measured peak force is judged against, N.
+    """
+
+    phase: jax.Array
+    body_part: jax.Array
+    mass_kg: jax.Array
+    stiffness_n_m: jax.Array
+    pad_stiffness_n_m: jax.Array
+    trigger_progress: jax.Array
+    lifetime_s: jax.Array
+    force_limit_n: jax.Array
+
+
+@pytree_dataclass
+class SkinParams:
+    """Attributes:
+    level_fractions: (3,) pad thresholds of levels 0, 1, 2 as fractions of the pressure range.
+    pressure_range_n: () contact force that saturates a pad, N.
+    pressure_tau_s: () pneumatic lag, s.
+    noise_std: () readout noise, fraction of the range.
+    seed: () uint32 seed of the readout noise.
+    """
+
+    level_fractions: jax.Array
+    pressure_range_n: jax.Array
+    pressure_tau_s: jax.Array
+    noise_std: jax.Array
+    seed: jax.Array
+
+
+@pytree_dataclass
+class ReactionParams:
+    """Attributes:
+    kind: () int ``Reaction``.
+    """
+
+    kind: jax.Array
+
+
+@pytree_dataclass
+class RolloutParams:
+    """Per-rollout parameters, grouped by stage; built by ``skinjax.params.to_params``.
+
+    Attributes:
+      policy_id: () int index into ``policies.POLICIES``.
+      policy: the threshold policy's parameters (its ``paper_compat`` comes from ``SimConfig``).
+      task, human, skin, reaction: the other stages' parameters.
+    """
+
+    policy_id: jax.Array
+    policy: PolicyParams
+    task: TaskParams
+    human: HumanParams
+    skin: SkinParams
+    reaction: ReactionParams
+
+
+# ----------------------------------------------------------------------------- physics -> control
+@pytree_dataclass
+class TickSensors:
+    """Physics reduced over one tick's substeps (``backends.reduce_sensors``).
+
+    Attributes:
+      pad_force_max_n: (P,) peak normal contact force on each pad, N.
+      contact_force_max_n: () peak total contact force on the body part, N.
+      contact_impulse_ns: () integral of that force over the tick, N s.
+      spring_deflection_max_m: () peak compression of the tissue + pad spring, m.
+      contact_onset_s: () time into the tick of the first substep in contact (the tick's length if none), s.
+    """
+
+    pad_force_max_n: jax.Array
+    contact_force_max_n: jax.Array
+    contact_impulse_ns: jax.Array
+    spring_deflection_max_m: jax.Array
+    contact_onset_s: jax.Array
+
+
+# ----------------------------------------------------------------------------- stage states
+@pytree_dataclass
+class TaskState:
+    """Attributes:
+    phase: () int current task phase (4 = done).
+    target_m: (3,) where the current phase ends, world frame, m.
+    """
+
+    phase: jax.Array
+    target_m: jax.Array
+
+
+@pytree_dataclass
+class ContactState:
+    """Attributes:
+    had_contact: () bool, the body part has touched the robot.
+    ended: () bool, that first contact is over.
+    end_t_s: () when it ended, s (NaN before).
+    first_t_s: () first substep in contact, s (NaN before).
+    pad: () int pad with the largest force at first contact, -1 before.
+    """
+
+    had_contact: jax.Array
+    ended: jax.Array
+    end_t_s: jax.Array
+    first_t_s: jax.Array
+    pad: jax.Array
+
+
+@pytree_dataclass
+class ThresholdState:
+    """The policy's latest output, held between its updates.
+
+    Attributes:
+      levels: (P,) int threshold level per pad (0 most sensitive).
+      force_n: (P,) transient force estimate, N (NaN where the policy makes none).
+      mass_kg: (P,) robot mass used in the estimate, kg.
+    """
+
+    levels: jax.Array
+    force_n: jax.Array
+    mass_kg: jax.Array
+
+
+@pytree_dataclass
+class DetectionState:
+    """Attributes:
+    pressure: (P,) lagged pad pressure, fraction of range.
+    sample: (P,) latest 30 Hz noisy readout, fraction of range.
+    firing: () bool, some pad is over its threshold.
+    n_detections: () int rising edges of ``firing``.
+    detected: () bool, at least one detection.
+    first_t_s: () time of the first detection, s (NaN before).
+    """
+
+    pressure: jax.Array
+    sample: jax.Array
+    firing: jax.Array
+    n_detections: jax.Array
+    detected: jax.Array
+    first_t_s: jax.Array
+
+
+@pytree_dataclass
+class ReactionState:
+    """Attributes:
+    mode: () int ``Mode``.
+    u_avoid: (3,) unit direction of the hit pad's motion at impact.
+    speed_m_s: () the hit pad's speed at impact, m/s (NaN before).
+    q_impact: (6,) joint configuration at impact (or at a detection without contact), rad.
+    away_time_s: () time spent moving away in the current AVOID, s.
+    return_time_s: () time spent returning in the current AVOID, s.
+    """
+
+    mode: jax.Array
+    u_avoid: jax.Array
+    speed_m_s: jax.Array
+    q_impact: jax.Array
+    away_time_s: jax.Array
+    return_time_s: jax.Array
+
+
+@pytree_dataclass
+class HumanState:
+    """Attributes:
+    spawned: () bool, the body part has appeared.
+    removed: () bool, it has withdrawn.
+    spawn_t_s: () when it appeared, s (NaN before).
+    target_pad: () int pad it appeared in front of, -1 before.
+    cmd: () int ``HumanCmd`` for the backend before the next tick.
+    pose: (7,) free-joint qpos (position m, quaternion) for a spawn.
+    """
+
+    spawned: jax.Array
+    removed: jax.Array
+    spawn_t_s: jax.Array
+    target_pad: jax.Array
+    cmd: jax.Array
+    pose: jax.Array
+
+
+@pytree_dataclass
+class MetricsState:
+    """Accumulators read by ``metrics`` only; the control path never reads them.
+
+    Attributes:
+      level_at_impact: () int level of the contact pad at first contact, -1 before.
+      force_est_at_impact_n, mass_est_at_impact_kg: () the policy's estimate for that pad, N, kg.
+      speed_at_impact_m_s: () that pad's speed, m/s.
+      iso_lv_force_at_impact_n, iso_em_force_at_impact_n: () ISO estimates with half the moving
+        mass and with the Khatib mass, whatever the policy, N.
+      em_at_impact_kg: () the Khatib mass, kg.
+      peak_force_n: () peak contact force on the body part, N.
+      impulse_ns: () contact impulse, N s.
+      peak_spring_force_n: () peak force in the tissue + pad spring, N.
+      avoid_distance_m: () distance the hit pad travelled away in AVOID, m.
+    """
+
+    level_at_impact: jax.Array
+    force_est_at_impact_n: jax.Array
+    mass_est_at_impact_kg: jax.Array
+    speed_at_impact_m_s: jax.Array
+    iso_lv_force_at_impact_n: jax.Array
+    iso_em_force_at_impact_n: jax.Array
+    em_at_impact_kg: jax.Array
+    peak_force_n: jax.Array
+    impulse_ns: jax.Array
+    peak_spring_force_n: jax.Array
+    avoid_distance_m: jax.Array
+
+
+@pytree_dataclass
+class State:
+    """One rollout between control ticks (split as Brax splits physics, metrics and info).
+
+    Attributes:
+      tick: () int control ticks done; t_s: () = tick / control rate, s.
+      done, timed_out, nonfinite: () bool; a done rollout is frozen.
+      total_time_s: () task time when done, s (NaN before).
+      qd_cmd: (6,) joint-velocity command for the next tick, rad/s.
+      task, contact, thresholds, detection, reaction, human: the control stages.
+      metrics: accumulators for the results.
+    """
+
+    tick: jax.Array
+    t_s: jax.Array
+    done: jax.Array
+    timed_out: jax.Array
+    nonfinite: jax.Array
+    total_time_s: jax.Array
+    qd_cmd: jax.Array
+    task: TaskState
+    contact: ContactState
+    thresholds: ThresholdState
+    detection: DetectionState
+    reaction: ReactionState
+    human: HumanState
+    metrics: MetricsState
