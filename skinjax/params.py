@@ -11,7 +11,12 @@ from skinjax import defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS
 from skinjax.rollout.types import (
-    REACTIONS, HumanParams, ReactionParams, RolloutParams, SkinParams, TaskParams,
+    REACTIONS,
+    HumanParams,
+    ReactionParams,
+    RolloutParams,
+    SkinParams,
+    TaskParams,
 )
 
 SCENARIO_PHASES = {"+y": 0, "-z": 1, "-x": 3}
@@ -116,7 +121,8 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     pol = np.array([policies.policy_id(str(x)) for x in df["policy"]], np.int32)
     rea = np.array([_reaction_id(x) for x in df["reaction"]], np.int32)
     sc = np.array([parse_scenario(x) for x in df["scenario"]], np.int32).reshape(n, 2)
-    num = {c: _numeric(df, c) for c in list(DEFAULTS) + ["rep"] if c not in ("policy", "reaction", "scenario", "region")}
+    text_cols = ("policy", "reaction", "scenario", "region")
+    num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     _check("v_max_m_s", num["v_max_m_s"], positive=True, hi=D.V_MAX_LIMIT_M_S)
     _check("human_mass_kg", num["human_mass_kg"], positive=True)
     _check("stiffness_n_m", num["stiffness_n_m"], positive=True)

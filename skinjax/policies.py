@@ -8,7 +8,7 @@ Fail safe: unless ``paper_compat``, any undefined, non-finite or stale estimate 
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

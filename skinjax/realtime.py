@@ -92,6 +92,7 @@ class ThresholdEstimator:
         none = lambda v: None if not np.isfinite(v) else float(v)
         return [
             dict(pad=i, body_part=BODY_PARTS[self.meta.pad_body_part[i]], speed_m_s=none(out.speed_m_s[i]),
-                 effective_mass_kg=none(out.effective_mass_kg[i]), force_n=none(out.force_n[i]), level=int(out.levels[i]))
+                 effective_mass_kg=none(out.effective_mass_kg[i]), force_n=none(out.force_n[i]),
+                 level=int(out.levels[i]))
             for i in range(self.meta.n_pads)
         ]

@@ -41,7 +41,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None
         raise InputError("backend", f"unknown {backend!r}; choose one of {', '.join(BACKENDS)}")
     unknown = sorted(set(opts) - set(options(backend)))
     if unknown:
-        raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {', '.join(options(backend))})")
+        takes = ", ".join(options(backend))
+        raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {takes})")
     return REGISTRY[backend](params, cfg, **opts)
 
 

@@ -7,7 +7,7 @@ import copy
 import dataclasses
 import functools
 import os
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import mujoco

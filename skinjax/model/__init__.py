@@ -70,7 +70,7 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
     pad_bodies = m.site_bodyid[pad_sites]
     chain_ids = np.array([bid(n) for n in CHAIN_BODIES])
     chain_len = []
-    for i, pad in enumerate(PADS):
+    for pad in PADS:
         link = "rg6" if pad.parent == "rg6_base" else pad.parent
         chain_len.append(CHAIN_BODIES.index(link) + 1)
     normals = []

@@ -7,7 +7,14 @@ has ``init`` and ``update(sub, inputs, params, cfg) -> (sub, events)``; ``step``
 from skinjax.rollout.metrics import METRIC_COLUMNS, results
 from skinjax.rollout.step import TRACE_FIELDS, init, step, trace_row
 from skinjax.rollout.types import (
-    REACTIONS, HumanCmd, Mode, Reaction, RolloutParams, SimConfig, State, TickSensors,
+    REACTIONS,
+    HumanCmd,
+    Mode,
+    Reaction,
+    RolloutParams,
+    SimConfig,
+    State,
+    TickSensors,
 )
 
 __all__ = ["METRIC_COLUMNS", "REACTIONS", "TRACE_FIELDS", "HumanCmd", "Mode", "Reaction", "RolloutParams",

@@ -10,7 +10,7 @@ import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax.model import series_stiffness
-from skinjax.rollout.types import Mode, MetricsState, Reaction, RolloutParams, TickSensors
+from skinjax.rollout.types import MetricsState, Mode, Reaction, RolloutParams, TickSensors
 
 
 class Inputs(NamedTuple):

@@ -1,0 +1,375 @@
+"""Each rollout stage on its own, with no physics: inputs are made by hand."""
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from skinjax import defaults as D
+from skinjax.backends import common
+from skinjax.errors import InputError
+from skinjax.rollout import contact, detection, human, metrics, reaction, task
+from skinjax.rollout.common import crossed
+from skinjax.rollout.types import (
+    HumanCmd,
+    HumanParams,
+    Mode,
+    Reaction,
+    ReactionParams,
+    SimConfig,
+    SkinParams,
+    TaskParams,
+    TickSensors,
+)
+
+CFG = SimConfig()
+f32 = lambda v: jnp.asarray(v, jnp.float32)
+
+
+# ----------------------------------------------------------------------------- reaction
+def _reaction_run(kind, fire_seq, q_seq, cfg=CFG):
+    upd = jax.jit(functools.partial(reaction.update, cfg=cfg))
+    rs = reaction.init(np.zeros(6))
+    modes = []
+    for k, (fire, q) in enumerate(zip(fire_seq, q_seq)):
+        prev_fire = fire_seq[k - 1] if k else False
+        inp = reaction.Inputs(q=f32(q), fire=jnp.asarray(fire), rising=jnp.asarray(fire and not prev_fire),
+                              new_contact=jnp.asarray(k == 0), had_contact=jnp.asarray(True),
+                              hit_vel_m_s=f32([0.3, 0.0, 0.4]), hit_normal=f32([0, 0, 1]))
+        rs, _ = upd(rs, inp, ReactionParams(kind=jnp.asarray(kind)))
+        modes.append(int(rs.mode))
+    return rs, modes
+
+
+def test_stop_holds_while_firing_and_resumes():
+    fire = [True] * 5 + [False] * 3
+    rs, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire))
+    assert modes == [Mode.STOPPED] * 5 + [Mode.TASK] * 3
+    np.testing.assert_allclose(rs.u_avoid, [0.6, 0.0, 0.8], atol=1e-6)  # the pad's direction at impact
+    assert float(rs.speed_m_s) == pytest.approx(0.5)
+
+
+def test_avoid_moves_away_returns_then_resumes():
+    away = np.full(6, 0.2)
+    fire = [True] * 4 + [False] * 6
+    q = [np.zeros(6)] + [away] * 6 + [np.full(6, 0.01)] * 3  # back within 0.05 rad at tick 7
+    rs, modes = _reaction_run(Reaction.AVOID, fire, q)
+    assert modes[:4] == [Mode.AVOID_AWAY] * 4
+    assert modes[4:7] == [Mode.AVOID_RETURN] * 3
+    assert modes[7:] == [Mode.TASK] * 3
+
+
+def test_avoid_return_ends_on_its_timeout():
+    cfg = SimConfig(return_timeout_s=0.1)
+    fire = [True] * 2 + [False] * 30
+    far = [np.zeros(6)] + [np.full(6, 0.5)] * 61  # never back within the tolerance
+    rs, modes = _reaction_run(Reaction.AVOID, fire, far, cfg)
+    # away for 2 ticks (0.02 s): the timeout is max(0.1, 2 * 0.02 + 0.5) = 0.54 s, longer than 30 ticks
+    assert modes[-1] == Mode.AVOID_RETURN
+    fire = [True] * 2 + [False] * 60
+    rs, modes = _reaction_run(Reaction.AVOID, fire, far, cfg)
+    first_task = modes.index(Mode.TASK)
+    # return_time counts from the first return tick; the switch comes when it exceeds 0.54 s
+    assert first_task == 2 + 56, modes
+
+
+def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
+    rs = dataclasses.replace(reaction.init(np.zeros(6)), mode=jnp.asarray(Mode.AVOID_AWAY, jnp.int32),
+                             u_avoid=f32([0, 0, 1]), speed_m_s=f32(0.3))
+    jac = f32(np.eye(3, 6))  # the pad moves with joints 0-2 along x, y, z
+    fast = SimConfig(max_joint_accel_rad_s2=1e6)
+    cmd = lambda rs, cfg: reaction.command(rs, f32([0.5, 0, 0]), f32(np.eye(6)), jac, f32(np.zeros(6)), cfg)
+    qd = cmd(rs, fast)
+    np.testing.assert_allclose(qd, [0, 0, -0.3, 0, 0, 0], atol=1e-4)
+    rs = dataclasses.replace(rs, mode=jnp.asarray(Mode.AVOID_RETURN, jnp.int32))
+    qd = cmd(rs, fast)
+    np.testing.assert_allclose(qd, [0, 0, 0.15, 0, 0, 0], atol=1e-4)  # back at half the speed
+    # the acceleration limit: 10 rad/s^2 x 10 ms = 0.1 rad/s per tick at most
+    qd = cmd(rs, CFG)
+    assert float(jnp.max(jnp.abs(qd))) == pytest.approx(0.1, rel=1e-5)
+
+
+# ----------------------------------------------------------------------------- detection
+SKIN = SkinParams(level_fractions=f32(D.LEVEL_FRACTIONS), pressure_range_n=f32(80.0), pressure_tau_s=f32(0.01),
+                  noise_std=f32(0.0), seed=jnp.asarray(7, jnp.uint32))
+
+
+def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
+    upd = jax.jit(functools.partial(detection.update, cfg=CFG))
+    ds = detection.init(n_pads)
+    out = []
+    for k, f in enumerate(forces_n):
+        t_old, t = k * CFG.dt_s, (k + 1) * CFG.dt_s
+        inp = detection.Inputs(f32(f), jnp.asarray(levels, jnp.int32), jnp.asarray(k), f32(t),
+                               crossed(f32(t_old), f32(t), CFG.skin_hz) | (first_sample & (k == 0)))
+        ds, ev = upd(ds, inp, skin)
+        out.append((ds, ev))
+    return out
+
+
+def test_pneumatic_lag_is_first_order():
+    out = _detect([[40.0, 0.0]] * 5, [2, 2])
+    # a 0.5 compression step through a 10 ms lag sampled every 10 ms: 0.5 (1 - e^-k)
+    p = np.array([float(ds.pressure[0]) for ds, _ in out])
+    np.testing.assert_allclose(p, 0.5 * (1 - np.exp(-np.arange(1, 6))), rtol=1e-5)
+    assert float(out[0][0].pressure[1]) == 0.0
+
+
+def test_pressure_saturates_at_the_range():
+    out = _detect([[800.0, 0.0]] * 20, [2, 2])
+    assert float(out[-1][0].pressure[0]) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_readout_is_sampled_at_30_hz():
+    skin = SkinParams(**{**SKIN.__dict__, "noise_std": f32(0.01)})
+    out = _detect([[40.0, 40.0]] * 100, [2, 2], skin, first_sample=False)  # one second at 100 Hz
+    samples = np.array([np.zeros(2)] + [np.asarray(ds.sample) for ds, _ in out])
+    new_sample = np.any(samples[1:] != samples[:-1], axis=1)
+    assert int(new_sample.sum()) == 30
+    assert np.nonzero(new_sample)[0][0] == 3  # the first period ends at 33 ms, inside tick 4
+    assert np.all(samples >= 0) and np.all(samples <= 1)
+
+
+@pytest.mark.parametrize("level, fires_at_n", [(0, 4.1), (1, 60.1), (2, 76.1)])
+def test_each_level_fires_above_its_fraction(level, fires_at_n):
+    below = _detect([[fires_at_n - 0.3, 0.0]] * 30, [level, 0])
+    above = _detect([[fires_at_n, 0.0]] * 30, [level, 0])
+    assert not any(bool(ev.fire) for _, ev in below)
+    ev = [bool(ev.fire) for _, ev in above]
+    assert ev[-1] and sum(bool(e.rising) for _, e in above) == 1
+    assert int(above[-1][0].n_detections) == 1 and bool(above[-1][0].detected)
+
+
+# ----------------------------------------------------------------------------- contact
+def _sens(pads, force, defl=0.0, onset=0.01):
+    return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset))
+
+
+def test_contact_bookkeeping():
+    upd = jax.jit(functools.partial(contact.update, cfg=CFG))
+    cs = contact.init()
+    seq = [(0.0, [0, 0, 0]), (50.0, [1, 9, 3]), (20.0, [0, 20, 0]), (0.0, [0, 0, 0]), (30.0, [30, 0, 0])]
+    news = []
+    for k, (f, pads) in enumerate(seq):
+        cs, ev = upd(cs, contact.Inputs(_sens(pads, f, onset=0.004), jnp.asarray(True), f32(k * 0.01),
+                                        f32((k + 1) * 0.01)))
+        news.append(bool(ev.new))
+    assert news == [False, True, False, False, False]  # one first contact, never a second
+    assert int(cs.pad) == 1  # the pad with the largest force at first contact
+    assert float(cs.first_t_s) == pytest.approx(0.014)
+    assert bool(cs.ended) and float(cs.end_t_s) == pytest.approx(0.04)
+    # a body part that is not present makes no contact
+    cs2, ev = upd(contact.init(), contact.Inputs(_sens([0, 9, 0], 50.0), jnp.asarray(False), f32(0), f32(0.01)))
+    assert not bool(ev.new) and int(cs2.pad) == -1
+
+
+# ----------------------------------------------------------------------------- human
+def test_ahead_distance_clears_the_capsule(rng):
+    for _ in range(200):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        h, c = rng.uniform(0.01, 0.1), rng.uniform(0.03, 0.1)
+        s = float(human.ahead_distance_m(f32(u), f32(a), f32(h), f32(c)))
+        p = s * u  # sphere centre; distance to the capsule's segment must be the clearance
+        t = np.clip(p @ a, -h, h)
+        assert np.linalg.norm(p - t * a) == pytest.approx(c, rel=1e-4)
+
+
+def test_quat_x_to_rotates_x_onto_n(rng):
+    import mujoco
+
+    for n in [rng.normal(size=3) for _ in range(20)] + [np.array([-1.0, 0, 0])]:
+        n = n / np.linalg.norm(n)
+        q = np.asarray(human.quat_x_to(f32(n)), np.float64)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+        np.testing.assert_allclose(mat.reshape(3, 3)[:, 0], n, atol=1e-5)
+
+
+class _Meta:
+    pad_body_part = np.array([0, 1, 1, 2])
+    pad_half_length_m = np.array([0.05, 0.05, 0.05, 0.05])
+    pad_radius_m = 0.03
+    human_radius_m = 0.04
+
+
+def _kin4():
+    from skinjax.kinematics import Kinematics
+
+    P = 4
+    normals = f32([[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 1, 0]])
+    z = lambda *s: jnp.zeros(s, jnp.float32)
+    return Kinematics(q=z(6), qd=z(6), tcp_pos=z(3), tcp_jac=z(6, 6), pad_pos=f32(np.arange(P * 3).reshape(P, 3)),
+                      pad_jacp=z(P, 3, 6), pad_normal=normals, pad_axis=f32([[0, 0, 1]] * P),
+                      pad_frame_pos=z(P, 3), pad_frame_jacp=z(P, 3, 6), mass_matrix=z(6, 6),
+                      body_jacp=z(7, 3, 6), body_jacr=z(7, 3, 6), body_inertia=z(7, 3, 3))
+
+
+HP = HumanParams(phase=jnp.asarray(0), body_part=jnp.asarray(1), mass_kg=f32(5.6), stiffness_n_m=f32(75e3),
+                 pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), lifetime_s=f32(np.inf),
+                 force_limit_n=f32(280.0))
+
+
+def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0):
+    kin = _kin4()
+    vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
+    inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
+                       jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t))
+    return human.update(hs, inp, hp, CFG, _Meta)[0]
+
+
+def test_spawn_ahead_of_the_chosen_pad_and_withdraw_after_release():
+    hs = human.init()
+    hs = _human_tick(hs, 0.10, 0.49)
+    assert int(hs.cmd) == HumanCmd.NONE and not bool(hs.spawned)
+    hs = _human_tick(hs, 0.11, 0.50, mode=Mode.STOPPED)
+    assert not bool(hs.spawned)  # never during a reaction
+    hs = _human_tick(hs, 0.12, 0.51)
+    assert int(hs.cmd) == HumanCmd.SPAWN and int(hs.target_pad) == 2  # lower-arm pad facing +y
+    # ahead of pad 2 along its velocity (+x): clearance 0.072 m from its side
+    np.testing.assert_allclose(hs.pose[:3], np.array([6, 7, 8]) + [0.072, 0, 0], atol=1e-6)
+    hs = _human_tick(hs, 0.13, 0.6)
+    assert int(hs.cmd) == HumanCmd.NONE
+    hs = _human_tick(hs, 0.20, 0.7, ended=True, end_t=0.16)
+    assert int(hs.cmd) == HumanCmd.NONE  # 40 ms after the contact ended
+    hs = _human_tick(hs, 0.21, 0.7, ended=True, end_t=0.16)
+    assert int(hs.cmd) == HumanCmd.PARK and bool(hs.removed)
+    hs = _human_tick(hs, 0.22, 0.7, ended=True, end_t=0.16)
+    assert int(hs.cmd) == HumanCmd.NONE  # parked once
+
+
+def test_stop_lifetime_withdraws_the_body_part():
+    hp = HumanParams(**{**HP.__dict__, "lifetime_s": f32(1.0)})
+    hs = _human_tick(human.init(), 0.5, 0.6, hp)
+    assert bool(hs.spawned)
+    assert int(_human_tick(hs, 1.5, 0.6, hp).cmd) == HumanCmd.NONE
+    assert int(_human_tick(hs, 1.51, 0.6, hp).cmd) == HumanCmd.PARK
+
+
+def test_no_disturbance_never_spawns():
+    hp = HumanParams(**{**HP.__dict__, "phase": jnp.asarray(-1)})
+    assert not bool(_human_tick(human.init(), 0.5, 0.9, hp, phase=-1).spawned)
+
+
+# ----------------------------------------------------------------------------- task
+def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
+    ts = task.init(np.zeros(3))
+    np.testing.assert_allclose(ts.target_m, [0, 0.6, 0])
+    tp = TaskParams(v_max_m_s=f32(0.5))
+    ts1, ev = task.update(ts, task.Inputs(f32([0, 0.59, 0]), jnp.asarray(Mode.TASK)), tp, CFG)
+    assert int(ts1.phase) == 0 and float(ev.progress) == pytest.approx(0.59 / 0.6, rel=1e-5)
+    np.testing.assert_allclose(ev.v_task_m_s, [0, 0.0625, 0], atol=1e-6)  # 0.5 m/s x 12.5 x 0.01 m
+    ts2, _ = task.update(ts, task.Inputs(f32([0, 0.595, 0]), jnp.asarray(Mode.STOPPED)), tp, CFG)
+    assert int(ts2.phase) == 0
+    ts3, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, CFG)
+    assert int(ts3.phase) == 1
+    np.testing.assert_allclose(ts3.target_m, [0.01, 0.595, -0.35], atol=1e-6)  # from where phase 0 ended
+    assert not bool(ev.done)
+
+
+def test_cross_track_term_brings_the_tcp_back_to_the_line():
+    v, remaining, direction = task.task_velocity(f32([0.02, 0.3, 0.0]), 0, f32([0, 0.6, 0]), f32(0.5))
+    np.testing.assert_allclose(v, [-0.1, 0.5, 0], atol=1e-6)
+    assert float(remaining) == pytest.approx(0.3)
+
+
+# ----------------------------------------------------------------------------- metrics
+def _results(**over):
+    """``metrics.results`` on a hand-made batched state of 1 rollout."""
+    import types
+
+    base = dict(total_time_s=5.0, timed_out=False, nonfinite=False, n_det=1, detected=True, det_t=1.02,
+                had_contact=True, contact_t=1.0, peak=300.0, spring=150.0, avoid=0.02, kind=Reaction.AVOID)
+    base.update(over)
+    a = lambda v: np.asarray([v])
+    ms = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], metrics.init())
+    ms = ms.__class__(**{**ms.__dict__, "peak_force_n": a(base["peak"]), "peak_spring_force_n": a(base["spring"]),
+                         "avoid_distance_m": a(base["avoid"])})
+    st = types.SimpleNamespace(
+        total_time_s=a(base["total_time_s"]), timed_out=a(base["timed_out"]), nonfinite=a(base["nonfinite"]),
+        metrics=ms, detection=types.SimpleNamespace(n_detections=a(base["n_det"]), detected=a(base["detected"]),
+                                                    first_t_s=a(base["det_t"])),
+        contact=types.SimpleNamespace(had_contact=a(base["had_contact"]), first_t_s=a(base["contact_t"]), pad=a(3)),
+        human=types.SimpleNamespace(target_pad=a(3)))
+    prm = types.SimpleNamespace(human=types.SimpleNamespace(stiffness_n_m=a(75e3), force_limit_n=a(280.0)),
+                                reaction=types.SimpleNamespace(kind=a(base["kind"])))
+    return {k: v[0] for k, v in metrics.results(st, prm).items()}
+
+
+def test_metrics_definitions():
+    r = _results()
+    assert tuple(r) == metrics.METRIC_COLUMNS
+    assert r["reacted"] and r["reaction_time_s"] == pytest.approx(0.02)
+    assert r["total_time_s"] == pytest.approx(5.0 + D.DETECTION_PENALTY_S)
+    assert r["exceeded_limit"]  # 300 N > 280 N
+    assert r["energy_j"] == pytest.approx(150.0**2 / (2 * 75e3))
+    assert r["avoid_distance_m"] == pytest.approx(0.02)
+    assert np.isnan(_results(kind=Reaction.STOP)["avoid_distance_m"])
+
+
+def test_reacted_needs_a_detection_after_the_contact():
+    r = _results(det_t=0.5)  # detected before the contact began (a false detection)
+    assert not r["reacted"] and np.isnan(r["reaction_time_s"])
+    assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + 2 * D.DETECTION_PENALTY_S)
+    assert not _results(had_contact=False)["reacted"]
+    assert not _results(peak=280.0)["exceeded_limit"]
+
+
+def test_nonfinite_rollouts_get_nan_results():
+    r = _results(nonfinite=True)
+    for k in ("total_time_s", "task_time_s", "peak_force_n", "impulse_ns", "energy_j"):
+        assert np.isnan(r[k]), k
+
+
+# ----------------------------------------------------------------------------- backends.common
+class _SensMeta:
+    pad_touch_sensor_adr = np.array([0, 1])
+    human_touch_sensor_adr = 2
+    spring_sensor_adr = 3
+    human_qpos_adr, human_dof_adr, spring_qpos_adr, spring_dof_adr = 2, 1, 9, 7
+
+
+def test_sensor_reduction_same_in_numpy_and_jax(rng):
+    sd = rng.uniform(0, 3, size=(5, 20, 4))
+    sd[1, :, 2] = 0.0  # no contact in rollout 1
+    a = common.reduce_sensors(sd, _SensMeta, 5e-4, 1.0)
+    b = common.reduce_sensors(jnp.asarray(sd, jnp.float32), _SensMeta, 5e-4, 1.0, xp=jnp)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(y, x, rtol=1e-6)
+    first = np.argmax(sd[0, :, 2] > 1.0)
+    assert a.contact_onset_s[0] == pytest.approx((first + 1) * 5e-4)
+    assert a.contact_onset_s[1] == pytest.approx(20 * 5e-4)
+    np.testing.assert_allclose(a.pad_force_max_n, sd[:, :, :2].max(axis=1))
+
+
+def test_spawn_and_park_same_in_numpy_and_jax(rng):
+    qpos, qvel = rng.normal(size=(3, 10)), rng.normal(size=(3, 8))
+    cmd = np.array([HumanCmd.NONE, HumanCmd.SPAWN, HumanCmd.PARK])
+    pose = rng.normal(size=(3, 7))
+    a = common.apply_human(qpos, qvel, cmd, pose, _SensMeta)
+    b = common.apply_human(jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(cmd), jnp.asarray(pose), _SensMeta,
+                           xp=jnp)
+    np.testing.assert_allclose(b[0], a[0], rtol=1e-6)
+    np.testing.assert_allclose(b[1], a[1], rtol=1e-6)
+    np.testing.assert_array_equal(a[0][0], qpos[0])  # NONE leaves the state alone
+    np.testing.assert_array_equal(a[1][0], qvel[0])
+    np.testing.assert_array_equal(a[0][1, 2:9], pose[1])
+    np.testing.assert_array_equal(a[0][2, 2:9], common.PARK_QPOS)
+    assert a[0][1, 9] == 0.0 and np.all(a[1][1:, 1:8] == 0.0)
+    np.testing.assert_array_equal(a[0][1, :2], qpos[1, :2])  # the arm is untouched
+
+
+def test_unknown_backend_option_is_an_error():
+    from skinjax import backends, params as P
+
+    prm = P.to_params(P.grid())
+    with pytest.raises(InputError, match="nthread"):
+        backends.run(prm, backend="mjx", nthread=2)
+    with pytest.raises(InputError, match="backend"):
+        backends.run(prm, backend="bullet")
+    assert backends.options("mujoco") == ("nthread", "progress", "trace")
+    assert backends.options("mjx") == ("impl", "chunk_ticks", "trace")
