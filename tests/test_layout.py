@@ -1,0 +1,72 @@
+"""The package's import structure: no cycles, and each rollout stage imports only lower layers."""
+import ast
+import pathlib
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1] / "skinjax"
+# the rollout package, lowest first: a module may import only modules before it
+ROLLOUT_ORDER = ("types", "common", "rrmc", "task", "contact", "thresholds", "detection", "reaction", "human",
+                 "metrics", "step", "__init__")
+
+
+def _module_name(path: pathlib.Path) -> str:
+    parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: pathlib.Path) -> set[str]:
+    """skinjax modules imported at module level (function-level imports are lazy by intent)."""
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("skinjax"):
+            out.add(node.module)
+            for a in node.names:  # "from skinjax import iso" imports the module skinjax.iso
+                cand = f"{node.module}.{a.name}"
+                if (ROOT.parent / (cand.replace(".", "/") + ".py")).exists() or (
+                        ROOT.parent / cand.replace(".", "/")).is_dir():
+                    out.add(cand)
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("skinjax")}
+    return out
+
+
+GRAPH = {_module_name(p): _imports(p) for p in ROOT.rglob("*.py")}
+
+
+def test_no_import_cycles():
+    state: dict[str, int] = {}
+
+    def visit(mod, stack):
+        if state.get(mod) == 1:
+            pytest.fail("import cycle: " + " -> ".join([*stack, mod]))
+        if state.get(mod) == 2 or mod not in GRAPH:
+            return
+        state[mod] = 1
+        for dep in GRAPH[mod]:
+            # importing a submodule runs its package's __init__ first; a package importing its own
+            # submodules is the normal re-export, not a cycle
+            if dep != mod and not dep.startswith(mod + "."):
+                visit(dep, [*stack, mod])
+        state[mod] = 2
+
+    for mod in GRAPH:
+        visit(mod, [])
+
+
+@pytest.mark.parametrize("name", ROLLOUT_ORDER)
+def test_rollout_stage_imports_only_lower_layers(name):
+    path = ROOT / "rollout" / f"{name}.py"
+    deps = {d.removeprefix("skinjax.rollout.") for d in _imports(path) if d.startswith("skinjax.rollout.")}
+    rank = ROLLOUT_ORDER.index(name)
+    higher = {d for d in deps if d not in ROLLOUT_ORDER or ROLLOUT_ORDER.index(d) >= rank}
+    assert not higher, f"rollout/{name}.py imports {sorted(higher)}"
+    # and nothing that sits above the rollout (backends, sweeps, the CLI)
+    upper = ("backends", "sweeps", "cli", "paper", "params")
+    above = {d for d in _imports(path) if d.split(".")[1:2] and d.split(".")[1] in upper}
+    assert not above, above
+
+
+def test_no_module_cites_a_document_outside_the_repository():
+    for path in [*ROOT.rglob("*.py"), *ROOT.rglob("*.md")]:
+        assert "SPEC" not in path.read_text(), path
