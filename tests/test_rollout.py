@@ -3,7 +3,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import backends, params as P, rollout
+from skinjax import backends, iso, params as P, rollout
 from skinjax.rollout import task as controller
 from skinjax.errors import InputError
 from skinjax.sweeps import runner
@@ -20,8 +20,8 @@ def test_task_without_disturbance_traces_four_segments(free_run):
     res, prm = free_run
     m = rollout.results(res.state, prm)
     assert not m["timed_out"][0] and not m["contact"][0] and m["n_detections"][0] == 0
-    # 2.05 m of straight lines at 0.5 m/s with decelerations: a little over 4.1 s
-    assert 4.2 < m["total_time_s"][0] < 5.5
+    # 2.05 m of straight lines at 0.5 m/s with decelerations: 4.93 s measured (MuJoCo C and MJX alike)
+    assert abs(m["total_time_s"][0] - 4.93) <= 0.015  # within a tick and a half
     tcp, phase = res.traces["tcp_pos"][0], res.traces["phase"][0]
     start = tcp[0]
     for k, (axis, dist) in enumerate(controller.TASK_SEGMENTS):
@@ -44,24 +44,37 @@ def stiffness_mass_sweep():
 
 
 def test_undetected_peak_force_vs_iso_and_monotone(stiffness_mass_sweep):
+    """The undetected peak against the ISO/TS 15066 closed form with the Khatib mass at impact and the
+    series stiffness of tissue and pad. With a light body part (2 kg against the arm's 16.7 kg) the
+    velocity servo barely matters and the closed form holds to 3 % (measured 1.025-1.028); heavier
+    parts load the arm longer and the servo adds up to 26 % (measured 1.07-1.255). Leaving out the
+    pad's compliance would raise every ratio by sqrt(1 + k / k_pad) >= 1.41."""
     df = stiffness_mass_sweep
     assert df["contact"].all() and not df["reacted"].any()
-    ratio = df["peak_force_n"] / df["iso_em_force_at_impact_n"]
-    print("\npeak / ISO(effective mass) ratio:\n", df.assign(ratio=ratio)[
-        ["stiffness_n_m", "human_mass_kg", "peak_force_n", "iso_em_force_at_impact_n", "ratio"]].round(3).to_string())
-    assert ratio.between(0.2, 3.0).all()
+    k_s = 1.0 / (1.0 / df["stiffness_n_m"].to_numpy() + 1.0 / df["pad_stiffness_n_m"].to_numpy())  # in series
+    closed = np.asarray(iso.transient_force_n(df["speed_at_impact_m_s"].to_numpy(),
+                                              df["effective_mass_at_impact_kg"].to_numpy(),
+                                              df["human_mass_kg"].to_numpy(), k_s))
+    ratio = df["peak_force_n"].to_numpy() / closed
+    print("\npeak / closed form:\n", df.assign(ratio=ratio)[
+        ["stiffness_n_m", "human_mass_kg", "peak_force_n", "ratio"]].round(3).to_string())
+    light = (df["human_mass_kg"] == 2.0).to_numpy()
+    np.testing.assert_allclose(ratio[light], 1.0, atol=0.05)
+    assert np.all((ratio >= 1.0) & (ratio <= 1.3))
     for _, g in df.groupby("human_mass_kg"):
         assert g.sort_values("stiffness_n_m")["peak_force_n"].is_monotonic_increasing
     for _, g in df.groupby("stiffness_n_m"):
         assert g.sort_values("human_mass_kg")["peak_force_n"].is_monotonic_increasing
 
 
-def test_same_seed_same_result():
-    df = P.grid(policy="effective_mass", reaction="avoid", scenario="+y:lower", seed=[3, 3])
-    out = runner.run_frame(df)
-    a, b = out.iloc[0], out.iloc[1]
+def test_same_seed_same_result_other_seed_other_result():
+    df = P.grid(policy="effective_mass", reaction="avoid", scenario="+y:lower", seed=3)
+    a, b = runner.run_frame(df).iloc[0], runner.run_frame(df).iloc[0]  # two separate runs
     for col in rollout.METRIC_COLUMNS:
         assert (a[col] == b[col]) or (pd.isna(a[col]) and pd.isna(b[col])), col
+    c = runner.run_frame(df.assign(seed=4)).iloc[0]
+    # the seed moves the trigger point (0.417 vs 0.589 of the phase) and the noise
+    assert c["peak_force_n"] != a["peak_force_n"] and c["reaction_time_s"] != a["reaction_time_s"]
 
 
 def test_nonfinite_physics_is_flagged_and_excluded():
