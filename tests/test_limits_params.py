@@ -1,0 +1,78 @@
+"""Controller limits, parameter frames and policy dispatch (no physics)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from skinjax import iso, params as P, policies
+from skinjax.model.build import VELOCITY_LIMIT_RAD_S
+from skinjax.rollout import rrmc
+
+
+def test_joint_speed_limit_scales_the_whole_command():
+    qd = jnp.asarray([4.188, 1.0, 0.5, 0.0, -0.2, 0.1], jnp.float32)  # joint 0 at twice its 2.094 rad/s
+    out = np.asarray(rrmc.limit_joint_speed(qd))
+    np.testing.assert_allclose(out, np.asarray(qd) / 2.0, rtol=1e-6)  # direction kept
+    assert np.all(np.abs(out) <= np.asarray(VELOCITY_LIMIT_RAD_S) + 1e-6)
+    small = jnp.asarray([0.1] * 6, jnp.float32)
+    np.testing.assert_array_equal(rrmc.limit_joint_speed(small), small)
+
+
+def test_joint_acceleration_limit():
+    prev = jnp.zeros(6, jnp.float32)
+    target = jnp.asarray([1.0, -0.5, 0, 0, 0, 0.25], jnp.float32)
+    out = np.asarray(rrmc.limit_joint_accel(target, prev, 10.0, 0.01))  # at most 0.1 rad/s per tick
+    np.testing.assert_allclose(out, np.asarray(target) * 0.1, rtol=1e-6)
+    near = prev + 0.05
+    np.testing.assert_allclose(rrmc.limit_joint_accel(near, prev, 10.0, 0.01), near, rtol=1e-6)
+
+
+def test_rrmc_tcp_follows_a_twist_on_a_regular_jacobian(rng):
+    jac = jnp.asarray(rng.normal(size=(6, 6)), jnp.float32)
+    v = jnp.asarray([0.01, -0.02, 0.015], jnp.float32)
+    qd = rrmc.rrmc_tcp(jac, v)
+    np.testing.assert_allclose(np.asarray(jac) @ np.asarray(qd), [0.01, -0.02, 0.015, 0, 0, 0], atol=1e-4)
+
+
+def test_regions_set_stiffness_and_limits():
+    df = P.table(P.grid(region=["", "lower_arm_wrist", "chest"]))
+    r = iso.BODY_REGIONS
+    assert df.stiffness_n_m.tolist() == [75_000.0, r["lower_arm_wrist"].stiffness_n_m, r["chest"].stiffness_n_m]
+    assert df.region_force_limit_n.tolist() == [280.0, 320.0, 280.0]
+    assert df.force_limit_n.tolist() == [280.0, 320.0, 280.0]
+    prm = P.to_params(df)
+    np.testing.assert_allclose(prm.human.force_limit_n, [280.0, 320.0, 280.0])
+    np.testing.assert_allclose(prm.policy.stiffness_n_m, [75e3, 40e3, 25e3])
+
+
+def test_batched_policy_id_dispatch_equals_static_dispatch(rng):
+    P_ = 11
+    m = rng.normal(size=(6, 6))
+    inp = policies.PolicyInputs(
+        pad_vel_m_s=jnp.asarray(rng.normal(size=(P_, 3)) * 0.5, jnp.float32),
+        pad_jacp=jnp.asarray(rng.normal(size=(P_, 3, 6)), jnp.float32),
+        pad_mass_matrix=jnp.asarray(m @ m.T + 6 * np.eye(6), jnp.float32),
+        moving_mass_kg=jnp.asarray(np.linspace(8, 30, P_), jnp.float32),
+        pad_body_part=jnp.asarray([0] * 4 + [1] * 6 + [2]), stale=jnp.asarray(False))
+    pp = policies.policy_params(body_part_levels=(2, 1, 0))
+    traced = jax.jit(lambda pid: policies.evaluate(pid, inp, pp))
+    for pid in range(len(policies.POLICIES)):
+        a, b = policies.evaluate(pid, inp, pp), traced(jnp.asarray(pid))
+        np.testing.assert_array_equal(a.levels, b.levels)
+        np.testing.assert_allclose(a.force_n, b.force_n, rtol=1e-6)
+    # the four policies differ on this input, so a dispatch to the wrong one would show
+    levels = {tuple(np.asarray(traced(jnp.asarray(k)).levels)) for k in range(4)}
+    assert len(levels) == 4
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(v_max_m_s=3.5), "v_max_m_s"), (dict(noise_std=-0.1), "noise_std"), (dict(hand_level=3), "hand_level"),
+    (dict(trigger_progress=1.5), "trigger_progress"), (dict(obstacle_lifetime_s=-1.0), "obstacle_lifetime_s"),
+    (dict(seed=-1), "seed"), (dict(pressure_tau_s=0.0), "pressure_tau_s"),
+])
+def test_more_invalid_parameters(kw, field):
+    from skinjax.errors import InputError
+
+    with pytest.raises(InputError) as e:
+        P.to_params(P.grid(**kw))
+    assert e.value.field == field
