@@ -4,8 +4,8 @@ import pandas as pd
 import pytest
 
 from skinjax import backends, iso, params as P, rollout
-from skinjax.rollout import task as controller
 from skinjax.errors import InputError
+from skinjax.rollout import task as controller
 from skinjax.sweeps import runner
 
 
