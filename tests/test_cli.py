@@ -2,8 +2,10 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from skinjax import iso
 from skinjax.cli import main
 
 START = "0.143,-1.785,2.148,-0.338,0.142,-0.032"
@@ -15,20 +17,89 @@ def run_cli(capsys, *args):
     return rc, out, err
 
 
-def test_thresholds_json(capsys):
-    rc, out, _ = run_cli(capsys, "thresholds", "--policy", "effective_mass", "--q", START, "--qd", "0.3,0.2,-0.3,0.2,0.1,0.1",
-                         "--json")
+# At START with this fast motion the pads' forces spread over all three levels (nearest level
+# boundary 8.8 % away with the defaults, 4.0 % with the lower-arm body model below).
+QD_MIXED = "0.4,1.2,-1.6,0.8,0.6,0.4"
+BODY_PARTS_BY_PAD = ["upper_arm"] * 4 + ["lower_arm"] * 6 + ["hand"]
+
+
+def reference_kinematics():
+    """Float64 pad velocities and M from MuJoCo C at START, QD_MIXED (independent of the CLI)."""
+    import mujoco
+
+    from skinjax import kinematics
+    from skinjax.model import load_model
+
+    m, meta = load_model()
+    d = mujoco.MjData(m)
+    qd = np.array([float(x) for x in QD_MIXED.split(",")])
+    d.qpos[meta.joint_qpos_adr] = [float(x) for x in START.split(",")]
+    d.qvel[meta.joint_dof_adr] = qd
+    kin = kinematics.from_mujoco(m, d, meta)
+    return kin, np.einsum("pij,j->pi", kin.pad_jacp, qd)
+
+
+@pytest.mark.parametrize("extra, human_mass, stiffness, limit, levels", [
+    ([], 5.6, 75_000.0, 280.0, [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]),
+    (["--human-mass", "2", "--stiffness", "40000", "--force-limit", "320"], 2.0, 40_000.0, 320.0,
+     [2, 2, 2, 2, 1, 1, 1, 1, 1, 2, 2]),
+])
+def test_thresholds_json(capsys, extra, human_mass, stiffness, limit, levels):
+    args = ["thresholds", "--policy", "effective_mass", "--q", START, "--qd", QD_MIXED, *extra]
+    rc, out, _ = run_cli(capsys, *args, "--json")
     assert rc == 0
     rows = json.loads(out)
-    assert len(rows) == 11
+    assert [r["pad"] for r in rows] == list(range(11))
     assert set(rows[0]) == {"pad", "body_part", "speed_m_s", "effective_mass_kg", "force_n", "level"}
-    assert [r["body_part"] for r in rows].count("upper_arm") == 4
-    assert all(r["level"] in (0, 1, 2) for r in rows)
+    assert [r["body_part"] for r in rows] == BODY_PARTS_BY_PAD
+    assert [r["level"] for r in rows] == levels  # a CLI stuck at "stale" would give all 0
+    speed = np.array([r["speed_m_s"] for r in rows])
+    mass = np.array([r["effective_mass_kg"] for r in rows])
+    force = np.array([r["force_n"] for r in rows])
+    np.testing.assert_allclose(force, np.asarray(iso.transient_force_n(speed, mass, human_mass, stiffness)), rtol=1e-6)
+    assert [r["level"] for r in rows] == np.where(force >= limit, 0, np.where(force >= limit / 2, 1, 2)).tolist()
+    # speed and Khatib mass against float64 numpy (explicit inverse): measured 1.6e-7 and 2.4e-7 relative
+    kin, vel = reference_kinematics()
+    np.testing.assert_allclose(speed, np.linalg.norm(vel, axis=-1), rtol=1e-5)
+    m_inv = np.linalg.inv(kin.mass_matrix)
+    u = vel / np.linalg.norm(vel, axis=-1, keepdims=True)
+    ref_mass = 1.0 / np.einsum("pi,pij,jk,plk,pl->p", u, kin.pad_jacp, m_inv, kin.pad_jacp, u)
+    np.testing.assert_allclose(mass, ref_mass, rtol=1e-5)
+    # the table prints the same rows, 3 decimals
+    rc, table, _ = run_cli(capsys, *args)
+    assert rc == 0
+    assert_table_matches_json(table, rows)
 
 
-def test_thresholds_table(capsys):
-    rc, out, _ = run_cli(capsys, "thresholds", "--policy", "link_velocity", "--q", START, "--qd", START)
-    assert rc == 0 and len(out.strip().splitlines()) == 12
+def assert_table_matches_json(table, rows):
+    lines = table.strip().splitlines()
+    assert lines[0].split() == ["pad", "body_part", "speed_m_s", "eff_mass_kg", "force_n", "level"]
+    assert len(lines) == 1 + len(rows)
+    for line, r in zip(lines[1:], rows):
+        pad, part, speed, mass, force, level = line.split()
+        assert (int(pad), part, int(level)) == (r["pad"], r["body_part"], r["level"])
+        for text, key in ((speed, "speed_m_s"), (mass, "effective_mass_kg"), (force, "force_n")):
+            if r[key] is None:
+                assert text == "-"
+            else:
+                assert float(text) == pytest.approx(r[key], abs=5e-4 + 1e-9 * abs(r[key])), key
+
+
+@pytest.mark.parametrize("policy", ["uniform", "body_parts", "link_velocity"])
+def test_thresholds_table(capsys, policy):
+    args = ["thresholds", "--policy", policy, "--q", START, "--qd", QD_MIXED]
+    rc, table, _ = run_cli(capsys, *args)
+    rc_json, out, _ = run_cli(capsys, *args, "--json")
+    assert rc == rc_json == 0
+    rows = json.loads(out)
+    assert_table_matches_json(table, rows)
+    expected = {"uniform": [0] * 11, "body_parts": [1] * 4 + [0] * 7, "link_velocity": [2, 1, 1] + [0] * 8}[policy]
+    assert [r["level"] for r in rows] == expected
+    if policy == "link_velocity":  # half the moving mass up to each pad (see test_iso_policies)
+        assert [r["effective_mass_kg"] for r in rows] == pytest.approx([10.354] * 4 + [12.289] * 4 + [13.269, 14.249, 14.85],
+                                                                       rel=1e-6)
+    else:
+        assert all(r["effective_mass_kg"] is None and r["force_n"] is None for r in rows)
 
 
 @pytest.mark.parametrize("args, field", [
@@ -40,7 +111,7 @@ def test_thresholds_table(capsys):
     (["--policy", "uniform", "--q", START, "--qd", START, "--force-limit", "lots"], "--force-limit"),
 ])
 def test_bad_input_one_line(capsys, args, field):
-    rc, out, err = run_cli(capsys, "thresholds", *args)
+    rc, _, err = run_cli(capsys, "thresholds", *args)
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and field in lines[0] and lines[0].startswith("skinjax: error:")
@@ -48,7 +119,7 @@ def test_bad_input_one_line(capsys, args, field):
 
 def test_no_traceback_in_a_real_process():
     p = subprocess.run([sys.executable, "-m", "skinjax.cli", "thresholds", "--policy", "x", "--q", "1", "--qd", "1"],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, check=False)
     assert p.returncode == 2 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 

@@ -7,15 +7,20 @@ from skinjax.model import START_POSE_RAD, build, load_model
 D = build
 
 
+# UR10e DH parameters as Universal Robots publishes them (m), written out here rather than read
+# from skinjax.model.build so that a wrong constant there (regenerated into the MJCF) is caught.
+UR10E_DH_D = (0.1807, 0, 0, 0.17415, 0.11985, 0.11655)
+UR10E_DH_A = (0, -0.6127, -0.57155, 0, 0, 0)
+UR10E_DH_ALPHA = (np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0)
+
+
 def dh_frames(q):
     """Independent UR DH forward kinematics (UR controller 'base' frame)."""
-    a = [0, D.A2, D.A3, 0, 0, 0]
-    d = [D.D1, 0, 0, D.D4, D.D5, D.D6]
-    alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
     T, out = np.eye(4), []
     for i in range(6):
-        ct, st, ca, sa = np.cos(q[i]), np.sin(q[i]), np.cos(alpha[i]), np.sin(alpha[i])
-        T = T @ np.array([[ct, -st * ca, st * sa, a[i] * ct], [st, ct * ca, -ct * sa, a[i] * st], [0, sa, ca, d[i]],
+        ct, st, ca, sa = np.cos(q[i]), np.sin(q[i]), np.cos(UR10E_DH_ALPHA[i]), np.sin(UR10E_DH_ALPHA[i])
+        a, d = UR10E_DH_A[i], UR10E_DH_D[i]
+        T = T @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d],
                           [0, 0, 0, 1]])
         out.append(T.copy())
     return out
@@ -23,9 +28,16 @@ def dh_frames(q):
 
 BASE_LINK_FROM_BASE = np.diag([-1.0, -1.0, 1.0])  # ur_description: base_link = Rz(pi) base
 
+# The MJCF writes joint rpy with 6 significant digits (pi/2 -> 1.5708, 3.7e-6 rad off; pi ->
+# 3.14159, 2.7e-6 rad off). Measured over 3000 random poses: 5.9e-6 m worst position error
+# (3.5e-6 m at these 5 poses) and 1.2e-5 worst tool-frame matrix entry (the five rounded angles
+# sum to 1.6e-5 rad), hence 1e-5 m and 2e-5; a 0.1 mm error in a length fails.
+FK_POS_TOL_M = 1e-5
+FK_ROT_TOL = 2e-5
+
 
 @pytest.mark.parametrize("seed", range(5))
-def test_fk_matches_dh_within_1mm(model, seed):
+def test_fk_matches_dh_within_10um(model, seed):
     m, meta = model
     d = mujoco.MjData(m)
     q = START_POSE_RAD if seed == 0 else np.random.default_rng(seed).uniform(-np.pi, np.pi, 6)
@@ -33,11 +45,12 @@ def test_fk_matches_dh_within_1mm(model, seed):
     mujoco.mj_kinematics(m, d)
     T = dh_frames(q)
     for i, link in zip((3, 4, 5), ("wrist_1_link", "wrist_2_link", "wrist_3_link")):
-        assert np.linalg.norm(BASE_LINK_FROM_BASE @ T[i][:3, 3] - d.site(f"{link}_origin").xpos) < 1e-3
+        err = np.linalg.norm(BASE_LINK_FROM_BASE @ T[i][:3, 3] - d.site(f"{link}_origin").xpos)
+        assert err < FK_POS_TOL_M, (link, err)
     tcp = BASE_LINK_FROM_BASE @ (T[5][:3, 3] + D.TCP_OFFSET_M * T[5][:3, 2])
-    assert np.linalg.norm(tcp - d.site_xpos[meta.tcp_site_id]) < 1e-3
+    assert np.linalg.norm(tcp - d.site_xpos[meta.tcp_site_id]) < FK_POS_TOL_M
     # tool frame orientation too (tool0 = DH frame 6)
-    np.testing.assert_allclose(BASE_LINK_FROM_BASE @ T[5][:3, :3], d.site("tool0").xmat.reshape(3, 3), atol=1e-4)
+    np.testing.assert_allclose(BASE_LINK_FROM_BASE @ T[5][:3, :3], d.site("tool0").xmat.reshape(3, 3), atol=FK_ROT_TOL)
 
 
 def test_committed_mjcf_is_generated():
@@ -45,7 +58,7 @@ def test_committed_mjcf_is_generated():
 
 
 def test_metadata_and_mass_sets():
-    m, meta = load_model("paper")
+    _, meta = load_model("paper")
     assert meta.n_pads == 11
     assert list(meta.pad_body_part) == [0] * 4 + [1] * 6 + [2]
     np.testing.assert_allclose(meta.chain_body_mass_kg[:6], build.MASS_SETS_KG["paper"])

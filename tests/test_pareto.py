@@ -1,7 +1,13 @@
+import itertools
+
 import numpy as np
 import pandas as pd
+import pytest
 
 from skinjax.sweeps import pareto
+
+SUMMARY_COLUMNS = ["policy", "reaction", "total_time_s", "peak_force_max_n", "peak_force_mean_n", "exceeded_pct",
+                   "reacted_pct", "n", "n_nonfinite"]
 
 
 def test_pareto_mask_known_front():
@@ -10,13 +16,108 @@ def test_pareto_mask_known_front():
     assert pareto.pareto_mask(costs).tolist() == [True, True, False, True, True, False]
 
 
-def test_summary_excludes_nonfinite_and_front_sorted():
+def brute_force_front(c):
+    """O(n^2) in plain Python: row i is kept unless some row j is <= in every cost and < in one."""
+    rows = [tuple(map(float, x)) for x in c]
+    return np.array([not any(all(b <= a for a, b in zip(ri, rj)) and any(b < a for a, b in zip(ri, rj)) for rj in rows)
+                     for ri in rows], bool)
+
+
+@pytest.mark.parametrize("n, k, levels", [(1, 2, 3), (2, 2, 1), (12, 2, 3), (40, 2, 4), (40, 3, 3), (60, 3, 6),
+                                          (25, 1, 4), (30, 4, 2)])
+def test_pareto_mask_matches_brute_force(n, k, levels):
+    """Random small-integer costs, so ties in one cost and whole duplicate rows are common."""
+    r = np.random.default_rng(100 * n + k)
+    for _ in range(20):
+        c = r.integers(0, levels, (n, k)).astype(float)
+        if n > 3:
+            c[-1] = c[0]  # at least one duplicated row
+        got = pareto.pareto_mask(c)
+        np.testing.assert_array_equal(got, brute_force_front(c))
+        # duplicates share their fate
+        same = np.all(c[:, None, :] == c[None, :, :], axis=-1)
+        assert np.all(got[:, None] == got[None, :], where=same)
+
+
+def sweep_rows():
+    """3 policies x 2 reactions x 5 reps; flagged (non-finite) rows carry huge values that would
+    show if they were averaged in. Every setting keeps at least one finite rollout."""
+    r = np.random.default_rng(3)
+    rows = []
+    for pol, rea in itertools.product(["uniform", "body_parts", "effective_mass"], ["stop", "avoid"]):
+        for rep in range(5):
+            rows.append({"policy": pol, "reaction": rea, "rep": rep, "total_time_s": float(r.uniform(4, 9)),
+                         "peak_force_n": float(r.choice([0.0, r.uniform(50, 400)])),
+                         "exceeded_limit": bool(r.random() < 0.4), "reacted": bool(r.random() < 0.6), "nonfinite": False})
+    df = pd.DataFrame(rows)
+    flagged = [1, 7, 8, 22, 29]  # uniform/stop once, uniform/avoid twice, effective_mass/stop and /avoid once
+    df.loc[flagged, ["nonfinite", "total_time_s", "peak_force_n", "exceeded_limit", "reacted"]] = [True, 1e6, 1e9, True, True]
+    return df.sample(frac=1.0, random_state=0).reset_index(drop=True)  # settings interleaved
+
+
+def independent_summary(rows, by):
+    out = []
+    keys = list(dict.fromkeys(map(tuple, rows[by].itertuples(index=False))))  # first appearance
+    for key in keys:
+        sel = np.all([rows[b] == v for b, v in zip(by, key)], axis=0)
+        g = rows[sel]
+        ok = g[~g["nonfinite"]]
+        t, f = ok["total_time_s"].to_list(), ok["peak_force_n"].to_list()
+        out.append(dict(zip(by, key), total_time_s=sum(t) / len(t), peak_force_max_n=max(f),
+                        peak_force_mean_n=sum(f) / len(f),
+                        exceeded_pct=100.0 * sum(map(bool, ok["exceeded_limit"])) / len(ok),
+                        reacted_pct=100.0 * sum(map(bool, ok["reacted"])) / len(ok),
+                        n=len(ok), n_nonfinite=int(g["nonfinite"].sum())))
+    return pd.DataFrame(out)
+
+
+def test_summary_whole_frame():
+    rows = sweep_rows()
+    by = ["policy", "reaction"]
+    got = pareto.summarize(rows, by)
+    assert list(got.columns) == SUMMARY_COLUMNS
+    expected = independent_summary(rows, by)
+    assert len(got) == 6 and expected["n_nonfinite"].tolist() != [0] * 6
+    got = got.sort_values(by).reset_index(drop=True)
+    expected = expected.sort_values(by).reset_index(drop=True)
+    for col in SUMMARY_COLUMNS:
+        if col in by:
+            assert got[col].tolist() == expected[col].tolist()
+        else:
+            np.testing.assert_allclose(got[col].to_numpy(float), expected[col].to_numpy(float), rtol=1e-12, err_msg=col)
+
+
+def test_summary_one_column_grouping_and_front():
     rows = pd.DataFrame({
         "policy": ["a", "a", "b", "b", "c"], "total_time_s": [5.0, 7.0, 9.0, np.nan, 6.0],
         "peak_force_n": [200.0, 100.0, 50.0, np.nan, 300.0], "exceeded_limit": [False, False, False, False, True],
         "reacted": [True, False, True, False, False], "nonfinite": [False, False, False, True, False],
     })
+    s = pareto.summarize(rows, ["policy"])
+    expected = pd.DataFrame({
+        "policy": ["a", "b", "c"], "total_time_s": [6.0, 9.0, 6.0], "peak_force_max_n": [200.0, 50.0, 300.0],
+        "peak_force_mean_n": [150.0, 50.0, 300.0], "exceeded_pct": [0.0, 0.0, 100.0], "reacted_pct": [50.0, 100.0, 0.0],
+        "n": [2, 1, 1], "n_nonfinite": [0.0, 1.0, 0.0],
+    })
+    pd.testing.assert_frame_equal(s.reset_index(drop=True), expected, check_dtype=False)
+    front = pareto.pareto_front(s)
+    assert front["policy"].tolist() == ["a", "b"]  # c is no faster than a and harder
+    pd.testing.assert_frame_equal(front, s.iloc[[0, 1]].reset_index(drop=True))
+
+
+def test_pareto_front_of_a_summary_matches_brute_force():
+    s = pareto.summarize(sweep_rows(), ["policy", "reaction"])
+    costs = s[["total_time_s", "peak_force_max_n"]].to_numpy()
+    front = pareto.pareto_front(s)
+    expected = s[brute_force_front(costs)].sort_values("total_time_s").reset_index(drop=True)
+    pd.testing.assert_frame_equal(front, expected)
+    assert front["total_time_s"].is_monotonic_increasing
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: a setting whose every rollout is non-finite drops out of the "
+                                        "summary, so its non-finite count is never reported")
+def test_summary_keeps_a_setting_with_only_nonfinite_rollouts():
+    rows = pd.DataFrame({"policy": ["a", "b"], "total_time_s": [5.0, np.nan], "peak_force_n": [100.0, np.nan],
+                         "exceeded_limit": [False, False], "reacted": [True, False], "nonfinite": [False, True]})
     s = pareto.summarize(rows, ["policy"]).set_index("policy")
-    assert s.loc["b", "n"] == 1 and s.loc["b", "n_nonfinite"] == 1 and s.loc["b", "total_time_s"] == 9.0
-    front = pareto.pareto_front(s.reset_index())
-    assert front["policy"].tolist() == ["a", "b"]  # c is slower than a and harder
+    assert s.loc["b", "n"] == 0 and s.loc["b", "n_nonfinite"] == 1
