@@ -4,7 +4,8 @@ Every policy is a pure function ``(PolicyInputs, PolicyParams) -> PolicyOutput``
 robot's P pads; ``vmap`` batches rollouts. ``POLICIES`` is the open registry: append a
 function with the same signature and it is selectable by name and by integer id
 (``evaluate`` dispatches with ``lax.switch``, so the policy can be a batched parameter).
-Fail safe: unless ``paper_compat``, any undefined, non-finite or stale estimate gives level 0.
+Fail safe: stale or non-finite input gives level 0 in every mode; unless ``paper_compat`` (the authors'
+quirks), an undefined or non-finite estimate gives level 0 too.
 """
 from __future__ import annotations
 
@@ -144,11 +145,10 @@ def evaluate(pid, inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
         out = list(POLICIES.values())[int(pid)](inp, params)
     else:
         out = jax.lax.switch(jnp.asarray(pid, jnp.int32), list(POLICIES.values()), inp, params)
-    if not params.paper_compat:
-        bad_input = ~jnp.all(jnp.isfinite(inp.pad_vel_m_s), axis=-1) | inp.stale
-        out = PolicyOutput(jnp.where(bad_input, iso.LEVEL_MOST_SENSITIVE, out.levels), out.force_n,
-                           out.effective_mass_kg, out.speed_m_s)
-    return out
+    # stale or non-finite input is level 0 in every mode: the paper's quirks change estimates, not safety
+    bad_input = ~jnp.all(jnp.isfinite(inp.pad_vel_m_s), axis=-1) | inp.stale
+    return PolicyOutput(jnp.where(bad_input, iso.LEVEL_MOST_SENSITIVE, out.levels), out.force_n,
+                        out.effective_mass_kg, out.speed_m_s)
 
 
 def thresholds(pid, kin: Kinematics, meta: ModelMeta, params: PolicyParams, stale=False) -> PolicyOutput:

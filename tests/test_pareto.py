@@ -114,8 +114,6 @@ def test_pareto_front_of_a_summary_matches_brute_force():
     assert front["total_time_s"].is_monotonic_increasing
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: a setting whose every rollout is non-finite drops out of the "
-                                        "summary, so its non-finite count is never reported")
 def test_summary_keeps_a_setting_with_only_nonfinite_rollouts():
     rows = pd.DataFrame({"policy": ["a", "b"], "total_time_s": [5.0, np.nan], "peak_force_n": [100.0, np.nan],
                          "exceeded_limit": [False, False], "reacted": [True, False], "nonfinite": [False, True]})

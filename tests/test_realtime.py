@@ -46,12 +46,7 @@ def all_level_0(out, n_pads=11):
     return np.asarray(out.levels).tolist() == [0] * n_pads
 
 
-PAPER_STALE_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "known gap: under paper_compat the policies skip the fail-safe guard (policies.evaluate), so a stale "
-    "message keeps its levels although realtime's docstring promises level 0 for any stale message"))
-
-
-@pytest.mark.parametrize("paper", [False, pytest.param(True, marks=PAPER_STALE_XFAIL)])
+@pytest.mark.parametrize("paper", [False, True])
 @pytest.mark.parametrize("stamp", [NOW_S - 0.1001, NOW_S - 5.0, float("nan"), float("-inf")])
 def test_stale_stamp_gives_level_0(estimators, paper, stamp):
     est = estimators["effective_mass", paper]

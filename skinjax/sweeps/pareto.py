@@ -16,7 +16,9 @@ def summarize(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
                 peak_force_mean_n=("peak_force_n", "mean"), exceeded_pct=("exceeded_limit", lambda s: 100 * s.mean()),
                 reacted_pct=("reacted", lambda s: 100 * s.mean()), n=("total_time_s", "size")).reset_index()
     flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, sort=False).size().rename("n_nonfinite")
-    return out.merge(flagged.reset_index(), on=by, how="left").fillna({"n_nonfinite": 0})
+    # a setting whose every rollout is non-finite stays in the summary, with n = 0
+    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna({"n_nonfinite": 0, "n": 0})
+    return out.astype({"n": int, "n_nonfinite": int})
 
 
 def pareto_mask(costs: np.ndarray) -> np.ndarray:
