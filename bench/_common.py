@@ -25,8 +25,8 @@ def device_info() -> dict:
         pass
     if dev.platform == "gpu":
         try:
-            info["nvidia_smi"] = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total", "--format=csv,noheader"],
-                                                capture_output=True, text=True, timeout=20).stdout.strip()
+            query = ["nvidia-smi", "--query-gpu=name,memory.total", "--format=csv,noheader"]
+            info["nvidia_smi"] = subprocess.run(query, capture_output=True, text=True, timeout=20).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             pass
     return info
@@ -47,5 +47,5 @@ def write_section(path: pathlib.Path, section: str, payload: dict) -> pathlib.Pa
 def peak_gpu_bytes() -> int | None:
     try:
         return int(jax.devices()[0].memory_stats().get("peak_bytes_in_use"))
-    except Exception:  # noqa: BLE001 - CPU devices have no memory stats
+    except Exception:
         return None

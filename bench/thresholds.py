@@ -18,10 +18,10 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from _common import RESULTS, device_info, write_section  # noqa: E402
+from _common import RESULTS, device_info, write_section
 
-from skinjax import kinematics, policies  # noqa: E402
-from skinjax.model import START_POSE_RAD, load_model  # noqa: E402
+from skinjax import kinematics, policies
+from skinjax.model import START_POSE_RAD, load_model
 
 
 def _median_time(fn, n) -> float:
@@ -100,15 +100,16 @@ def batched_section(batches) -> dict:
     rows = []
     for b in batches:
         idx = rng.integers(0, 64, b)
-        kb = jax.tree_util.tree_map(lambda x: jnp.asarray(x[idx], jnp.float32), stack)
+        kb = jax.tree_util.tree_map(lambda x, idx=idx: jnp.asarray(x[idx], jnp.float32), stack)
         t = time.perf_counter()
         jax.block_until_ready(f(kb))
         compile_s = time.perf_counter() - t
-        dt = _median_time(lambda: jax.block_until_ready(f(kb)), 10)
+        dt = _median_time(lambda kb=kb: jax.block_until_ready(f(kb)), 10)
         rows.append({"batch_robots": b, "pad_updates_per_s": b * meta.n_pads / dt, "call_s": dt,
                      "first_call_s": compile_s})
         print(rows[-1], flush=True)
-    return {"policy": "effective_mass", "rows": rows, "best_pad_updates_per_s": max(r["pad_updates_per_s"] for r in rows)}
+    best = max(r["pad_updates_per_s"] for r in rows)
+    return {"policy": "effective_mass", "rows": rows, "best_pad_updates_per_s": best}
 
 
 def main() -> None:

@@ -19,12 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from _common import RESULTS, device_info, peak_gpu_bytes, write_section  # noqa: E402
+from _common import RESULTS, device_info, peak_gpu_bytes, write_section
 
-from skinjax import backends, params as P  # noqa: E402
-from skinjax._mjx import mjx as _mjx  # noqa: E402
-from skinjax.model import START_POSE_RAD, load_model  # noqa: E402
-from skinjax.rollout import SimConfig  # noqa: E402
+from skinjax import backends, params as P
+from skinjax._mjx import mjx as _mjx
+from skinjax.model import START_POSE_RAD, load_model
+from skinjax.rollout import SimConfig
 
 
 def raw_step(batch: int, steps: int, impl: str) -> dict:

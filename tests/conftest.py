@@ -7,7 +7,7 @@ import pytest
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 @pytest.fixture(scope="session")

@@ -96,8 +96,8 @@ def test_thresholds_table(capsys, policy):
     expected = {"uniform": [0] * 11, "body_parts": [1] * 4 + [0] * 7, "link_velocity": [2, 1, 1] + [0] * 8}[policy]
     assert [r["level"] for r in rows] == expected
     if policy == "link_velocity":  # half the moving mass up to each pad (see test_iso_policies)
-        assert [r["effective_mass_kg"] for r in rows] == pytest.approx([10.354] * 4 + [12.289] * 4 + [13.269, 14.249, 14.85],
-                                                                       rel=1e-6)
+        expected_kg = [10.354] * 4 + [12.289] * 4 + [13.269, 14.249, 14.85]
+        assert [r["effective_mass_kg"] for r in rows] == pytest.approx(expected_kg, rel=1e-6)
     else:
         assert all(r["effective_mass_kg"] is None and r["force_n"] is None for r in rows)
 

@@ -96,7 +96,8 @@ def test_mjx_matches_mujoco_c(model, mjx_kin):
         kx = mjx_kin(jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32))
         for name in names:
             rtol, atol = KIN_TOL[name]
-            np.testing.assert_allclose(np.asarray(getattr(kx, name), np.float64), getattr(kc, name), rtol=rtol, atol=atol,
+            np.testing.assert_allclose(np.asarray(getattr(kx, name), np.float64), getattr(kc, name),
+                                       rtol=rtol, atol=atol,
                                        err_msg=name)
         vel = np.einsum("pij,j->pi", kc.pad_jacp, qd)
         ref = np.array([np_effective_mass(kc.mass_matrix, kc.pad_jacp[p], vel[p]) for p in range(meta.n_pads)])
@@ -137,7 +138,8 @@ def test_effective_mass_equals_impulse_response(model):
         kc, _ = c_kin(m, meta, q, np.zeros(6))
         u = r.normal(size=3)
         u /= np.linalg.norm(u)
-        m_u = float(effective_mass_kg(jnp.asarray(kc.mass_matrix, jnp.float32), jnp.asarray(kc.pad_jacp[pad], jnp.float32),
+        m_u = float(effective_mass_kg(jnp.asarray(kc.mass_matrix, jnp.float32),
+                                      jnp.asarray(kc.pad_jacp[pad], jnp.float32),
                                       jnp.asarray(u, jnp.float32)))
         assert m_u == pytest.approx(impulse_mass(m, meta, q, pad, u), rel=1e-5), (pad, q)
 

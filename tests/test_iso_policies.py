@@ -145,7 +145,8 @@ def test_static_policies(model):
     assert np.asarray(uni.levels).tolist() == [0] * 11
     assert np.asarray(bp.levels).tolist() == [1] * 4 + [0] * 7  # default (1, 0, 0)
     # three distinct levels: upper arm, lower arm and hand can each be told apart
-    bp3 = policies.thresholds(policies.policy_id("body_parts"), kin, meta, policies.policy_params(body_part_levels=(2, 1, 0)))
+    bp3 = policies.thresholds(policies.policy_id("body_parts"), kin, meta,
+                              policies.policy_params(body_part_levels=(2, 1, 0)))
     assert np.asarray(bp3.levels).tolist() == [2] * 4 + [1] * 6 + [0]
     with pytest.raises(ValueError, match="policy"):
         policies.policy_id("random")
@@ -200,7 +201,8 @@ def test_paper_compat_effective_mass_on_the_real_arm(model):
     d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
     d.qvel[meta.joint_dof_adr] = qd
     kin = kinematics.from_mujoco(m, d, meta)
-    out = policies.thresholds(policies.policy_id("effective_mass"), kin, meta, policies.policy_params(paper_compat=True))
+    out = policies.thresholds(policies.policy_id("effective_mass"), kin, meta,
+                              policies.policy_params(paper_compat=True))
     v_frame = np.einsum("pij,j->pi", kin.pad_frame_jacp, qd)
     v_pad = np.einsum("pij,j->pi", kin.pad_jacp, qd)
     s_frame, s_pad = np.linalg.norm(v_frame, axis=-1), np.linalg.norm(v_pad, axis=-1)
@@ -212,7 +214,8 @@ def test_paper_compat_effective_mass_on_the_real_arm(model):
     for p in range(1, meta.n_pads):  # pad 0 is at rest: quirk (c) below
         n = meta.pad_chain_len[p]
         k = min(n, 6)
-        full = sum(bm[b] * kin.body_jacp[b].T @ kin.body_jacp[b] + kin.body_jacr[b].T @ kin.body_inertia[b] @ kin.body_jacr[b]
+        full = sum(bm[b] * kin.body_jacp[b].T @ kin.body_jacp[b]
+                   + kin.body_jacr[b].T @ kin.body_inertia[b] @ kin.body_jacr[b]
                    for b in range(n))
         mmat = np.eye(6)
         mmat[:k, :k] = full[:k, :k]

@@ -48,10 +48,12 @@ def sweep_rows():
         for rep in range(5):
             rows.append({"policy": pol, "reaction": rea, "rep": rep, "total_time_s": float(r.uniform(4, 9)),
                          "peak_force_n": float(r.choice([0.0, r.uniform(50, 400)])),
-                         "exceeded_limit": bool(r.random() < 0.4), "reacted": bool(r.random() < 0.6), "nonfinite": False})
+                         "exceeded_limit": bool(r.random() < 0.4), "reacted": bool(r.random() < 0.6),
+                         "nonfinite": False})
     df = pd.DataFrame(rows)
     flagged = [1, 7, 8, 22, 29]  # uniform/stop once, uniform/avoid twice, effective_mass/stop and /avoid once
-    df.loc[flagged, ["nonfinite", "total_time_s", "peak_force_n", "exceeded_limit", "reacted"]] = [True, 1e6, 1e9, True, True]
+    cols = ["nonfinite", "total_time_s", "peak_force_n", "exceeded_limit", "reacted"]
+    df.loc[flagged, cols] = [True, 1e6, 1e9, True, True]
     return df.sample(frac=1.0, random_state=0).reset_index(drop=True)  # settings interleaved
 
 

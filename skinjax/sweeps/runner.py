@@ -62,7 +62,8 @@ def grid_hash(df: pd.DataFrame) -> str:
     return hashlib.sha256(pd.util.hash_pandas_object(df.astype(str), index=True).values.tobytes()).hexdigest()[:16]
 
 
-def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(), backend: str | None = None) -> pd.DataFrame:
+def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
+              backend: str | None = None) -> pd.DataFrame:
     """Run every row of a parameter frame; returns the frame with metric columns appended."""
     prm = P.to_params(df)
     res = backends.run(prm, cfg, backend=backend)
