@@ -95,6 +95,11 @@ def cmd_thresholds(args) -> int:
     return 0
 
 
+def _subset(text: str) -> list[str] | None:
+    """``all`` -> None (everything), else the comma-separated items."""
+    return None if text == "all" else [s.strip() for s in text.split(",") if s.strip()]
+
+
 def cmd_simulate(args) -> int:
     from skinjax import simulate
 
@@ -102,9 +107,47 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from skinjax import reproduce
+    from skinjax.paper import experiment
 
-    return reproduce.main(args)
+    experiment.reproduce(reps=args.reps, backend=args.backend, paper_compat=args.paper_compat, out=args.out,
+                         scenarios=_subset(args.scenarios), policies=_subset(args.policies),
+                         chunk_size=args.chunk_size, figures=not args.no_figures)
+    return 0
+
+
+def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
+    from skinjax import params as P
+
+    sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
+    sp.add_argument("--reaction", required=True, help="stop | avoid")
+    sp.add_argument("--scenario", required=True, help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; or none")
+    sp.add_argument("--reps", type=int, default=1)
+    sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    sp.add_argument("--out", default=None, help="write every rollout to this parquet file")
+    sp.add_argument("--v-max", type=float, default=0.5, help="TCP speed, m/s")
+    sp.add_argument("--human-mass", type=float, default=5.6, help="kg")
+    sp.add_argument("--stiffness", type=float, default=75_000.0, help="body-part spring, N/m")
+    sp.add_argument("--pad-stiffness", type=float, default=P.DEFAULTS["pad_stiffness_n_m"], help="pad, N/m")
+    sp.add_argument("--force-limit", type=float, default=280.0, help="policy force limit, N")
+    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--max-time", type=float, default=20.0, help="s of simulated time per rollout")
+    sp.add_argument("--paper-compat", action="store_true")
+    sp.set_defaults(fn=cmd_simulate)
+
+
+def _reproduce_arguments(sp: argparse.ArgumentParser) -> None:
+    from skinjax.paper.experiment import DEFAULT_OUT, DEFAULT_REPS
+
+    sp.add_argument("--reps", type=int, default=DEFAULT_REPS, help=f"repetitions per scenario (paper: {DEFAULT_REPS})")
+    sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    sp.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
+    sp.add_argument("--out", default=None, help=f"output directory (default {DEFAULT_OUT}, or {DEFAULT_OUT}-compat)")
+    sp.add_argument("--scenarios", default="all", help="comma-separated PHASE:PART subset (default all 9)")
+    sp.add_argument("--policies", default="all", help="comma-separated subset (default all 4)")
+    sp.add_argument("--chunk-size", type=int, default=0, help="rollouts per resumable chunk (default: backend's)")
+    sp.add_argument("--no-figures", action="store_true")
+    sp.set_defaults(fn=cmd_reproduce)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,10 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--json", action="store_true")
     th.set_defaults(fn=cmd_thresholds)
 
-    from skinjax import simulate, reproduce
-
-    simulate.add_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))
-    reproduce.add_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
+    _simulate_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))
+    _reproduce_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
     return p
 
 

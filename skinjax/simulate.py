@@ -1,31 +1,11 @@
 """``skinjax simulate``: rollouts of one (policy, reaction, scenario), one summary line each."""
 from __future__ import annotations
 
-import argparse
 import pathlib
 
 from skinjax import params as P
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
-
-
-def add_arguments(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
-    sp.add_argument("--reaction", required=True, help="stop | avoid")
-    sp.add_argument("--scenario", required=True, help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; or none")
-    sp.add_argument("--reps", type=int, default=1)
-    sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
-    sp.add_argument("--out", default=None, help="write every rollout to this parquet file")
-    sp.add_argument("--v-max", type=float, default=0.5, help="TCP speed, m/s")
-    sp.add_argument("--human-mass", type=float, default=5.6, help="kg")
-    sp.add_argument("--stiffness", type=float, default=75_000.0, help="body-part spring, N/m")
-    sp.add_argument("--pad-stiffness", type=float, default=P.DEFAULTS["pad_stiffness_n_m"], help="pad, N/m")
-    sp.add_argument("--force-limit", type=float, default=280.0, help="policy force limit, N")
-    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--max-time", type=float, default=20.0, help="s of simulated time per rollout")
-    sp.add_argument("--paper-compat", action="store_true")
-    sp.set_defaults(fn=main)
 
 
 def summary_line(r) -> str:

@@ -4,8 +4,8 @@ import os
 import pandas as pd
 import pytest
 
-from skinjax import reproduce
 from skinjax.cli import main
+from skinjax.paper import experiment, tables
 
 SCEN = "+y:lower,-x:hand"
 
@@ -48,7 +48,7 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
     """A run killed after its first chunk picks up from the second one."""
     from skinjax.sweeps import runner
 
-    df = reproduce.experiment_grid(1, ["+y:lower"], ["uniform", "effective_mass"])
+    df = experiment.experiment_grid(1, ["+y:lower"], ["uniform", "effective_mass"])
     calls = []
     real = runner.run_frame
 
@@ -88,14 +88,14 @@ def test_default_run_keeps_the_paper_orderings(tmp_path):
     """The full default experiment (720 rollouts, ~2-3 min on 2 cores): the paper's orderings hold."""
     from skinjax.sweeps import runner
 
-    rows = runner.run_resumable(reproduce.experiment_grid(10), tmp_path, chunk_size=720)
+    rows = runner.run_resumable(experiment.experiment_grid(10), tmp_path, chunk_size=720)
     good = runner.finite_rows(rows)
     assert len(good) == 720
-    tt = reproduce.total_time_table(good)
+    tt = tables.total_time_table(good)
     for rea in ("STOP", "AVOID"):
         m = tt[tt.reaction == rea].set_index("policy")["mean_s"]
         assert m["UNIFORM"] >= m["BODY_PARTS"] >= m["LINK_VELOCITY"] >= m["EFFECTIVE_MASS"]
-    lv = reproduce.level_share_table(good).set_index("policy")["level0_pct"]
+    lv = tables.level_share_table(good).set_index("policy")["level0_pct"]
     assert lv["EFFECTIVE_MASS"] == lv.min()
     # the mechanism behind the paper's negative correlation: less sensitive levels react later
     rt = good[good.reacted.astype(bool)].groupby("level_at_impact")["reaction_time_s"].mean()

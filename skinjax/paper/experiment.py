@@ -1,0 +1,109 @@
+"""The paper's experiment: 4 policies x 2 reactions x 9 scenarios x N repetitions, and its run.
+
+Every rollout goes to parquet (resumable); ``reproduce`` then writes the tables beside the
+paper's, the figures and ``report.md``.
+"""
+from __future__ import annotations
+
+import pathlib
+import time
+from collections.abc import Sequence
+
+import pandas as pd
+
+from skinjax import params as P
+from skinjax.errors import InputError
+from skinjax.policies import POLICIES
+from skinjax.rollout import REACTIONS, SimConfig
+
+DEFAULT_OUT = pathlib.Path("results/paper")
+DEFAULT_REPS = 10  # as in the paper
+MUJOCO_CHUNK = 144  # rollouts per resumable chunk on the CPU; MJX runs the whole grid as one batch
+
+
+def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES)) -> pd.DataFrame:
+    """One row per rollout: every policy x reaction x scenario x repetition."""
+    return P.grid(policy=list(policies), reaction=list(REACTIONS), scenario=list(scenarios), rep=list(range(reps)))
+
+
+def run_experiment(grid: pd.DataFrame, out: pathlib.Path, cfg: SimConfig, backend: str,
+                   chunk_size: int = 0) -> pd.DataFrame:
+    """Run ``grid`` resumably under ``out/rollouts`` and write every row to ``out/rollouts.parquet``."""
+    from skinjax.sweeps import runner
+
+    chunk = chunk_size or (len(grid) if backend == "mjx" else MUJOCO_CHUNK)
+    res = runner.run_resumable(grid, out / "rollouts", cfg, backend, chunk_size=chunk, desc="reproduce")
+    runner.atomic_write_parquet(res, out / "rollouts.parquet")
+    return res
+
+
+def threshold_traces(cfg: SimConfig, policies=tuple(POLICIES)) -> dict:
+    """One undisturbed run of each policy on MuJoCo C with per-tick levels."""
+    from skinjax import backends
+
+    df = P.grid(policy=list(policies), scenario="none")
+    res = backends.run_mujoco(P.to_params(df), cfg, trace=True)
+    return {pol: {"t_s": res.traces["t_s"][i], "levels": res.traces["levels"][i]} for i, pol in enumerate(policies)}
+
+
+def _checked(items: Sequence[str] | None, allowed: Sequence[str], field: str) -> list[str]:
+    if items is None:
+        return list(allowed)
+    for s in items:
+        if s not in allowed:
+            raise InputError(field, f"unknown {s!r}; choose from {', '.join(allowed)}")
+    return list(items)
+
+
+def _command(reps, paper_compat, backend, scenarios, policies, out) -> str:
+    """The ``skinjax reproduce`` command line that repeats this run (for the report)."""
+    flags = ([f"--reps {reps}"] if reps != DEFAULT_REPS else []) + (["--paper-compat"] if paper_compat else [])
+    flags += [f"--backend {backend}"] if backend else []
+    flags += [f"--scenarios {','.join(scenarios)}"] if scenarios is not None else []
+    flags += [f"--policies {','.join(policies)}"] if policies is not None else []
+    flags += [f"--out {out}"] if out else []
+    return " ".join(["skinjax reproduce"] + flags)
+
+
+def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_compat: bool = False,
+              out: str | pathlib.Path | None = None, scenarios: Sequence[str] | None = None,
+              policies: Sequence[str] | None = None, chunk_size: int = 0, figures: bool = True
+              ) -> dict[str, pd.DataFrame]:
+    """Run (or resume) the experiment and write rollouts, tables (CSV), figures and ``report.md``.
+
+    ``scenarios`` / ``policies`` default to all 9 / all 4; ``out`` to ``results/paper`` (or
+    ``results/paper-compat``); ``backend`` to the machine's default; ``chunk_size`` 0 to the
+    backend's. Bad input raises ``InputError`` before anything is simulated. Returns the tables.
+    """
+    from skinjax import backends
+    from skinjax.paper import figures as figs
+    from skinjax.paper import report, tables
+    from skinjax.sweeps import runner
+
+    if reps < 1:
+        raise InputError("--reps", "must be >= 1")
+    out_dir = pathlib.Path(out) if out else (DEFAULT_OUT.with_name(DEFAULT_OUT.name + "-compat")
+                                             if paper_compat else DEFAULT_OUT)
+    runner.check_writable(out_dir)
+    scens = _checked(scenarios, P.SCENARIOS, "--scenarios")
+    pols = _checked(policies, tuple(POLICIES), "--policies")
+    backend_used = backend or backends.default_backend()
+    if backend_used not in backends.BACKENDS:
+        raise InputError("--backend", f"unknown {backend_used!r}; choose one of {', '.join(backends.BACKENDS)}")
+    cfg = SimConfig(paper_compat=paper_compat)
+    t0 = time.time()
+    res = run_experiment(experiment_grid(reps, scens, pols), out_dir, cfg, backend_used, chunk_size)
+    good = runner.finite_rows(res)
+    tabs = tables.all_tables(good)
+    for name, t in tabs.items():
+        runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
+    meta = {"command": _command(reps, paper_compat, backend, scenarios, policies, out_dir if out else None),
+            "backend": backend_used, "paper_compat": paper_compat, "reps": reps,
+            "n_nonfinite": int(res.nonfinite.sum()), "wall_s": time.time() - t0,
+            "reaction_force_correlation": tables.reaction_force_correlation(good)}
+    if figures:
+        figs.write_figures(out_dir, tabs, threshold_traces(cfg, pols))
+    report.write_report(out_dir, good, tabs, meta)
+    print(tabs["total_time"].round(2).to_string(index=False))
+    print(f"wrote {out_dir}/report.md ({len(res)} rollouts, {time.time() - t0:.0f} s)")
+    return tabs

@@ -1,0 +1,60 @@
+"""``report.md``: every table as markdown under the paper's caption, then why the numbers differ.
+
+The closing section is prose, kept beside this module as ``differences.md`` (package data).
+"""
+from __future__ import annotations
+
+import importlib.resources
+import pathlib
+
+import numpy as np
+import pandas as pd
+
+from skinjax.paper import reference as ref
+from skinjax.sweeps.runner import atomic_write_text
+
+
+def differences() -> str:
+    """The "Why our numbers differ from the paper's" section."""
+    return importlib.resources.files("skinjax.paper").joinpath("differences.md").read_text(encoding="utf-8")
+
+
+def _fmt(v, digits: int) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{v:.{digits}f}" if np.isfinite(v) else "–"
+    return str(v)
+
+
+def markdown_table(df: pd.DataFrame, digits: int = 2) -> str:
+    if df.empty:
+        return "_(no rows)_\n"
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(_fmt(v, digits) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataFrame], meta: dict) -> str:
+    """Write ``out/report.md`` from the finite rows ``df``, the tables and the run's ``meta``; returns the text."""
+    corr = meta["reaction_force_correlation"]
+    parts = [
+        "# skinjax reproduction of Rustler, Misar & Hoffmann (Humanoids 2024)\n",
+        (f"Command: `{meta['command']}`  \nBackend: {meta['backend']}, paper-compatible quirks: {meta['paper_compat']}, "
+         f"{len(df)} rollouts ({meta['reps']} repetitions), {meta['n_nonfinite']} flagged non-finite and excluded, "
+         f"wall time {meta['wall_s']:.0f} s.\n"),
+        "## Mean total time (s, +5 s per detection) — paper Table II\n", markdown_table(tables["total_time"]),
+        "## Contacts the robot reacted to (%) — paper Table III\n", markdown_table(tables["reacted"], 1),
+        "## Threshold level of the hit pad at impact (%) — paper Table IV\n", markdown_table(tables["levels"], 1),
+        "## Reaction time (s) — paper Fig. 4\n", markdown_table(tables["reaction_time"], 3),
+        (f"Correlation of reaction time with the estimated force (dynamic policies, reacted contacts): "
+         f"r = {corr:.2f} (paper: {ref.REACTION_TIME_FORCE_CORRELATION}). Longest reaction: "
+         f"{tables['reaction_time']['max_s'].max():.3f} s (paper: {ref.LONGEST_REACTION_TIME_S} s).\n"),
+        "## AVOID travel distance of the hit pad (m) — paper Fig. 5\n", markdown_table(tables["avoid"], 4),
+        "## Estimated force during x / y motion (N) — paper Table V, with our measured peak\n",
+        markdown_table(tables["estimated_force"], 1),
+        "## Measured peak contact force vs the ISO/TS 15066 estimates (N)\n",
+        markdown_table(tables["measured_force"], 1),
+        differences(),
+    ]
+    text = "\n".join(parts)
+    atomic_write_text(text, out / "report.md")
+    return text
