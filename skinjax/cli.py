@@ -120,7 +120,8 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
 
     sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
     sp.add_argument("--reaction", required=True, help="stop | avoid")
-    sp.add_argument("--scenario", required=True, help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; or none")
+    sp.add_argument("--scenario", required=True,
+                    help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; or none")
     sp.add_argument("--reps", type=int, default=1)
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sp.add_argument("--out", default=None, help="write every rollout to this parquet file")

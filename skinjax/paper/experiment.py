@@ -76,8 +76,7 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     backend's. Bad input raises ``InputError`` before anything is simulated. Returns the tables.
     """
     from skinjax import backends
-    from skinjax.paper import figures as figs
-    from skinjax.paper import report, tables
+    from skinjax.paper import figures as figs, report, tables
     from skinjax.sweeps import runner
 
     if reps < 1:

@@ -38,7 +38,8 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
     corr = meta["reaction_force_correlation"]
     parts = [
         "# skinjax reproduction of Rustler, Misar & Hoffmann (Humanoids 2024)\n",
-        (f"Command: `{meta['command']}`  \nBackend: {meta['backend']}, paper-compatible quirks: {meta['paper_compat']}, "
+        (f"Command: `{meta['command']}`  \nBackend: {meta['backend']}, "
+         f"paper-compatible quirks: {meta['paper_compat']}, "
          f"{len(df)} rollouts ({meta['reps']} repetitions), {meta['n_nonfinite']} flagged non-finite and excluded, "
          f"wall time {meta['wall_s']:.0f} s.\n"),
         "## Mean total time (s, +5 s per detection) — paper Table II\n", markdown_table(tables["total_time"]),

@@ -37,7 +37,8 @@ def _paper_order(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _side_by_side(long: pd.DataFrame, key: str, index: list[str]) -> pd.DataFrame:
-    """One row per ``index``; per value of ``key`` (in ``long``'s order) ``<key>_pct``, ``_paper_pct``, ``_diff_pct``."""
+    """One row per ``index``; per value of ``key`` (in ``long``'s order) ``<key>_pct``, ``_paper_pct``,
+    ``_diff_pct``."""
     long = long.assign(diff_pct=long["pct"] - long["paper_pct"])
     wide = long.pivot(index=index, columns=key, values=["pct", "paper_pct", "diff_pct"])
     cols = [(v, k) for k in long[key].unique() for v in ("pct", "paper_pct", "diff_pct")]
@@ -69,7 +70,8 @@ def level_share_table(df: pd.DataFrame) -> pd.DataFrame:
     count = hit.groupby(["policy", "level_at_impact"]).size().rename("count").reset_index()
     long = (ref.LEVEL_SHARE.merge(n, on="policy")
             .merge(count.rename(columns={"level_at_impact": "level"}), on=["policy", "level"], how="left"))
-    long = long.assign(pct=100.0 * (long["count"].fillna(0) / long["n_contacts"]), level="level" + long["level"].astype(str))
+    long = long.assign(pct=100.0 * (long["count"].fillna(0) / long["n_contacts"]),
+                       level="level" + long["level"].astype(str))
     return _side_by_side(long, "level", ["policy", "n_contacts"])
 
 
@@ -77,7 +79,8 @@ def reaction_time_table(df: pd.DataFrame) -> pd.DataFrame:
     """Fig. 4: reaction time of the reacted contacts; a row for each policy present and reaction."""
     stats = (df[df["reacted"].astype(bool)].groupby(["policy", "reaction"])["reaction_time_s"]
              .agg(n_reacted="size", mean_s=_mean, sd_s=_sd, max_s="max").reset_index())
-    rows = pd.MultiIndex.from_product([df["policy"].unique(), REACTIONS], names=["policy", "reaction"]).to_frame(index=False)
+    rows = pd.MultiIndex.from_product([df["policy"].unique(), REACTIONS],
+                                      names=["policy", "reaction"]).to_frame(index=False)
     out = rows.merge(stats, on=["policy", "reaction"], how="left")
     out["n_reacted"] = out["n_reacted"].fillna(0).astype(int)
     return _paper_order(out)
@@ -107,7 +110,8 @@ def estimated_force_table(df: pd.DataFrame) -> pd.DataFrame:
            .merge(ours, on=["policy", "scenario"]))  # inner merge keeps the reference's order
     # in the estimate's own precision (float32), as a scalar difference would be
     out["diff_n"] = out["estimate_n"] - out["paper_estimate_n"].astype(out["estimate_n"].dtype)
-    out = out[["policy", "case", "estimate_n", "paper_estimate_n", "diff_n", "measured_peak_n", "paper_real_measured_n"]]
+    out = out[["policy", "case", "estimate_n", "paper_estimate_n", "diff_n", "measured_peak_n",
+               "paper_real_measured_n"]]
     return _paper_order(out)
 
 
