@@ -9,6 +9,7 @@ import json
 import math
 import sys
 
+from skinjax import defaults as D
 from skinjax.errors import InputError
 
 DASH_VALUE_OPTIONS = ("--q", "--qd", "--scenario", "--scenarios")  # values may start with a dash
@@ -116,8 +117,6 @@ def cmd_reproduce(args) -> int:
 
 
 def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
-    from skinjax import params as P
-
     sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
     sp.add_argument("--reaction", required=True, help="stop | avoid")
     sp.add_argument("--scenario", required=True,
@@ -125,14 +124,14 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--reps", type=int, default=1)
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sp.add_argument("--out", default=None, help="write every rollout to this parquet file")
-    sp.add_argument("--v-max", type=float, default=0.5, help="TCP speed, m/s")
-    sp.add_argument("--human-mass", type=float, default=5.6, help="kg")
-    sp.add_argument("--stiffness", type=float, default=75_000.0, help="body-part spring, N/m")
-    sp.add_argument("--pad-stiffness", type=float, default=P.DEFAULTS["pad_stiffness_n_m"], help="pad, N/m")
-    sp.add_argument("--force-limit", type=float, default=280.0, help="policy force limit, N")
+    sp.add_argument("--v-max", type=float, default=D.V_MAX_M_S, help="TCP speed, m/s")
+    sp.add_argument("--human-mass", type=float, default=D.HUMAN_MASS_KG, help="kg")
+    sp.add_argument("--stiffness", type=float, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
+    sp.add_argument("--pad-stiffness", type=float, default=D.PAD_STIFFNESS_N_M, help="pad, N/m")
+    sp.add_argument("--force-limit", type=float, default=D.FORCE_LIMIT_N, help="policy force limit, N")
     sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--max-time", type=float, default=20.0, help="s of simulated time per rollout")
+    sp.add_argument("--max-time", type=float, default=D.MAX_TIME_S, help="s of simulated time per rollout")
     sp.add_argument("--paper-compat", action="store_true")
     sp.set_defaults(fn=cmd_simulate)
 
@@ -163,9 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--policy", required=True)
     th.add_argument("--q", required=True, help="6 joint angles, rad, comma-separated")
     th.add_argument("--qd", required=True, help="6 joint velocities, rad/s, comma-separated")
-    th.add_argument("--human-mass", type=_num, default=5.6, help="kg (default 5.6)")
-    th.add_argument("--stiffness", type=_num, default=75_000.0, help="N/m (default 75000)")
-    th.add_argument("--force-limit", type=_num, default=280.0, help="N (default 280)")
+    th.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
+    th.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help=f"N/m (default {D.STIFFNESS_N_M:g})")
+    th.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help=f"N (default {D.FORCE_LIMIT_N:g})")
     th.add_argument("--mass-set", default="paper", choices=("paper", "ur"))
     th.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
     th.add_argument("--json", action="store_true")
