@@ -290,7 +290,8 @@ def _results(**over):
     ms = ms.__class__(**{**ms.__dict__, "peak_force_n": a(base["peak"]), "peak_spring_force_n": a(base["spring"]),
                          "avoid_distance_m": a(base["avoid"])})
     st = types.SimpleNamespace(
-        total_time_s=a(base["total_time_s"]), timed_out=a(base["timed_out"]), nonfinite=a(base["nonfinite"]),
+        tick=a(500), total_time_s=a(base["total_time_s"]), timed_out=a(base["timed_out"]),
+        nonfinite=a(base["nonfinite"]),
         metrics=ms, detection=types.SimpleNamespace(n_detections=a(base["n_det"]), detected=a(base["detected"]),
                                                     first_t_s=a(base["det_t"])),
         contact=types.SimpleNamespace(had_contact=a(base["had_contact"]), first_t_s=a(base["contact_t"]), pad=a(3)),

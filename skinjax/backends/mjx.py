@@ -3,7 +3,9 @@ with ``vmap`` over rollouts; the body part's mass and spring are batched model f
 ``in_axes`` tree), so a sweep over them never recompiles. The GPU default (float32)."""
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -43,8 +45,14 @@ def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta):
     return d, reduce_sensors(rows, meta, mx.opt.timestep, cfg.contact_threshold_n, xp=jnp)
 
 
-@functools.lru_cache(maxsize=8)
-def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
+def _select(mask, new, old):
+    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool)."""
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def _stages(cfg: SimConfig, impl: str):
+    """The per-rollout functions both schedules share: one control tick and the initial state."""
     mjx = _mjx()
     m, meta = load_model(cfg.mass_set)
     mx = mjx.put_model(m, impl=impl)
@@ -63,6 +71,14 @@ def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
         d = mjx.forward(mxi, d)
         kin = kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
         return d, rollout.init(kin, meta.n_pads)
+
+    return mx, meta, tick_one, initial
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
+    """Lock-step: the whole batch from start to the end of its slowest rollout."""
+    mx, meta, tick_one, initial = _stages(cfg, impl)
 
     @jax.jit
     def run_batch(params):
@@ -93,13 +109,123 @@ def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
     return run_batch
 
 
-def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax", chunk_ticks: int = 50,
-        trace: bool = False) -> Result:
-    """Run a batch end to end on MJX (one compile per batch size and config).
+@functools.lru_cache(maxsize=8)
+def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devices: tuple):
+    """Slot refill, per device: ``n_slots`` slots run ``chunk_ticks`` ticks per call; at each call's
+    start the slots whose rollout is done bank its ``Record`` and take the next rows of their
+    device's queue (the auto-reset pattern of Brax / EnvPool). Each device owns a disjoint slice of
+    the rows, so nothing on the hot path is collective; shapes never change, nothing recompiles."""
+    from jax.sharding import Mesh, PartitionSpec
 
-    impl: ``mjx.put_model`` implementation; chunk_ticks: ticks between checks for all-done;
-    trace: also return per-tick traces (then every rollout runs the full ``cfg.n_ticks``).
+    mx, meta, tick_one, initial = _stages(cfg, impl)
+    mesh = Mesh(np.asarray(devices), ("d",))
+    D = PartitionSpec("d")
+
+    def start(table):
+        p = jax.tree_util.tree_map(lambda x: x[jnp.arange(n_slots) % x.shape[0]], table)
+        mxb, axes = batched_model(mx, meta, p)
+        d, cs = jax.vmap(initial, in_axes=(axes,))(mxb)
+        cs = dataclasses.replace(cs, done=jnp.ones_like(cs.done))
+        rows = table.policy_id.shape[0]
+        out = jax.tree_util.tree_map(lambda x: jnp.zeros((rows,) + x.shape[1:], x.dtype), rollout.record(cs))
+        z = jnp.zeros(1, jnp.int32)
+        return d, cs, jnp.full(n_slots, -1, jnp.int32), z, out, z
+
+    def bank(carry):
+        d, cs, slot_row, next_row, out, n_done = carry
+        finished = cs.done & (slot_row >= 0)
+        idx = jnp.where(finished, slot_row, out.ticks.shape[0])  # out of range: dropped
+        out = jax.tree_util.tree_map(lambda o, r: o.at[idx].set(r, mode="drop"), out, rollout.record(cs))
+        return d, cs, jnp.where(finished, -1, slot_row), next_row, out, n_done + finished.sum(dtype=jnp.int32)
+
+    def chunk(carry, table, n_rows):
+        d, cs, slot_row, next_row, out, n_done = bank(carry)
+        free = slot_row < 0
+        cand = next_row + jnp.cumsum(free, dtype=jnp.int32) - 1
+        take = free & (cand < n_rows)
+        slot_row = jnp.where(take, cand, slot_row)
+        next_row = next_row + take.sum(dtype=jnp.int32)
+        p = jax.tree_util.tree_map(lambda x: x[jnp.maximum(slot_row, 0)], table)
+        mxb, axes = batched_model(mx, meta, p)
+
+        def reset(dc):
+            d0, cs0 = jax.vmap(initial, in_axes=(axes,))(mxb)
+            return _select(take, d0, dc[0]), _select(take, cs0, dc[1])
+
+        d, cs = jax.lax.cond(jnp.any(take), reset, lambda dc: dc, (d, cs))
+        cs = dataclasses.replace(cs, done=cs.done | (slot_row < 0))  # idle slots stay frozen
+        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0))
+        (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], p)[:2], None), (d, cs), None,
+                                  length=chunk_ticks)
+        finished = n_done + (cs.done & (slot_row >= 0)).sum(dtype=jnp.int32)
+        return (d, cs, slot_row, next_row, out, n_done), finished
+
+    smap = lambda f, n_in, out_specs: jax.shard_map(f, mesh=mesh, in_specs=(D,) * n_in, out_specs=out_specs,
+                                                    check_vma=False)
+    return (mesh, jax.jit(smap(start, 1, D)), jax.jit(smap(chunk, 3, (D, D)), donate_argnums=0),
+            jax.jit(smap(bank, 1, D), donate_argnums=0))
+
+
+def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: int, slots: int | None,
+                devices: int | None, progress) -> Result:
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    local = jax.local_devices()
+    n_dev = devices or len(local)
+    B = int(np.asarray(params.policy_id).shape[0])
+    rows = -(-B // n_dev)  # per device; device k takes rows k, k + n_dev, ... (mixed lengths on each)
+    order = np.arange(rows * n_dev).reshape(rows, n_dev).T.reshape(-1)  # device-major global row ids
+    n_rows = np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
+    n_slots = int(min(slots or DEFAULT_SLOTS, rows))
+    mesh, start, chunk, bank = _refill_fns(cfg, impl, chunk_ticks, n_slots, tuple(local[:n_dev]))
+    put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
+    table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
+    n_rows_d = put(n_rows)
+    pending = chunk(start(table), table, n_rows_d)
+    while True:  # one call queued behind the one we wait for: the devices never idle between chunks
+        queued = chunk(pending[0], table, n_rows_d)
+        done = int(np.asarray(pending[1]).sum())
+        if progress is not None:
+            progress(done)
+        if done >= B:
+            break
+        pending = queued
+    out = jax.tree_util.tree_map(np.asarray, bank(queued[0])[4])
+    pos = np.argsort(np.where(order < B, order, np.iinfo(np.int64).max), kind="stable")[:B]
+    return Result(jax.tree_util.tree_map(lambda x: x[pos], out), params, None)
+
+
+DEFAULT_SLOTS = 65_536
+
+
+def _check_options(chunk_ticks, slots, devices) -> None:
+    from skinjax.errors import InputError
+
+    if not (isinstance(chunk_ticks, int) and chunk_ticks >= 1):
+        raise InputError("chunk_ticks", f"must be an integer >= 1 (got {chunk_ticks!r})")
+    if slots is not None and not (isinstance(slots, int) and slots >= 1):
+        raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
+    n = len(jax.local_devices())
+    if devices is not None and not (isinstance(devices, int) and 1 <= devices <= n):
+        raise InputError("devices", f"must be between 1 and the {n} local device(s) (got {devices!r})")
+
+
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax", chunk_ticks: int = 25,
+        refill: bool = True, slots: int | None = None, devices: int | None = None,
+        progress: Callable[[int], None] | None = None, trace: bool = False) -> Result:
+    """Run a batch on MJX.
+
+    impl: ``mjx.put_model`` implementation. refill (default): a fixed set of slots per device, each
+    refilled from the row queue when its rollout is done, every ``chunk_ticks`` ticks; ``slots``
+    per device (default min(rows per device, 65,536)), over the first ``devices`` local devices
+    (default all); ``progress`` is called with the count of finished rollouts. ``refill=False`` runs
+    the batch in lock-step (all rows at once, until the slowest is done; ``chunk_ticks`` between
+    checks). trace: per-tick traces, lock-step over the full ``cfg.n_ticks``.
+    Results come back in row order either way.
     """
+    _check_options(chunk_ticks, slots, devices)
+    if refill and not trace:
+        return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress)
     cs, traces = _compiled(cfg, impl, chunk_ticks, trace)(jax.tree_util.tree_map(jnp.asarray, params))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if trace else None)

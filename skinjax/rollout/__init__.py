@@ -4,7 +4,7 @@
 stage (``task``, ``contact``, ``thresholds``, ``detection``, ``reaction``, ``human``, ``metrics``)
 has ``init`` and ``update(sub, inputs, params, cfg) -> (sub, events)``; ``step`` composes them.
 """
-from skinjax.rollout.metrics import METRIC_COLUMNS, results
+from skinjax.rollout.metrics import METRIC_COLUMNS, Record, record, results
 from skinjax.rollout.step import TRACE_FIELDS, init, step, trace_row
 from skinjax.rollout.types import (
     REACTIONS,
@@ -17,5 +17,5 @@ from skinjax.rollout.types import (
     TickSensors,
 )
 
-__all__ = ["METRIC_COLUMNS", "REACTIONS", "TRACE_FIELDS", "HumanCmd", "Mode", "Reaction", "RolloutParams",
-           "SimConfig", "State", "TickSensors", "init", "results", "step", "trace_row"]
+__all__ = ["METRIC_COLUMNS", "REACTIONS", "TRACE_FIELDS", "HumanCmd", "Mode", "Reaction", "Record", "RolloutParams",
+           "SimConfig", "State", "TickSensors", "init", "record", "results", "step", "trace_row"]

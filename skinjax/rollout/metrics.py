@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skinjax import defaults as D, policies
+from skinjax._pytree import pytree_dataclass
 from skinjax.model import series_stiffness
 from skinjax.rollout.types import MetricsState, Mode, Reaction, RolloutParams, TickSensors
 
@@ -70,23 +71,59 @@ METRIC_COLUMNS = (
 )
 
 
+@pytree_dataclass
+class Record:
+    """What ``results`` reads from a finished rollout: the sweep engine keeps only this per row.
+
+    Attributes:
+      ticks: () int control ticks simulated; total_time_s: () s (NaN if not done).
+      timed_out, nonfinite: () bool.
+      n_detections: () int; detected: () bool; detection_t_s: () first detection, s.
+      had_contact: () bool; contact_t_s: () first contact, s; contact_pad, target_pad: () int.
+      metrics: the ``MetricsState`` accumulators.
+    """
+
+    ticks: jax.Array
+    total_time_s: jax.Array
+    timed_out: jax.Array
+    nonfinite: jax.Array
+    n_detections: jax.Array
+    detected: jax.Array
+    detection_t_s: jax.Array
+    had_contact: jax.Array
+    contact_t_s: jax.Array
+    contact_pad: jax.Array
+    target_pad: jax.Array
+    metrics: MetricsState
+
+
+def record(state) -> Record:
+    """The ``Record`` of a (batched) ``State``."""
+    det, con = state.detection, state.contact
+    return Record(ticks=state.tick, total_time_s=state.total_time_s, timed_out=state.timed_out,
+                  nonfinite=state.nonfinite, n_detections=det.n_detections, detected=det.detected,
+                  detection_t_s=det.first_t_s, had_contact=con.had_contact, contact_t_s=con.first_t_s,
+                  contact_pad=con.pad, target_pad=state.human.target_pad, metrics=state.metrics)
+
+
 def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
-    """Per-rollout results (docs/method.md §7) as numpy columns; works on batched states."""
+    """Per-rollout results (docs/method.md §7) as numpy columns from batched states or records."""
     g = np.asarray
-    ms, det, con = state.metrics, state.detection, state.contact
-    task_time = g(state.total_time_s).astype(np.float64)
-    n_det = g(det.n_detections)
-    contact = g(con.had_contact)
-    reacted = contact & g(det.detected) & (g(det.first_t_s) >= g(con.first_t_s) - 1e-6)
+    rec = state if isinstance(state, Record) else record(state)
+    ms = rec.metrics
+    task_time = g(rec.total_time_s).astype(np.float64)
+    n_det = g(rec.n_detections)
+    contact = g(rec.had_contact)
+    reacted = contact & g(rec.detected) & (g(rec.detection_t_s) >= g(rec.contact_t_s) - 1e-6)
     out = {
         "total_time_s": task_time + D.DETECTION_PENALTY_S * n_det,
         "task_time_s": task_time,
         "n_detections": n_det,
         "reacted": reacted,
-        "reaction_time_s": np.where(reacted, g(det.first_t_s) - g(con.first_t_s), np.nan),
+        "reaction_time_s": np.where(reacted, g(rec.detection_t_s) - g(rec.contact_t_s), np.nan),
         "contact": contact,
-        "contact_pad": g(con.pad),
-        "target_pad": g(state.human.target_pad),
+        "contact_pad": g(rec.contact_pad),
+        "target_pad": g(rec.target_pad),
         "level_at_impact": g(ms.level_at_impact),
         "force_est_at_impact_n": g(ms.force_est_at_impact_n),
         "mass_est_at_impact_kg": g(ms.mass_est_at_impact_kg),
@@ -100,8 +137,8 @@ def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
         "energy_j": g(ms.peak_spring_force_n).astype(np.float64) ** 2 / (2.0 * g(params.human.stiffness_n_m)),
         "avoid_distance_m": np.where(g(params.reaction.kind) == Reaction.AVOID, g(ms.avoid_distance_m), np.nan),
         "exceeded_limit": g(ms.peak_force_n) > g(params.human.force_limit_n),
-        "timed_out": g(state.timed_out),
-        "nonfinite": g(state.nonfinite),
+        "timed_out": g(rec.timed_out),
+        "nonfinite": g(rec.nonfinite),
     }
     bad = out["nonfinite"]
     for k in ("total_time_s", "task_time_s", "peak_force_n", "impulse_ns", "energy_j"):
