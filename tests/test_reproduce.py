@@ -1,6 +1,8 @@
 """``skinjax reproduce`` end to end on the CPU with 1 repetition and a reduced scenario set."""
-import os
+import io
+import pathlib
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -8,6 +10,7 @@ from skinjax.cli import main
 from skinjax.paper import experiment, tables
 
 SCEN = "+y:lower,-x:hand"
+RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results" / "paper"
 
 
 @pytest.fixture(scope="session")
@@ -32,7 +35,19 @@ def test_files_and_schema(small_run):
     assert len(tt) == 8
     lv = pd.read_csv(out / "levels.csv")
     assert {"level0_pct", "level0_paper_pct", "level0_diff_pct"} <= set(lv.columns)
+    np.testing.assert_allclose(lv[["level0_pct", "level1_pct", "level2_pct"]].sum(axis=1), 100.0)
     assert "Why our numbers differ" in (out / "report.md").read_text()
+    # every table is what its function makes of the written rollouts
+    good = rows[~rows.nonfinite.astype(bool)]
+    for name, fn in (("total_time", tables.total_time_table), ("levels", tables.level_share_table),
+                     ("reacted", tables.reacted_table), ("reaction_time", tables.reaction_time_table),
+                     ("measured_force", tables.measured_force_table)):
+        expected = pd.read_csv(io.StringIO(fn(good).to_csv(index=False)))
+        pd.testing.assert_frame_equal(pd.read_csv(out / f"{name}.csv"), expected, check_exact=True)
+    # and the numbers themselves: the mean total time of each (policy, reaction) from the rows
+    mean = good.groupby(["policy", "reaction"])["total_time_s"].mean()
+    for r in tt.itertuples():
+        assert r.mean_s == pytest.approx(mean[(r.policy.lower(), r.reaction.lower())], rel=1e-12)
 
 
 def test_resume_does_not_redo_finished_chunks(small_run):
@@ -45,27 +60,32 @@ def test_resume_does_not_redo_finished_chunks(small_run):
 
 
 def test_resume_after_a_kill(tmp_path, monkeypatch):
-    """A run killed after its first chunk picks up from the second one."""
+    """A run killed after its first chunk runs only the missing chunk on resume, and ends with the
+    rows an uninterrupted run gives."""
     from skinjax.sweeps import runner
 
     df = experiment.experiment_grid(1, ["+y:lower"], ["uniform", "effective_mass"])
     calls = []
     real = runner.run_frame
 
-    def dying(rows, *a, **k):
-        calls.append(len(rows))
-        if len(calls) == 2:
+    def counting(rows, *a, **k):
+        calls.append(list(rows["policy"] + rows["reaction"]))
+        if die_at and len(calls) == die_at:
             raise KeyboardInterrupt
         return real(rows, *a, **k)
 
-    monkeypatch.setattr(runner, "run_frame", dying)
+    monkeypatch.setattr(runner, "run_frame", counting)
+    die_at = 2
     with pytest.raises(KeyboardInterrupt):
-        runner.run_resumable(df, tmp_path, chunk_size=2)
-    assert len(list((tmp_path / "chunks").glob("*.parquet"))) == 1
+        runner.run_resumable(df, tmp_path / "killed", chunk_size=2)
+    assert len(list((tmp_path / "killed" / "chunks").glob("*.parquet"))) == 1
     calls.clear()
-    monkeypatch.setattr(runner, "run_frame", real)
-    res = runner.run_resumable(df, tmp_path, chunk_size=2)
-    assert len(res) == 4
+    die_at = 0
+    res = runner.run_resumable(df, tmp_path / "killed", chunk_size=2)
+    assert len(calls) == 1 and calls[0] == ["effective_massstop", "effective_massavoid"]  # only chunk 2
+    fresh = runner.run_resumable(df, tmp_path / "fresh", chunk_size=2)
+    pd.testing.assert_frame_equal(res, fresh)
+    assert len(res) == 4 and not res.duplicated(["policy", "reaction", "scenario", "rep"]).any()
 
 
 def test_unwritable_out_fails_before_simulating(tmp_path, capsys):
@@ -76,27 +96,30 @@ def test_unwritable_out_fails_before_simulating(tmp_path, capsys):
     assert rc == 2 and len(err) == 1 and "--out" in err[0]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
-def test_readonly_out(tmp_path, capsys):  # pragma: no cover - CI runs as root
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    assert main(["reproduce", "--reps", "1", "--out", str(ro / "x")]) == 2
-
-
-def test_default_run_keeps_the_paper_orderings(tmp_path):
-    """The full default experiment (720 rollouts, ~2-3 min on 2 cores): the paper's orderings hold."""
+def test_default_run_matches_the_committed_tables(tmp_path):
+    """The full default experiment (720 rollouts, ~1-3 min on 2 cores) gives the committed tables
+    (results/paper/, regenerated whenever the physics changes) and keeps the paper's orderings."""
     from skinjax.sweeps import runner
 
     rows = runner.run_resumable(experiment.experiment_grid(10), tmp_path, chunk_size=720)
     good = runner.finite_rows(rows)
     assert len(good) == 720
     tt = tables.total_time_table(good)
+    committed = pd.read_csv(RESULTS / "total_time.csv")
+    # the runs are deterministic; the tolerance only absorbs CSV round-tripping
+    np.testing.assert_allclose(tt["mean_s"], committed["mean_s"], rtol=1e-9)
+    np.testing.assert_allclose(tt["sd_s"], committed["sd_s"], rtol=1e-9)
     for rea in ("STOP", "AVOID"):
         m = tt[tt.reaction == rea].set_index("policy")["mean_s"]
-        assert m["UNIFORM"] >= m["BODY_PARTS"] >= m["LINK_VELOCITY"] >= m["EFFECTIVE_MASS"]
-    lv = tables.level_share_table(good).set_index("policy")["level0_pct"]
-    assert lv["EFFECTIVE_MASS"] == lv.min()
+        assert m["UNIFORM"] > m["BODY_PARTS"] > m["LINK_VELOCITY"] > m["EFFECTIVE_MASS"]
+    lv = tables.level_share_table(good).set_index("policy")
+    ref = pd.read_csv(RESULTS / "levels.csv").set_index("policy")
+    cols = ["n_contacts", "level0_pct", "level1_pct", "level2_pct"]
+    pd.testing.assert_frame_equal(lv[cols], ref[cols], check_dtype=False, rtol=1e-12)
+    # the shares themselves: EFFECTIVE_MASS never sets level 0 at impact, and sets level 2 most often
+    assert lv.loc["EFFECTIVE_MASS", "level0_pct"] == 0.0
+    assert lv.loc["EFFECTIVE_MASS", "level2_pct"] > lv.loc["LINK_VELOCITY", "level2_pct"] > 0.0
+    assert lv.loc["BODY_PARTS", "level0_pct"] == pytest.approx(200 / 3) and lv.loc["UNIFORM", "level0_pct"] == 100.0
     # the mechanism behind the paper's negative correlation: less sensitive levels react later
     rt = good[good.reacted.astype(bool)].groupby("level_at_impact")["reaction_time_s"].mean()
     assert rt.loc[0] < rt.loc[1]
