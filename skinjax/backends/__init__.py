@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import os
 
 import jax
 
@@ -21,6 +22,24 @@ from skinjax.errors import InputError
 from skinjax.rollout import RolloutParams, SimConfig
 
 REGISTRY = {"mujoco": mujoco_c.run, "mjx": mjx.run}
+
+
+def enable_compile_cache() -> str | None:
+    """A persistent JAX compilation cache (the user's cache directory), so a second run of the same
+    sweep does not compile again. ``SKINJAX_COMPILE_CACHE=0`` turns it off; ``JAX_COMPILATION_CACHE_DIR``
+    (or an already configured cache) wins. Returns the directory in use."""
+    if os.environ.get("SKINJAX_COMPILE_CACHE", "1") == "0":
+        return None
+    current = jax.config.jax_compilation_cache_dir
+    if not current:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        current = os.path.join(base, "skinjax", "jax")
+        jax.config.update("jax_compilation_cache_dir", current)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return current
+
+
+enable_compile_cache()
 BACKENDS = tuple(REGISTRY)
 
 

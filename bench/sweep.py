@@ -1,0 +1,155 @@
+"""Sweep-engine benchmark on a user's workload (writes results/bench/sweep.json), baselines in the same run:
+
+(a) the slot-refill MJX engine on the paper grid (4 policies x 2 reactions x 9 scenarios) with
+    v_max ~ U(0.1, 1.0) m/s, m_H ~ U(0.6, 40) kg, k ~ U(10, 150) N/mm: mixed lengths, contacts and
+    reactions; useful env-steps/s = simulated physics steps of rollouts still running / wall time;
+(b) the lock-step MJX pipeline's per-step rate (equal 50-tick rollouts, bench/throughput.py);
+(c) raw ``mujoco.rollout`` of the same model on all host cores, no controller;
+(d) the MuJoCo C backend (with slots) on a slice of the same workload.
+Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms physics step.
+
+    python bench/sweep.py                       # sizes chosen by platform
+    python bench/sweep.py --rows 65536 --skip b,c,d
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import RESULTS, device_info, peak_gpu_bytes, write_section
+
+from skinjax import backends, params as P, rollout
+from skinjax.model import START_POSE_RAD, load_model
+from skinjax.policies import POLICIES
+
+COMPILE_S = [0.0]
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        COMPILE_S[0] += seconds
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+def workload(rows: int, seed: int = 0):
+    """The paper grid repeated to ``rows`` rows, each with a random speed, body mass and stiffness."""
+    df = P.grid(policy=list(POLICIES), reaction=["stop", "avoid"], scenario=list(P.SCENARIOS))
+    df = df.loc[np.resize(df.index.to_numpy(), rows)].reset_index(drop=True)
+    rng = np.random.default_rng(seed)
+    df["v_max_m_s"] = rng.uniform(0.1, 1.0, rows)
+    df["human_mass_kg"] = rng.uniform(0.6, 40.0, rows)
+    df["stiffness_n_m"] = rng.uniform(10e3, 150e3, rows)
+    df["rep"] = np.arange(rows)
+    return df
+
+
+def summarize(res, prm, cfg: rollout.SimConfig, wall_s: float, compile_s: float) -> dict:
+    m = rollout.results(res.state, prm)
+    ticks = np.asarray(res.state.ticks).astype(np.int64)
+    useful = int(ticks.sum()) * cfg.substeps
+    run_s = wall_s - compile_s
+    task = m["task_time_s"][~m["nonfinite"]]
+    return {"rows": len(ticks), "wall_s": wall_s, "compile_s": compile_s, "run_s": run_s,
+            "rollouts_per_s": len(ticks) / wall_s, "rollouts_per_s_excl_compile": len(ticks) / run_s,
+            "useful_env_steps": useful, "useful_env_steps_per_s": useful / run_s,
+            "mean_task_time_s": float(np.nanmean(task)), "max_task_time_s": float(np.nanmax(task)),
+            "timed_out": int(m["timed_out"].sum()), "nonfinite": int(m["nonfinite"].sum())}
+
+
+def refill_mjx(rows: int, slots: int | None, chunk_ticks: int) -> dict:
+    cfg = rollout.SimConfig()
+    prm = P.to_params(workload(rows))
+    COMPILE_S[0] = 0.0
+    t = time.perf_counter()
+    res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks)
+    out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
+    out.update(slots=slots or min(rows, 65_536), chunk_ticks=chunk_ticks, devices=len(jax.local_devices()),
+               peak_gpu_bytes=peak_gpu_bytes())
+    return out
+
+
+def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
+    from mujoco import rollout as mj_rollout
+
+    m, meta = load_model()
+    d = mujoco.MjData(m)
+    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
+    mujoco.mj_forward(m, d)
+    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state = np.tile(s0, (batch, 1))
+    ctrl = np.full((batch, steps, m.nu), 0.1)
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    with mj_rollout.Rollout(nthread=nthread) as r:
+        r.rollout([m] * batch, datas, state, ctrl[:, :10], nstep=10)  # warm up the threads
+        t = time.perf_counter()
+        r.rollout([m] * batch, datas, state, ctrl, nstep=steps)
+        dt = time.perf_counter() - t
+    return {"batch": batch, "steps": steps, "nthread": nthread, "env_steps_per_s": batch * steps / dt}
+
+
+def c_backend(rows: int, slots: int, nthread: int) -> dict:
+    cfg = rollout.SimConfig()
+    prm = P.to_params(workload(rows, seed=1))
+    COMPILE_S[0] = 0.0
+    t = time.perf_counter()
+    res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread)
+    out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
+    out.update(slots=slots, nthread=nthread)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rows", type=int, default=None, help="rollouts of the workload on MJX")
+    ap.add_argument("--slots", type=int, default=None, help="MJX slots per device (default min(rows, 65536))")
+    ap.add_argument("--chunk-ticks", type=int, default=25)
+    ap.add_argument("--c-rows", type=int, default=None)
+    ap.add_argument("--c-slots", type=int, default=None)
+    ap.add_argument("--skip", default="", help="comma list of a,b,c,d to skip")
+    ap.add_argument("--out", default=str(RESULTS / "sweep.json"))
+    args = ap.parse_args()
+    info = device_info()
+    gpu = info["platform"] == "gpu"
+    skip = set(args.skip.split(","))
+    nthread = os.cpu_count() or 1
+    out = {"device": info, "command": " ".join(["python bench/sweep.py"] + sys.argv[1:])}
+    if "a" not in skip:
+        out["refill_mjx"] = refill_mjx(args.rows or (65_536 if gpu else 16), args.slots, args.chunk_ticks)
+        print("refill mjx", out["refill_mjx"], flush=True)
+    if "b" not in skip:
+        from throughput import pipeline_mjx
+
+        batch = out.get("refill_mjx", {}).get("slots") or (65_536 if gpu else 8)  # the refill's slot count
+        out["lockstep_pipeline_mjx"] = pipeline_mjx(batch, 50 if gpu else 5, "jax")
+        print("lock-step pipeline", out["lockstep_pipeline_mjx"], flush=True)
+    if "c" not in skip:
+        out["raw_mujoco_rollout"] = raw_mujoco(4 * nthread * 32, 1000, nthread)
+        print("raw mujoco.rollout", out["raw_mujoco_rollout"], flush=True)
+    if "d" not in skip:
+        c_rows = args.c_rows or (2048 if gpu else 256)
+        out["mujoco_c_backend"] = c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread)
+        print("mujoco C backend", out["mujoco_c_backend"], flush=True)
+    a, b = out.get("refill_mjx"), out.get("lockstep_pipeline_mjx")
+    raw, c = out.get("raw_mujoco_rollout"), out.get("mujoco_c_backend")
+    if a and b:
+        out["refill_useful_over_lockstep_step_rate"] = a["useful_env_steps_per_s"] / b["env_steps_per_s"]
+    if a and raw:
+        out["refill_useful_over_raw_mujoco"] = a["useful_env_steps_per_s"] / raw["env_steps_per_s"]
+    if c and raw:
+        out["c_backend_over_raw_mujoco"] = c["useful_env_steps_per_s"] / raw["env_steps_per_s"]
+    print({k: v for k, v in out.items() if k.endswith(("_over_lockstep_step_rate", "_over_raw_mujoco"))})
+    print(write_section(args.out, info["platform"], out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""The sweep engine's slot refill: the same rows as lock-step, on both backends, on 1 or 4 devices."""
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from skinjax import params as P, rollout
+from skinjax.backends import mjx, mujoco_c
+from skinjax.errors import InputError
+
+
+def _same(a, b, prm, rtol=0.0):
+    ra, rb = rollout.results(a.state, prm), rollout.results(b.state, prm)
+    for k in ra:
+        x, y = np.asarray(ra[k]), np.asarray(rb[k])
+        if x.dtype.kind == "f" and rtol:
+            np.testing.assert_allclose(y, x, rtol=rtol, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_array_equal(y, x, err_msg=k)
+
+
+def test_mujoco_refill_equals_lockstep_for_rollouts_10x_apart():
+    # 0.1 m/s rollouts run the full 25 s (2.2 k ticks), 1 m/s ones end after 270-500 ticks
+    df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=["+y:hand", "-x:lower"],
+                v_max_m_s=[0.1, 1.0])
+    prm = P.to_params(df)
+    cfg = rollout.SimConfig(max_time_s=25.0)
+    lock = mujoco_c.run(prm, cfg)
+    ticks = np.asarray(lock.state.ticks)
+    assert ticks.max() >= 4 * ticks.min() and ticks[df.v_max_m_s.to_numpy() == 1.0].max() * 4 < ticks.max()
+    _same(lock, mujoco_c.run(prm, cfg, slots=3), prm)
+
+
+@pytest.fixture(scope="module")
+def mjx_rows():
+    """Four MJX rollouts; row 1 turns non-finite in its first tick, so it ends 20x sooner than the
+    others and its slot is refilled (CPU MJX is slow: a short horizon keeps this test small)."""
+    prm = P.to_params(P.grid(policy=["uniform", "effective_mass"], scenario=["+y:hand", "none"]))
+    prm.task.v_max_m_s[1] = np.nan
+    return prm, rollout.SimConfig(max_time_s=0.2)
+
+
+@pytest.fixture(scope="module")
+def mjx_refill(mjx_rows):
+    prm, cfg = mjx_rows
+    return mjx.run(prm, cfg, slots=2, chunk_ticks=4)
+
+
+def test_mjx_refill_equals_lockstep(mjx_rows, mjx_refill):
+    prm, cfg = mjx_rows
+    lock = mjx.run(prm, cfg, refill=False, chunk_ticks=4)
+    np.testing.assert_array_equal(mjx_refill.state.ticks, [20, 1, 20, 20])
+    assert mjx_refill.state.nonfinite.tolist() == [False, True, False, False]
+    _same(lock, mjx_refill, prm, rtol=1e-5)
+
+
+SHARDED = """
+import sys, numpy as np, pandas as pd
+from skinjax import params as P, rollout
+from skinjax.backends import mjx
+import jax
+assert len(jax.local_devices()) == 4
+prm = P.to_params(P.grid(policy=["uniform", "effective_mass"], scenario=["+y:hand", "none"]))
+prm.task.v_max_m_s[1] = np.nan
+res = mjx.run(prm, rollout.SimConfig(max_time_s=0.2), slots=2, chunk_ticks=4, devices=4)
+pd.DataFrame(rollout.results(res.state, prm)).to_parquet(sys.argv[1])
+"""
+
+
+def test_mjx_sharded_over_4_devices_equals_1(mjx_rows, mjx_refill, tmp_path):
+    prm, _ = mjx_rows
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = tmp_path / "sharded.parquet"
+    subprocess.run([sys.executable, "-c", SHARDED, str(out)], env=env, check=True, timeout=1200)
+    four = pd.read_parquet(out)
+    one = pd.DataFrame(rollout.results(mjx_refill.state, prm))
+    pd.testing.assert_frame_equal(four, one, check_exact=False, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kw, field", [(dict(slots=0), "slots"), (dict(chunk_ticks=-5), "chunk_ticks"),
+                                       (dict(devices=len(jax.local_devices()) + 1), "devices"),
+                                       (dict(slots=2.5), "slots")])
+def test_bad_engine_settings(kw, field):
+    prm = P.to_params(P.grid())
+    with pytest.raises(InputError) as e:
+        mjx.run(prm, **kw)
+    assert e.value.field == field
+    if field == "slots":
+        with pytest.raises(InputError):
+            mujoco_c.run(prm, **kw)
