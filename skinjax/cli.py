@@ -1,4 +1,4 @@
-"""Command line: ``skinjax thresholds | model-path | simulate | reproduce``.
+"""Command line: ``skinjax thresholds | model-path | params | simulate | reproduce | sweep | pareto``.
 
 Bad input ends with one line ``skinjax: error: <field>: <reason>`` and exit code 2.
 """
@@ -116,6 +116,45 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_params(args) -> int:
+    from skinjax import params as P
+
+    if args.json:
+        print(json.dumps([{"name": c.name, "unit": c.unit, "default": c.default, "valid": c.valid_range(),
+                           "doc": c.doc} for c in P.COLUMNS.values()], indent=1, default=str))
+        return 0
+    print(f"{'column':<22} {'unit':<5} {'default':>10}  {'valid':<24} meaning")
+    for c in P.COLUMNS.values():
+        valid = c.valid_range() if c.choices is None or len(c.choices) <= 4 else f"{len(c.choices)} names"
+        print(f"{c.name:<22} {c.unit:<5} {str(c.default):>10}  {valid:<24} {c.doc}")
+    print("text columns with many names: " + "; ".join(
+        f"{c.name}: {', '.join(x for x in c.choices if x)}" for c in P.COLUMNS.values()
+        if c.choices is not None and len(c.choices) > 4))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from skinjax.sweeps import sweep
+
+    sweep.run(args.spec, out=args.out, backend=args.backend, shard=args.shard, dry_run=args.dry_run,
+              ray=args.ray, chunk_size=args.chunk_size)
+    return 0
+
+
+def cmd_pareto(args) -> int:
+    from skinjax.sweeps import pareto
+
+    by = [c.strip() for c in args.by.split(",") if c.strip()] if args.by else None
+    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel)
+    if r["chunks_done"] < r["chunks_total"]:
+        print(f"note: {r['chunks_done']}/{r['chunks_total']} chunks finished; the summary covers those")
+    cols = [c for c in r["front"].columns if c not in ("peak_force_max_n", "reacted_pct", "timed_out")]
+    print(f"front ({len(r['front'])} of {len(r['summary'])} settings; {args.x} vs {args.y}):")
+    print(r["front"].sort_values(args.x)[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print(f"wrote summary.csv, front.csv and a figure to {r['dir']}")
+    return 0
+
+
 def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
     sp.add_argument("--reaction", required=True, help="stop | avoid")
@@ -170,7 +209,29 @@ def build_parser() -> argparse.ArgumentParser:
     th.add_argument("--json", action="store_true")
     th.set_defaults(fn=cmd_thresholds)
 
+    pa = sub.add_parser("params", help="the parameter columns a sweep can vary: units, defaults, ranges")
+    pa.add_argument("--json", action="store_true")
+    pa.set_defaults(fn=cmd_params)
+
     _simulate_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))
+
+    sw = sub.add_parser("sweep", help="run a TOML sweep spec (resumable, shardable)")
+    sw.add_argument("spec", help="the sweep spec (TOML); see examples/")
+    sw.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
+    sw.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    sw.add_argument("--shard", default=None, help="i/N: run chunk i, i+N, ... (N processes split one sweep)")
+    sw.add_argument("--chunk-size", type=int, default=None, help="rollouts per resumable chunk")
+    sw.add_argument("--ray", default=None, help="run the chunks as Ray tasks: local | auto | ADDRESS")
+    sw.add_argument("--dry-run", action="store_true", help="print the row count and an estimated time")
+    sw.set_defaults(fn=cmd_sweep)
+
+    pr = sub.add_parser("pareto", help="productivity-safety summaries and fronts of a sweep directory")
+    pr.add_argument("dir")
+    pr.add_argument("--by", default=None, help="comma-separated setting columns (default: those that vary)")
+    pr.add_argument("--x", default="tasks_per_hour", help="productivity measure (default tasks_per_hour)")
+    pr.add_argument("--y", default="over_limit_pct", help="safety measure (default over_limit_pct)")
+    pr.add_argument("--panel", default=None, help="one panel per value of this --by column")
+    pr.set_defaults(fn=cmd_pareto)
     _reproduce_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
     return p
 

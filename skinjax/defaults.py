@@ -9,6 +9,11 @@ HUMAN_MASS_KG = 5.6
 STIFFNESS_N_M = 75_000.0  # tissue spring of the body part
 PAD_STIFFNESS_N_M = 25_000.0  # the pad's own compliance, in series with the tissue
 FORCE_LIMIT_N = 280.0  # hand, transient (2 x 140 N quasi-static)
+# Largest values a parameter row may ask for: a heavier body part than a whole person, or a spring
+# so stiff that a 0.5 ms physics step no longer resolves the contact, is an input error.
+HUMAN_MASS_LIMIT_KG = 500.0
+STIFFNESS_LIMIT_N_M = 1e6
+FORCE_LIMIT_LIMIT_N = 1e4
 
 # --- task (§2)
 V_MAX_M_S = 0.5
@@ -18,6 +23,7 @@ V_MAX_LIMIT_M_S = 3.0  # the largest TCP speed a parameter row may ask for
 CONTROL_RATE_HZ = 100.0
 SUBSTEPS = 20  # physics steps of 0.5 ms per control tick
 MAX_TIME_S = 20.0
+MAX_TIME_LIMIT_S = 3600.0  # longest simulated rollout a config may ask for
 POLICY_RATE_HZ = 25.0
 MAX_JOINT_ACCEL_RAD_S2 = 10.0  # command rate limit, as a UR velocity interface applies
 RETURN_TOLERANCE_RAD = 0.05  # AVOID is back at the impact configuration

@@ -5,4 +5,5 @@ from __future__ import annotations
 class InputError(ValueError):
     def __init__(self, field: str, message: str):
         self.field = field
+        self.reason = message
         super().__init__(f"{field}: {message}")

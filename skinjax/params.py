@@ -4,6 +4,8 @@ Every sweepable quantity is a column; validation happens here, before anything c
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 
@@ -78,6 +80,70 @@ def _check(col, v, *, positive=False, nonneg=False, finite=True, lo=None, hi=Non
         raise InputError(col, f"must be <= {hi} (got {v[v > hi][0]:g})")
 
 
+@dataclasses.dataclass(frozen=True)
+class Column:
+    """One parameter column: its unit, valid range and meaning (``skinjax params`` lists them)."""
+
+    name: str
+    unit: str
+    doc: str
+    positive: bool = False  # > 0
+    nonneg: bool = False  # >= 0
+    lo: float | None = None
+    hi: float | None = None
+    finite: bool = True
+    choices: tuple[str, ...] | None = None  # text columns
+
+    @property
+    def default(self):
+        return DEFAULTS.get(self.name, 0)
+
+    def valid_range(self) -> str:
+        if self.choices is not None:
+            return " | ".join(self.choices)
+        lo = "(0" if self.positive else "[0" if self.nonneg else f"[{self.lo:.10g}" if self.lo is not None else "(-inf"
+        hi = f"{self.hi:.10g}]" if self.hi is not None else "inf)"
+        return f"{lo}, {hi}"
+
+    def check(self, v: np.ndarray) -> None:
+        _check(self.name, v, positive=self.positive, nonneg=self.nonneg, finite=self.finite, lo=self.lo, hi=self.hi)
+
+
+def _columns() -> dict[str, Column]:
+    regions = ("",) + tuple(iso.BODY_REGIONS)
+    C = Column
+    cols = (
+        C("policy", "", "threshold policy (docs/method.md §5)", choices=tuple(policies.POLICIES)),
+        C("reaction", "", "what the robot does when a pad fires (§6)", choices=REACTIONS),
+        C("scenario", "", "task phase and body part of the contact, or none (§3)", choices=SCENARIOS + ("none",)),
+        C("region", "", "ISO/TS 15066 body region: sets k and the limits (§8); empty = none", choices=regions),
+        C("v_max_m_s", "m/s", "TCP speed of the task (§2)", positive=True, hi=D.V_MAX_LIMIT_M_S),
+        C("human_mass_kg", "kg", "mass of the body part, m_H (§1)", positive=True, hi=D.HUMAN_MASS_LIMIT_KG),
+        C("stiffness_n_m", "N/m", "tissue spring of the body part, k (§1)", positive=True, hi=D.STIFFNESS_LIMIT_N_M),
+        C("pad_stiffness_n_m", "N/m", "the pad's compliance, in series with the tissue (§1)", positive=True,
+          hi=D.STIFFNESS_LIMIT_N_M),
+        C("force_limit_n", "N", "F_lim of the ISO policies (§5)", positive=True, hi=D.FORCE_LIMIT_LIMIT_N),
+        C("region_force_limit_n", "N", "the limit exceeded_limit compares the peak force with (§7)", nonneg=True,
+          hi=D.FORCE_LIMIT_LIMIT_N),
+        C("level0", "", "threshold of level 0 as a fraction of the pressure range (§4)", lo=0.0, hi=1.0),
+        C("level1", "", "threshold of level 1, fraction (§4)", lo=0.0, hi=1.0),
+        C("level2", "", "threshold of level 2, fraction (§4)", lo=0.0, hi=1.0),
+        C("upper_arm_level", "", "BODY_PARTS level of the upper-arm pads: 0, 1 or 2 (§5)", lo=0, hi=2),
+        C("lower_arm_level", "", "BODY_PARTS level of the lower-arm pads (§5)", lo=0, hi=2),
+        C("hand_level", "", "BODY_PARTS level of the hand pads (§5)", lo=0, hi=2),
+        C("pressure_range_n", "N", "force at which a pad's signal saturates (§4)", positive=True),
+        C("pressure_tau_s", "s", "pneumatic lag of the pad (§4)", positive=True, hi=10.0),
+        C("noise_std", "", "pad noise, fraction of the range (§4)", nonneg=True, hi=1.0),
+        C("trigger_progress", "", "fraction of the phase where the body part appears (§3)", lo=0.0, hi=1.0),
+        C("trigger_jitter", "", "seeded +- jitter of that fraction (§3)", lo=0.0, hi=0.5),
+        C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP, forever for AVOID (§3)",
+          positive=True, finite=False),
+        C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
+        C("rep", "", "repetition index (mixed into the seed)", nonneg=True, hi=2**31 - 1),
+    )
+    return {c.name: c for c in cols}
+
+
 def grid(**columns) -> pd.DataFrame:
     """Cartesian product of the given column values (scalars or lists), defaults filled in."""
     keys = list(columns)
@@ -123,20 +189,10 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     sc = np.array([parse_scenario(x) for x in df["scenario"]], np.int32).reshape(n, 2)
     text_cols = ("policy", "reaction", "scenario", "region")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
-    _check("v_max_m_s", num["v_max_m_s"], positive=True, hi=D.V_MAX_LIMIT_M_S)
-    _check("human_mass_kg", num["human_mass_kg"], positive=True)
-    _check("stiffness_n_m", num["stiffness_n_m"], positive=True)
-    _check("pad_stiffness_n_m", num["pad_stiffness_n_m"], positive=True)
-    _check("force_limit_n", num["force_limit_n"], positive=True)
-    _check("region_force_limit_n", num["region_force_limit_n"], nonneg=True)
-    _check("pressure_range_n", num["pressure_range_n"], positive=True)
-    _check("pressure_tau_s", num["pressure_tau_s"], positive=True)
-    _check("noise_std", num["noise_std"], nonneg=True)
-    _check("trigger_progress", num["trigger_progress"], lo=0.0, hi=1.0)
-    _check("trigger_jitter", num["trigger_jitter"], lo=0.0, hi=0.5)
+    for c in num:
+        if c != "obstacle_lifetime_s":
+            COLUMNS[c].check(num[c])
     fr = np.stack([num["level0"], num["level1"], num["level2"]], axis=1)
-    for c in ("level0", "level1", "level2"):
-        _check(c, num[c], lo=0.0, hi=1.0)
     if np.any(np.diff(fr, axis=1) <= 0):
         raise InputError("level_fractions", "threshold fractions must increase: level0 < level1 < level2")
     bpl = np.stack([num["upper_arm_level"], num["lower_arm_level"], num["hand_level"]], axis=1)
@@ -144,7 +200,6 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         if not np.all(np.isin(num[c], (0, 1, 2))):
             raise InputError(c, "must be 0, 1 or 2")
     seed = num["seed"]
-    _check("seed", seed, nonneg=True)
     life = num["obstacle_lifetime_s"]
     life = np.where(np.isnan(life), np.where(rea == 0, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)
     if np.any(life <= 0):
@@ -167,6 +222,9 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
                         pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),
         reaction=ReactionParams(kind=rea),
     )
+
+
+COLUMNS = _columns()
 
 
 def table(df: pd.DataFrame) -> pd.DataFrame:

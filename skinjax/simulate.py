@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pathlib
 
-from skinjax import params as P
+from skinjax import defaults as D, params as P
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 
@@ -19,10 +19,12 @@ def summary_line(r) -> str:
 def main(args) -> int:
     from skinjax.sweeps import runner
 
-    if args.reps < 1:
-        raise InputError("--reps", "must be >= 1")
-    if not args.max_time > 0:
-        raise InputError("--max-time", "must be > 0")
+    if not 1 <= args.reps <= 1_000_000:
+        raise InputError("--reps", f"must be in [1, 1000000] (got {args.reps})")
+    if not 0 < args.max_time <= D.MAX_TIME_LIMIT_S:
+        raise InputError("--max-time", f"must be in (0, {D.MAX_TIME_LIMIT_S:g}] s (got {args.max_time:g})")
+    if not 0 <= args.seed < 2**31:
+        raise InputError("--seed", f"must be in [0, 2^31) (got {args.seed})")
     out = pathlib.Path(args.out) if args.out else None
     if out is not None:
         runner.check_writable(out.parent if str(out.parent) else pathlib.Path("."))

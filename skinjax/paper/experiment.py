@@ -79,8 +79,8 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     from skinjax.paper import figures as figs, report, tables
     from skinjax.sweeps import runner
 
-    if reps < 1:
-        raise InputError("--reps", "must be >= 1")
+    if not 1 <= reps <= 10_000:
+        raise InputError("--reps", f"must be in [1, 10000] (got {reps})")
     out_dir = pathlib.Path(out) if out else (DEFAULT_OUT.with_name(DEFAULT_OUT.name + "-compat")
                                              if paper_compat else DEFAULT_OUT)
     runner.check_writable(out_dir)

@@ -56,6 +56,27 @@ class SimConfig:
     return_timeout_s: float = D.RETURN_TIMEOUT_S
     max_joint_accel_rad_s2: float = D.MAX_JOINT_ACCEL_RAD_S2
 
+    def __post_init__(self):
+        from skinjax.errors import InputError
+
+        def need(field, ok, reason):
+            if not ok:
+                raise InputError(field, f"{reason} (got {getattr(self, field)!r})")
+
+        fin = lambda x: isinstance(x, (int, float)) and math.isfinite(x)
+        need("control_hz", fin(self.control_hz) and 0 < self.control_hz <= 10_000, "must be in (0, 10000] Hz")
+        need("substeps", isinstance(self.substeps, int) and 1 <= self.substeps <= 1000,
+             "must be an integer in [1, 1000]")
+        need("max_time_s", fin(self.max_time_s) and 0 < self.max_time_s <= D.MAX_TIME_LIMIT_S,
+             f"must be in (0, {D.MAX_TIME_LIMIT_S:g}] s")
+        need("policy_hz", fin(self.policy_hz) and self.policy_hz > 0, "must be > 0 Hz")
+        need("skin_hz", fin(self.skin_hz) and self.skin_hz > 0, "must be > 0 Hz")
+        need("release_delay_s", fin(self.release_delay_s) and self.release_delay_s >= 0, "must be >= 0 s")
+        need("contact_threshold_n", fin(self.contact_threshold_n) and self.contact_threshold_n > 0, "must be > 0 N")
+        need("return_timeout_s", fin(self.return_timeout_s) and self.return_timeout_s > 0, "must be > 0 s")
+        need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
+             "must be > 0 rad/s^2")
+
     @property
     def dt_s(self) -> float:
         return 1.0 / self.control_hz

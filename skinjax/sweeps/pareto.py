@@ -38,3 +38,110 @@ def pareto_front(summary: pd.DataFrame, costs=("total_time_s", "peak_force_max_n
     """Rows of ``summary`` on the front of the given costs (all minimised), sorted by the first."""
     mask = pareto_mask(summary[list(costs)].to_numpy())
     return summary[mask].sort_values(list(costs)[0]).reset_index(drop=True)
+
+
+# ----------------------------------------------------------------------------- `skinjax pareto`
+# Each measure: (column, label with unit, True if larger is better).
+MEASURES = {
+    "tasks_per_hour": ("tasks per hour (with detection penalties)", True),
+    "total_time_s": ("mean total time, s", False),
+    "over_limit_pct": ("contacts over the limit, %", False),
+    "peak_over_limit_p95": ("p95 peak force / limit", False),
+    "peak_over_limit_max": ("worst peak force / limit", False),
+}
+NOT_SETTINGS = {"rep", "seed", "grid_hash", "chunk_size"}
+
+
+def setting_columns(rows: pd.DataFrame) -> list[str]:
+    """The parameter columns that vary across the sweep (what a setting is), in frame order."""
+    from skinjax import params as P
+
+    return [c for c in P.COLUMNS if c in rows and c not in NOT_SETTINGS and rows[c].nunique(dropna=False) > 1]
+
+
+def productivity_safety(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """Per setting: productivity (tasks per hour = 3600 / mean total time, detection penalties
+    included) and safety (share of contacts whose peak force exceeds the row's limit, p95 and worst
+    peak force over that limit). Non-finite rollouts are counted apart, never averaged in."""
+    good = finite_rows(rows).copy()
+    lim = good["region_force_limit_n"].where(good["region_force_limit_n"] > 0)
+    good["_ratio"] = (good["peak_force_n"] / lim).where(good["contact"].astype(bool))
+    good["_over"] = (good["exceeded_limit"].astype(bool) & good["contact"].astype(bool)).astype(float)
+    good["_contact"] = good["contact"].astype(bool)
+    g = good.groupby(by, sort=True, dropna=False)
+    out = g.agg(total_time_s=("total_time_s", "mean"), n=("total_time_s", "size"), contacts=("_contact", "sum"),
+                over=("_over", "sum"), peak_over_limit_p95=("_ratio", lambda s: s.quantile(0.95)),
+                peak_over_limit_max=("_ratio", "max"), peak_force_max_n=("peak_force_n", "max"),
+                reacted_pct=("reacted", lambda s: 100 * s.astype(bool).mean()),
+                timed_out=("timed_out", "sum")).reset_index()
+    out["tasks_per_hour"] = 3600.0 / out["total_time_s"]
+    out["over_limit_pct"] = 100.0 * out["over"] / out["contacts"].where(out["contacts"] > 0)
+    flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, dropna=False).size().rename("n_nonfinite")
+    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna({"n_nonfinite": 0, "n": 0})
+    cols = by + ["tasks_per_hour", "total_time_s", "over_limit_pct", "peak_over_limit_p95", "peak_over_limit_max",
+                 "peak_force_max_n", "reacted_pct", "contacts", "n", "n_nonfinite", "timed_out"]
+    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int})
+
+
+def front(summary: pd.DataFrame, x: str, y: str) -> np.ndarray:
+    """Non-dominated mask of ``summary`` over measures ``x`` and ``y`` (each in its better direction)."""
+    costs = np.stack([summary[m].to_numpy(float) * (-1.0 if MEASURES[m][1] else 1.0) for m in (x, y)], axis=1)
+    ok = np.all(np.isfinite(costs), axis=1)
+    mask = np.zeros(len(summary), bool)
+    mask[ok] = pareto_mask(costs[ok])
+    return mask
+
+
+def plot(summary: pd.DataFrame, mask: np.ndarray, x: str, y: str, panel: str | None, path) -> None:
+    """All settings faint, the front highlighted and joined; one panel per value of ``panel``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted(summary[panel].astype(str).unique()) if panel else [None]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False, sharey=True)
+    for ax, key in zip(axes[0], keys):
+        sel = (summary[panel].astype(str) == key).to_numpy() if panel else np.ones(len(summary), bool)
+        sub, m = summary[sel], mask[sel] if panel is None else front(summary[sel], x, y)
+        ax.scatter(sub[x], sub[y], s=10, color="0.7", label="settings")
+        f = sub[m].sort_values(x)
+        ax.plot(f[x], f[y], "o-", color="C3", ms=4, label="front")
+        ax.set_xlabel(MEASURES[x][0])
+        ax.set_title(f"{panel} = {key}" if panel else "all settings", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(MEASURES[y][0])
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: str = "over_limit_pct",
+           panel: str | None = None) -> dict:
+    """``skinjax pareto``: summaries, the front and figures for a sweep directory (into ``DIR/pareto``)."""
+    import pathlib
+
+    from skinjax.errors import InputError
+    from skinjax.sweeps import runner
+
+    out_dir = pathlib.Path(out_dir)
+    rows, done, total = runner.collect(out_dir)
+    for name, m in (("--x", x), ("--y", y)):
+        if m not in MEASURES:
+            raise InputError(name, f"unknown measure {m!r}; choose from {', '.join(MEASURES)}")
+    by = by or setting_columns(rows)
+    missing = [c for c in by if c not in rows]
+    if missing:
+        raise InputError("--by", f"no column {missing[0]!r} in the results")
+    if not by:
+        raise InputError("--by", "nothing varies in this sweep; name the columns to group by")
+    if panel is not None and panel not in by:
+        raise InputError("--panel", f"{panel!r} is not one of the --by columns ({', '.join(by)})")
+    summary = productivity_safety(rows, by)
+    mask = front(summary, x, y)
+    dest = runner.check_writable(out_dir / "pareto", "DIR")
+    runner.atomic_write_text(summary.to_csv(index=False), dest / "summary.csv")
+    runner.atomic_write_text(summary[mask].sort_values(x).to_csv(index=False), dest / "front.csv")
+    plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
+    return {"summary": summary, "front": summary[mask], "chunks_done": done, "chunks_total": total, "dir": dest}

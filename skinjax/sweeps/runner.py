@@ -63,41 +63,107 @@ def grid_hash(df: pd.DataFrame) -> str:
 
 
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
-              backend: str | None = None) -> pd.DataFrame:
-    """Run every row of a parameter frame; returns the frame with metric columns appended."""
+              backend: str | None = None, progress=None) -> pd.DataFrame:
+    """Run every row of a parameter frame; returns the frame with metric columns appended.
+    ``progress`` (optional) is called with the count of finished rollouts."""
     prm = P.to_params(df)
-    res = backends.run(prm, cfg, backend=backend)
+    opts = {"progress": progress} if progress is not None else {}
+    res = backends.run(prm, cfg, backend=backend, **opts)
     return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
 
 
-def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
-                  backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts") -> pd.DataFrame:
-    """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns all rows."""
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """'i/N' (0 <= i < N) -> (i, N); None -> (0, 1)."""
+    if text is None:
+        return 0, 1
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise InputError("--shard", f"{text!r} is not i/N (e.g. 0/4)") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise InputError("--shard", f"needs 0 <= i < N (got {i}/{n})")
+    return i, n
+
+
+def chunk_paths(out_dir: pathlib.Path, n_rows: int, chunk_size: int) -> list[pathlib.Path]:
+    return [pathlib.Path(out_dir) / "chunks" / f"{c:05d}.parquet" for c in range(-(-n_rows // chunk_size))]
+
+
+def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int
+            ) -> tuple[pd.DataFrame, list[pathlib.Path]]:
+    """Validate ``df``, check ``out_dir`` holds this run or none, write its grid; returns the frame as
+    it will run and the chunk paths. Nothing is simulated."""
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
     df = P.table(df).reset_index(drop=True)
     P.to_params(df)  # validate everything before any compile or simulation
-    h = grid_hash(df.assign(_cfg=repr(cfg)))
+    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size))  # chunk files are indexed by chunk
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
-        old = pd.read_parquet(grid_path)
-        if "grid_hash" in old and old["grid_hash"].iloc[0] != h:
+        old = pd.read_parquet(grid_path, columns=["grid_hash"]) if _has_hash(grid_path) else None
+        if old is not None and old["grid_hash"].iloc[0] != h:
             raise InputError("--out", f"{str(out_dir)!r} holds a different run; choose another directory or remove it")
-    atomic_write_parquet(df.assign(grid_hash=h), grid_path)
-    chunk_dir = out_dir / "chunks"
-    n_chunks = -(-len(df) // chunk_size)
+    else:
+        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size), grid_path)
+    return df, chunk_paths(out_dir, len(df), chunk_size)
+
+
+def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
+                  backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts",
+                  shard: tuple[int, int] = (0, 1)) -> pd.DataFrame:
+    """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns the rows of
+    this shard's chunks (chunk c belongs to shard c mod N), in frame order.
+
+    N processes with shards 0/N .. N-1/N on one directory split the work without overlap.
+    """
+    i_shard, n_shards = shard
+    df, paths = prepare(df, out_dir, cfg, chunk_size)
+    mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
+    total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
-    with tqdm(total=len(df), desc=desc, unit="rollout", disable=None) as bar:
-        for c in range(n_chunks):
-            path = chunk_dir / f"{c:05d}.parquet"
+    with tqdm(total=total, desc=desc, unit="rollout", disable=None, smoothing=0.05) as bar:
+        for c in mine:
+            path = paths[c]
             rows = df.iloc[c * chunk_size:(c + 1) * chunk_size]
             if path.exists():
                 parts.append(pd.read_parquet(path))
+                bar.update(len(rows))
             else:
-                part = run_frame(rows, cfg, backend)
+                start = bar.n
+                part = run_frame(rows, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n))
                 atomic_write_parquet(part, path)
                 parts.append(part)
-            bar.update(len(rows))
-    return pd.concat(parts, ignore_index=True)
+                bar.update(start + len(rows) - bar.n)
+    return pd.concat(parts, ignore_index=True) if parts else df.iloc[:0]
+
+
+def _schema(path: pathlib.Path) -> list[str]:
+    import pyarrow.parquet as pq
+
+    return pq.read_schema(path).names
+
+
+def _has_hash(path: pathlib.Path) -> bool:
+    return "grid_hash" in _schema(path)
+
+
+def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
+    """All finished chunks of a run directory, in frame order: (rows, chunks done, chunks in all)."""
+    out_dir = pathlib.Path(out_dir)
+    grid_path = out_dir / "grid.parquet"
+    if not grid_path.exists():
+        raise InputError("DIR", f"{str(out_dir)!r} holds no run (no grid.parquet)")
+    done = sorted((out_dir / "chunks").glob("[0-9]*.parquet"))
+    if not done:
+        raise InputError("DIR", f"{str(out_dir)!r} has no finished chunk yet")
+    try:
+        rows = pd.concat([pd.read_parquet(p) for p in done], ignore_index=True)
+    except Exception as e:  # a foreign or damaged file: name it, keep everything else
+        raise InputError("DIR", f"cannot read the chunks in {str(out_dir)!r} ({type(e).__name__}: {e})") from None
+    g = pd.read_parquet(grid_path, columns=["chunk_size"]) if "chunk_size" in _schema(grid_path) else None
+    size = int(g["chunk_size"].iloc[0]) if g is not None else len(pd.read_parquet(done[0]))
+    return rows, len(done), -(-len(g if g is not None else pd.read_parquet(grid_path)) // size)
 
 
 def finite_rows(df: pd.DataFrame) -> pd.DataFrame:

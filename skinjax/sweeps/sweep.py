@@ -1,0 +1,110 @@
+"""``skinjax sweep``: run a TOML sweep spec resumably, sharded or on a Ray cluster.
+
+A sweep directory holds ``spec.toml`` (the spec as given), ``provenance.json`` (spec hash, git
+revision, package versions, device), ``grid.parquet`` and ``chunks/NNNNN.parquet``; once every chunk
+is there, ``rollouts.parquet`` (all rows in frame order). A different spec in the same directory is
+refused; a killed run resumes at its first missing chunk.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+
+import pandas as pd
+
+from skinjax.errors import InputError
+from skinjax.sweeps import runner, spec as S
+from skinjax.sweeps.spec import Spec
+
+DEFAULT_ROOT = pathlib.Path("runs")
+CHUNK = {"mujoco": 256, "mjx": 65_536}
+TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
+OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
+
+
+def _backend(name: str | None) -> str:
+    from skinjax import backends
+
+    b = name or backends.default_backend()
+    if b not in backends.BACKENDS:
+        raise InputError("--backend", f"unknown {b!r}; choose one of {', '.join(backends.BACKENDS)}")
+    return b
+
+
+def estimate_s(spec: Spec, backend: str) -> float:
+    """Rough wall time: simulated physics steps / a measured rate (results/bench/sweep.json for the
+    platform when present, else ~70 k env-steps/s per CPU core or 2 M on a GPU)."""
+    df = spec.frame
+    sim_s = (TASK_LENGTH_M / df["v_max_m_s"] + OVERHEAD_S).clip(upper=spec.cfg.max_time_s)
+    steps = float(sim_s.sum()) * spec.cfg.control_hz * spec.cfg.substeps
+    rate = 7e4 * (os.cpu_count() or 1) if backend == "mujoco" else 2e6
+    bench = pathlib.Path(__file__).resolve().parents[2] / "results" / "bench" / "sweep.json"
+    key = "mujoco_c_backend" if backend == "mujoco" else "refill_mjx"
+    try:
+        doc = json.loads(bench.read_text())
+        plat = "cpu" if backend == "mujoco" else "gpu"
+        rate = float(doc[plat][key]["useful_env_steps_per_s"]) * (
+            (os.cpu_count() or 1) / doc[plat][key].get("nthread", os.cpu_count() or 1) if backend == "mujoco" else 1)
+    except (OSError, KeyError, ValueError, TypeError):
+        pass
+    return steps / rate
+
+
+def _check_dir(out: pathlib.Path, sp: Spec) -> None:
+    old = out / "spec.toml"
+    if old.exists():
+        try:
+            old_hash = S.parse(old.read_text(), str(old)).hash
+        except InputError:
+            old_hash = None
+        if old_hash != sp.hash:
+            raise InputError("--out", f"{str(out)!r} holds a different sweep; choose another directory or remove it")
+
+
+def run(spec_path: str, out: str | None = None, backend: str | None = None, shard: str | None = None,
+        dry_run: bool = False, ray: str | None = None, chunk_size: int | None = None) -> pd.DataFrame | None:
+    """Validate, then run (or resume) a sweep. Returns this process's rows (None for a dry run)."""
+    sp = S.load(spec_path)
+    b = _backend(backend)
+    i, n = runner.parse_shard(shard)
+    chunk = chunk_size or sp.chunk_size or min(CHUNK[b], len(sp.frame))
+    if chunk < 1:
+        raise InputError("--chunk-size", f"must be >= 1 (got {chunk})")
+    out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / sp.name
+    n_chunks = -(-len(sp.frame) // chunk)
+    if dry_run:
+        mine = len(range(i, n_chunks, n))
+        est = estimate_s(sp, b) * mine / n_chunks
+        print(S.describe(sp))
+        print(f"{len(sp.frame)} rollouts in {n_chunks} chunks of {chunk}; shard {i}/{n} runs {mine} chunks;"
+              f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
+              f" results would go to {out_dir}")
+        return None
+    runner.check_writable(out_dir)
+    _check_dir(out_dir, sp)
+    runner.atomic_write_text(sp.text, out_dir / "spec.toml")
+    tag = "" if n == 1 else f"-shard{i}of{n}"
+    runner.atomic_write_text(S.dumps(S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk}),
+                             out_dir / f"provenance{tag}.json")
+    if ray is not None:
+        from skinjax.sweeps import ray_runner
+
+        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray)
+    else:
+        rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n))
+    finish(out_dir)
+    return rows
+
+
+def finish(out_dir: pathlib.Path) -> bool:
+    """Write ``rollouts.parquet`` once every chunk is there (any shard may be the last)."""
+    rows, done, total = runner.collect(out_dir)
+    if done < total:
+        print(f"{done}/{total} chunks done in {out_dir}; run the other shards, then `skinjax pareto {out_dir}`")
+        return False
+    runner.atomic_write_parquet(rows, out_dir / "rollouts.parquet")
+    flagged = int(rows["nonfinite"].astype(bool).sum())
+    print(f"wrote {len(rows)} rollouts to {out_dir / 'rollouts.parquet'}"
+          + (f" ({flagged} non-finite, flagged)" if flagged else ""))
+    return True
