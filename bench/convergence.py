@@ -1,0 +1,380 @@
+"""Convergence of the physics time step and solver settings (writes results/bench/convergence.json and .md).
+
+Reference: MuJoCo C (float64) at a 0.1 ms time step (100 substeps per 10 ms control tick, so the
+control rate stays 100 Hz), Newton with 100 iterations / 50 line-search iterations, tolerance 1e-12,
+line-search tolerance 1e-6. Candidates vary one axis at a time from the default (time step, solver
+iterations, line-search iterations, constraint Jacobian, integrator), then the cheapest combinations
+of the values that passed on their own axis.
+
+Workload (the same rows and seeds for every setting): the paper grid's contact cases (4 policies x
+2 reactions x 9 scenarios at the defaults, 72 rows) plus extreme rows of bench/sweep.py's mixed
+workload (v 0.1-1.0 m/s, m_H 0.6-40 kg, k 10-150 N/mm): the rows nearest each corner of that box.
+
+Criterion (docs/method.md §12): per rollout, peak contact force, peak tissue-spring force, reaction
+time and total time within 2 % of the reference (worst case over rows; the 95th percentile is
+reported too). Float metrics are compared where both runs have a value (reaction time: both
+reacted); the integer outcomes (contact, contact pad, detected, n_detections, reacted, timed out,
+non-finite) must match exactly, and every row where they differ is counted as a flip. A setting
+passes when the worst case of every metric is <= 2 % and it has no flip.
+
+Speed: env-steps/s and simulated rollout-seconds per wall second of the C backend on the workload
+(compile excluded), and raw ``mujoco.rollout`` steps/s of the bare model at that setting.
+
+    python bench/convergence.py                         # full study (about 15 min on 2 cores)
+    python bench/convergence.py --corner-rows 2 --settings default,dt1.0   # quick look
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import jax
+import mujoco
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from _common import RESULTS, device_info
+
+from skinjax import params as P, rollout
+from skinjax.backends import mujoco_c
+from skinjax.model import START_POSE_RAD, load_model
+from skinjax.policies import POLICIES
+
+CONTROL_DT_S = 0.01
+TOL = 0.02  # the 2 % criterion
+FLOAT_METRICS = ("peak_force_n", "peak_spring_force_n", "reaction_time_s", "total_time_s")
+EXTRA_METRICS = ("impulse_ns", "avoid_distance_m")  # reported, not part of the criterion
+OUTCOMES = ("contact", "contact_pad", "detected", "n_detections", "reacted", "timed_out", "nonfinite")
+
+COMPILE_S = [0.0]
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        COMPILE_S[0] += seconds
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    name: str
+    timestep_s: float = 0.0005
+    iterations: int = 4
+    ls_iterations: int = 8
+    tolerance: float = 1e-8  # MuJoCo's defaults
+    ls_tolerance: float = 0.01
+    jacobian: str = "auto"  # auto = dense for this model (nv = 13 < 60), as MJX
+    integrator: str = "implicitfast"
+    axis: str = "default"
+
+    @property
+    def substeps(self) -> int:
+        n = round(CONTROL_DT_S / self.timestep_s)
+        assert abs(n * self.timestep_s - CONTROL_DT_S) < 1e-12, self
+        return n
+
+    def option(self) -> dict:
+        return {"timestep": self.timestep_s, "iterations": self.iterations, "ls_iterations": self.ls_iterations,
+                "tolerance": self.tolerance, "ls_tolerance": self.ls_tolerance, "jacobian": self.jacobian,
+                "integrator": self.integrator, "substeps": self.substeps}
+
+
+REFERENCE = Setting("reference", timestep_s=0.0001, iterations=100, ls_iterations=50, tolerance=1e-12,
+                    ls_tolerance=1e-6, axis="reference")
+AXES = [
+    Setting("default"),
+    *(Setting(f"dt{dt * 1e3:g}", timestep_s=dt, axis="timestep") for dt in (0.00025, 0.001, 0.002)),
+    *(Setting(f"it{i}", iterations=i, axis="iterations") for i in (1, 2)),
+    *(Setting(f"ls{i}", ls_iterations=i, axis="ls_iterations") for i in (2, 4)),
+    Setting("sparse", jacobian="sparse", axis="jacobian"),
+    Setting("euler", integrator="euler", axis="integrator"),
+]
+
+
+def make_model(s: Setting) -> mujoco.MjModel:
+    """The committed model with ``s``'s physics options."""
+    m, _ = load_model()
+    m.opt.timestep = s.timestep_s
+    m.opt.iterations = s.iterations
+    m.opt.ls_iterations = s.ls_iterations
+    m.opt.tolerance = s.tolerance
+    m.opt.ls_tolerance = s.ls_tolerance
+    m.opt.jacobian = getattr(mujoco.mjtJacobian, f"mjJAC_{s.jacobian.upper()}")
+    m.opt.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{s.integrator.upper()}")
+    return m
+
+
+def workload(corner_rows: int, pool: int = 4000, seed: int = 0) -> pd.DataFrame:
+    """72 paper-grid rows at the defaults + the mixed-workload rows nearest the 8 corners of (v, m_H, k)."""
+    paper = P.grid(policy=list(POLICIES), reaction=["stop", "avoid"], scenario=list(P.SCENARIOS))
+    paper["set"] = "paper"
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    from sweep import workload as mixed
+
+    df = mixed(pool, seed=seed)
+    lo, hi = np.array([0.1, 0.6, 10e3]), np.array([1.0, 40.0, 150e3])
+    x = (df[["v_max_m_s", "human_mass_kg", "stiffness_n_m"]].to_numpy() - lo) / (hi - lo)
+    picked: list[int] = []
+    for corner in np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T:
+        order = np.argsort(np.linalg.norm(x - corner, axis=1))
+        picked += [i for i in order if i not in picked][:corner_rows]
+    ext = df.loc[picked].reset_index(drop=True)
+    ext["set"] = "extreme"
+    out = pd.concat([paper, ext], ignore_index=True)
+    return out
+
+
+def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]:
+    cfg = rollout.SimConfig(substeps=s.substeps)
+    prm = P.to_params(df.drop(columns=["set"]))
+    m = make_model(s)
+    orig = mujoco_c._compiled
+    _, meta, step, init = orig(cfg)  # jitted controller for this substep count (cached per cfg)
+    mujoco_c._compiled = lambda c: (m, meta, step, init)  # the backend as is, with this setting's model
+    COMPILE_S[0] = 0.0
+    try:
+        t = time.perf_counter()
+        res = mujoco_c.run(prm, cfg, nthread=nthread)
+        wall = time.perf_counter() - t
+    finally:
+        mujoco_c._compiled = orig
+    met = rollout.results(res.state, prm)
+    met["detected"] = np.asarray(res.state.detected)
+    ticks = np.asarray(res.state.ticks).astype(np.int64)
+    run_s = wall - COMPILE_S[0]
+    timing = {"wall_s": wall, "compile_s": COMPILE_S[0], "run_s": run_s,
+              "env_steps_per_s": int(ticks.sum()) * s.substeps / run_s,
+              "sim_s_per_wall_s": int(ticks.sum()) * CONTROL_DT_S / run_s}
+    return met, timing
+
+
+def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 0.5) -> dict:
+    from mujoco import rollout as mj_rollout
+
+    m = make_model(s)
+    _, meta = load_model()
+    d = mujoco.MjData(m)
+    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
+    mujoco.mj_forward(m, d)
+    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    steps = round(sim_s / s.timestep_s)
+    state = np.tile(s0, (batch, 1))
+    ctrl = np.full((batch, steps, m.nu), 0.1)
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    with mj_rollout.Rollout(nthread=nthread) as r:
+        r.rollout([m] * batch, datas, state, ctrl[:, :10], nstep=10)
+        t = time.perf_counter()
+        r.rollout([m] * batch, datas, state, ctrl, nstep=steps)
+        dt = time.perf_counter() - t
+    return {"steps_per_s": batch * steps / dt, "sim_s_per_wall_s": batch * sim_s / dt}
+
+
+def _stats(rel: np.ndarray) -> dict:
+    if rel.size == 0:
+        return {"n": 0, "worst": None, "p95": None}
+    return {"n": int(rel.size), "worst": float(rel.max()), "p95": float(np.percentile(rel, 95))}
+
+
+def compare(ref: dict, cand: dict, df: pd.DataFrame, dt_s: float) -> dict:
+    flip = np.zeros(len(df), bool)
+    out: dict = {"outcomes": {}}
+    for k in OUTCOMES:
+        diff = np.asarray(ref[k]) != np.asarray(cand[k])
+        out["outcomes"][k] = int(diff.sum())
+        flip |= diff
+    out["flips"] = int(flip.sum())
+    out["flip_rows"] = [
+        {"row": int(i), **{c: (v.item() if hasattr(v, "item") else v)
+                           for c, v in df.iloc[i][["set", "policy", "reaction", "scenario", "v_max_m_s",
+                                                   "human_mass_kg", "stiffness_n_m"]].items()},
+         **{f"ref_{k}": np.asarray(ref[k])[i].item() for k in ("detected", "n_detections", "contact_pad")},
+         **{f"cand_{k}": np.asarray(cand[k])[i].item() for k in ("detected", "n_detections", "contact_pad")}}
+        for i in np.nonzero(flip)[0]]
+    out["metrics"] = {}
+    for k in FLOAT_METRICS + EXTRA_METRICS:
+        r, c = np.asarray(ref[k], np.float64), np.asarray(cand[k], np.float64)
+        ok = np.isfinite(r) & np.isfinite(c) & (np.abs(r) > 0) & ~flip
+        rel = np.abs(c[ok] - r[ok]) / np.abs(r[ok])
+        st = _stats(rel)
+        if rel.size:
+            st["worst_row"] = int(np.nonzero(ok)[0][np.argmax(rel)])
+            st["worst_abs"] = float(np.abs(c[ok] - r[ok]).max())
+        st["by_set"] = {g: _stats(rel[(df["set"].to_numpy()[ok] == g)]) for g in ("paper", "extreme")}
+        out["metrics"][k] = st
+    worst = [out["metrics"][k]["worst"] or 0.0 for k in FLOAT_METRICS]
+    out["passes"] = bool(max(worst) <= TOL and out["flips"] == 0)
+    # Reaction time = detection (tick end) - contact onset (end of the first substep in contact), so
+    # its error is bounded below by the onset's resolution, one substep of either run. Reported
+    # beside the criterion, not used by it: reaction time within max(2 %, dt + dt_ref).
+    r, c = (np.asarray(x["reaction_time_s"], np.float64) for x in (ref, cand))
+    ok = np.isfinite(r) & np.isfinite(c) & ~flip
+    slack = np.maximum(TOL * np.abs(r[ok]), dt_s + REFERENCE.timestep_s)
+    out["reaction_time_within_resolution"] = bool(np.all(np.abs(c[ok] - r[ok]) <= slack + 1e-7))
+    out["passes_resolution_aware"] = bool(max(worst[:2] + worst[3:]) <= TOL and out["flips"] == 0
+                                          and out["reaction_time_within_resolution"])
+    return out
+
+
+def as_good_as(e: dict, base: dict) -> bool:
+    """Every metric's worst case within max(2 %, 1.1 x the default's) and no more flips than the default."""
+    return bool(e["flips"] <= base["flips"] and all(
+        (e["metrics"][k]["worst"] or 0.0) <= max(TOL, 1.1 * (base["metrics"][k]["worst"] or 0.0))
+        for k in FLOAT_METRICS))
+
+
+def combos(axis_results: dict[str, dict]) -> list[Setting]:
+    """Combinations of the cheaper values that held on their own axis, cheapest first. An axis value
+    'holds' if it passes, or, where the default itself fails, if it is as good as the default."""
+    base = axis_results["default"]
+    holds = {n for n, r in axis_results.items() if r["passes"] or (not base["passes"] and as_good_as(r, base))}
+    dts = sorted({s.timestep_s for s in AXES if s.name in holds and s.axis in ("timestep", "default")}, reverse=True)
+    its = sorted({s.iterations for s in AXES if s.name in holds and s.axis in ("iterations", "default")})
+    lss = sorted({s.ls_iterations for s in AXES if s.name in holds and s.axis in ("ls_iterations", "default")})
+    out = []
+    for dt in dts:
+        for it in its:
+            for ls in lss:
+                if sum([dt != 0.0005, it != 4, ls != 8]) >= 2 and dt >= 0.0005:
+                    out.append(Setting(f"dt{dt * 1e3:g}_it{it}_ls{ls}", timestep_s=dt, iterations=it,
+                                       ls_iterations=ls, axis="combination"))
+    # cost ~ physics steps x solver work: fewer substeps first, then fewer iterations
+    out.sort(key=lambda s: (s.substeps, s.iterations, s.ls_iterations))
+    return out
+
+
+def machine() -> dict:
+    info = device_info()
+    try:
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        fields = dict(line.split(":", 1) for line in lscpu.splitlines() if ":" in line)
+        info["cpu_model"] = fields.get("Model name", "").strip()
+        info["cpu_cores"] = fields.get("CPU(s)", "").strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        root = pathlib.Path(__file__).resolve().parents[1]
+        info["git_rev"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                         timeout=10).stdout.strip()
+        info["git_dirty"] = bool(subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True,
+                                                text=True, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
+
+
+def pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.2f}"
+
+
+def markdown(out: dict) -> str:
+    lines = [
+        "# Physics convergence (bench/convergence.py)", "",
+        f"Reference: {out['reference']['option']}. Rows: {out['rows']} ({out['rows_paper']} paper grid + "
+        f"{out['rows'] - out['rows_paper']} extreme mixed). Machine: {out['machine'].get('cpu_model')} x "
+        f"{out['machine'].get('cpu_cores')}, rev {out['machine'].get('git_rev', '')[:10]}.", "",
+        "Errors relative to the reference, worst / 95th percentile over rows (%); flips = rows whose integer "
+        "outcome differs; pass = every worst case <= 2 % and no flip; pass (res.) = the same with the reaction "
+        "time allowed max(2 %, dt + 0.1 ms), its onset resolution; speed-up = C-backend run time of the default / "
+        "this setting (compile excluded).", "",
+        "| setting | dt (ms) | it | ls | jac | integrator | peak force | spring force | reaction time "
+        "(worst abs, ms) | total time | flips | pass | pass (res.) | C env-steps/s | C sim-s/s | raw steps/s "
+        "| speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    base = out["settings"]["default"]["timing"]["run_s"]
+    for name, r in out["settings"].items():
+        o, e, t = r["option"], r.get("errors"), r["timing"]
+        cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" if e else "ref"
+                 for k in FLOAT_METRICS]
+        if e and e["metrics"]["reaction_time_s"].get("worst_abs") is not None:
+            cells[2] += f" ({1e3 * e['metrics']['reaction_time_s']['worst_abs']:.2f})"
+        lines.append(
+            f"| {name} | {o['timestep'] * 1e3:g} | {o['iterations']} | {o['ls_iterations']} | {o['jacobian']} | "
+            f"{o['integrator']} | " + " | ".join(cells) + f" | {e['flips'] if e else '—'} | "
+            f"{('yes' if e['passes'] else 'no') if e else '—'} | "
+            f"{('yes' if e['passes_resolution_aware'] else 'no') if e else '—'} | {t['env_steps_per_s']:.3g} | "
+            f"{t['sim_s_per_wall_s']:.3g} | {r['raw']['steps_per_s']:.3g} | {base / t['run_s']:.2f} |")
+    lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
+              f"(worst within max(2 %, 1.1 x default's), no more flips): {out.get('as_good_as_default') or 'none'}.",
+              "", f"Chosen: {out.get('chosen')}", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--corner-rows", type=int, default=6, help="mixed-workload rows per corner of (v, m_H, k)")
+    ap.add_argument("--settings", default="", help="comma list of setting names (default: all axes + combos)")
+    ap.add_argument("--max-combos", type=int, default=3)
+    ap.add_argument("--nthread", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", default=str(RESULTS / "convergence.json"))
+    args = ap.parse_args()
+    df = workload(args.corner_rows)
+    out = {"command": " ".join(["python bench/convergence.py"] + sys.argv[1:]), "machine": machine(),
+           "rows": len(df), "rows_paper": int((df["set"] == "paper").sum()), "tolerance": TOL,
+           "metrics": list(FLOAT_METRICS), "extra_metrics": list(EXTRA_METRICS), "outcomes": list(OUTCOMES),
+           "workload": df[["set", "policy", "reaction", "scenario", "v_max_m_s", "human_mass_kg", "stiffness_n_m",
+                           "seed", "rep"]].to_dict("list")}
+    wanted = [s for s in args.settings.split(",") if s]
+    ref, t = run_setting(REFERENCE, df, args.nthread)
+    out["reference"] = {"option": REFERENCE.option(), "timing": t, "raw": raw_rollout(REFERENCE, args.nthread),
+                        "contacts": int(np.sum(ref["contact"])), "detected": int(np.sum(ref["detected"])),
+                        "reacted": int(np.sum(ref["reacted"]))}
+    print("reference", out["reference"]["timing"], flush=True)
+    out["settings"] = {}
+
+    def one(s: Setting) -> dict:
+        met, timing = run_setting(s, df, args.nthread)
+        r = {"axis": s.axis, "option": s.option(), "timing": timing, "raw": raw_rollout(s, args.nthread),
+             "errors": compare(ref, met, df, s.timestep_s)}
+        out["settings"][s.name] = r
+        e = r["errors"]
+        print(s.name, {k: (pct(v["worst"]), pct(v["p95"])) for k, v in e["metrics"].items()}, "flips", e["flips"],
+              "pass", e["passes"], "pass(res.)", e["passes_resolution_aware"], f"{timing['run_s']:.1f}s", flush=True)
+        return r
+
+    settings = [s for s in AXES if not wanted or s.name in wanted]
+    if "default" not in [s.name for s in settings]:
+        settings.insert(0, AXES[0])
+    for s in settings:
+        one(s)
+    if not wanted:
+        tried = 0
+        for s in combos({n: r["errors"] for n, r in out["settings"].items()}):
+            if tried >= args.max_combos:
+                break
+            tried += 1
+            e = one(s)["errors"]
+            if e["passes"] or (not out["settings"]["default"]["errors"]["passes"]
+                               and as_good_as(e, out["settings"]["default"]["errors"])):
+                break
+    passing = [(n, r) for n, r in out["settings"].items() if r["errors"]["passes"]]
+    default_run = out["settings"]["default"]["timing"]["run_s"]
+    cheaper = [(n, r) for n, r in passing if r["timing"]["run_s"] < default_run * 0.97]
+    # cost order: physics steps per tick x solver work, the quantity the setting controls
+    key = lambda nr: (nr[1]["option"]["substeps"], nr[1]["option"]["iterations"], nr[1]["option"]["ls_iterations"])
+    out["passing"] = [n for n, _ in passing]
+    base = out["settings"]["default"]["errors"]
+    out["as_good_as_default"] = [n for n, r in out["settings"].items()
+                                 if n != "default" and as_good_as(r["errors"], base)]
+    out["chosen"] = (min(cheaper, key=key)[0] if cheaper else "default (nothing cheaper passes)")
+    md = markdown(out)
+    path = pathlib.Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1, default=float))
+    path.with_suffix(".md").write_text(md)
+    print(md)
+    print(path)
+
+
+if __name__ == "__main__":
+    main()
