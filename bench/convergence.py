@@ -157,7 +157,8 @@ def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]
     return met, timing
 
 
-def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 0.5) -> dict:
+def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 1.0, repeats: int = 3) -> dict:
+    """Bare ``mujoco.rollout`` of the model at ``s`` (no controller, no contact): best of ``repeats``."""
     from mujoco import rollout as mj_rollout
 
     m = make_model(s)
@@ -173,10 +174,13 @@ def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 0.5) -
     datas = [mujoco.MjData(m) for _ in range(nthread)]
     with mj_rollout.Rollout(nthread=nthread) as r:
         r.rollout([m] * batch, datas, state, ctrl[:, :10], nstep=10)
-        t = time.perf_counter()
-        r.rollout([m] * batch, datas, state, ctrl, nstep=steps)
-        dt = time.perf_counter() - t
-    return {"steps_per_s": batch * steps / dt, "sim_s_per_wall_s": batch * sim_s / dt}
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            r.rollout([m] * batch, datas, state, ctrl, nstep=steps)
+            times.append(time.perf_counter() - t)
+    dt = min(times)
+    return {"steps_per_s": batch * steps / dt, "sim_s_per_wall_s": batch * sim_s / dt, "repeats_s": times}
 
 
 def _stats(rel: np.ndarray) -> dict:
@@ -197,8 +201,8 @@ def compare(ref: dict, cand: dict, df: pd.DataFrame, dt_s: float) -> dict:
         {"row": int(i), **{c: (v.item() if hasattr(v, "item") else v)
                            for c, v in df.iloc[i][["set", "policy", "reaction", "scenario", "v_max_m_s",
                                                    "human_mass_kg", "stiffness_n_m"]].items()},
-         **{f"ref_{k}": np.asarray(ref[k])[i].item() for k in ("detected", "n_detections", "contact_pad")},
-         **{f"cand_{k}": np.asarray(cand[k])[i].item() for k in ("detected", "n_detections", "contact_pad")}}
+         **{f"ref_{k}": np.asarray(ref[k])[i].item() for k in OUTCOMES},
+         **{f"cand_{k}": np.asarray(cand[k])[i].item() for k in OUTCOMES}}
         for i in np.nonzero(flip)[0]]
     out["metrics"] = {}
     for k in FLOAT_METRICS + EXTRA_METRICS:
@@ -213,6 +217,9 @@ def compare(ref: dict, cand: dict, df: pd.DataFrame, dt_s: float) -> dict:
         out["metrics"][k] = st
     worst = [out["metrics"][k]["worst"] or 0.0 for k in FLOAT_METRICS]
     out["passes"] = bool(max(worst) <= TOL and out["flips"] == 0)
+    sets = df["set"].to_numpy()
+    out["passes_by_set"] = {g: bool(all((out["metrics"][k]["by_set"][g]["worst"] or 0.0) <= TOL for k in FLOAT_METRICS)
+                                    and not flip[sets == g].any()) for g in ("paper", "extreme")}
     # Reaction time = detection (tick end) - contact onset (end of the first substep in contact), so
     # its error is bounded below by the onset's resolution, one substep of either run. Reported
     # beside the criterion, not used by it: reaction time within max(2 %, dt + dt_ref).
@@ -284,12 +291,13 @@ def markdown(out: dict) -> str:
         f"{out['machine'].get('cpu_cores')}, rev {out['machine'].get('git_rev', '')[:10]}.", "",
         "Errors relative to the reference, worst / 95th percentile over rows (%); flips = rows whose integer "
         "outcome differs; pass = every worst case <= 2 % and no flip; pass (res.) = the same with the reaction "
-        "time allowed max(2 %, dt + 0.1 ms), its onset resolution; speed-up = C-backend run time of the default / "
+        "time allowed max(2 %, dt + 0.1 ms), its onset resolution; pass (paper rows) = the criterion on the 72 "
+        "paper-grid rows only; speed-up = C-backend run time of the default / "
         "this setting (compile excluded).", "",
         "| setting | dt (ms) | it | ls | jac | integrator | peak force | spring force | reaction time "
-        "(worst abs, ms) | total time | flips | pass | pass (res.) | C env-steps/s | C sim-s/s | raw steps/s "
-        "| speed-up |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "(worst abs, ms) | total time | flips | pass | pass (res.) | pass (paper rows) | C env-steps/s | C sim-s/s "
+        "| raw steps/s | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     base = out["settings"]["default"]["timing"]["run_s"]
     for name, r in out["settings"].items():
@@ -302,7 +310,8 @@ def markdown(out: dict) -> str:
             f"| {name} | {o['timestep'] * 1e3:g} | {o['iterations']} | {o['ls_iterations']} | {o['jacobian']} | "
             f"{o['integrator']} | " + " | ".join(cells) + f" | {e['flips'] if e else '—'} | "
             f"{('yes' if e['passes'] else 'no') if e else '—'} | "
-            f"{('yes' if e['passes_resolution_aware'] else 'no') if e else '—'} | {t['env_steps_per_s']:.3g} | "
+            f"{('yes' if e['passes_resolution_aware'] else 'no') if e else '—'} | "
+            f"{('yes' if e['passes_by_set']['paper'] else 'no') if e else '—'} | {t['env_steps_per_s']:.3g} | "
             f"{t['sim_s_per_wall_s']:.3g} | {r['raw']['steps_per_s']:.3g} | {base / t['run_s']:.2f} |")
     lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
               f"(worst within max(2 %, 1.1 x default's), no more flips): {out.get('as_good_as_default') or 'none'}.",

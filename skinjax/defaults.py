@@ -16,7 +16,7 @@ V_MAX_LIMIT_M_S = 3.0  # the largest TCP speed a parameter row may ask for
 
 # --- control loop (§2, §6)
 CONTROL_RATE_HZ = 100.0
-SUBSTEPS = 20  # physics steps of 0.5 ms per control tick
+SUBSTEPS = 20  # physics steps of 0.5 ms per control tick; with build.TIMESTEP_S, chosen in docs/method.md §12
 MAX_TIME_S = 20.0
 POLICY_RATE_HZ = 25.0
 MAX_JOINT_ACCEL_RAD_S2 = 10.0  # command rate limit, as a UR velocity interface applies
