@@ -169,13 +169,20 @@ def with_defaults(df: pd.DataFrame) -> pd.DataFrame:
 def apply_regions(df: pd.DataFrame) -> pd.DataFrame:
     """Rows naming an ISO/TS 15066 region take its stiffness and transient limit (docs/method.md §8)."""
     df = df.copy()
-    for i, name in df["region"].items():
+    for name in pd.unique(df["region"]):
         if isinstance(name, str) and name:
             r = iso.body_region(name)
-            df.at[i, "stiffness_n_m"] = r.stiffness_n_m
-            df.at[i, "region_force_limit_n"] = r.transient_force_limit_n
-            df.at[i, "force_limit_n"] = r.transient_force_limit_n
+            sel = (df["region"] == name).to_numpy()
+            df.loc[sel, "stiffness_n_m"] = r.stiffness_n_m
+            df.loc[sel, "region_force_limit_n"] = r.transient_force_limit_n
+            df.loc[sel, "force_limit_n"] = r.transient_force_limit_n
     return df
+
+
+def _per_value(col: pd.Series, fn) -> np.ndarray:
+    """``fn`` applied once per distinct value of a text column, broadcast to the rows."""
+    codes, uniq = pd.factorize(col.astype(str))
+    return np.asarray([fn(u) for u in uniq])[codes]
 
 
 def to_params(df: pd.DataFrame) -> RolloutParams:
@@ -184,9 +191,9 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     n = len(df)
     if n == 0:
         raise InputError("rollouts", "no rollouts to run")
-    pol = np.array([policies.policy_id(str(x)) for x in df["policy"]], np.int32)
-    rea = np.array([_reaction_id(x) for x in df["reaction"]], np.int32)
-    sc = np.array([parse_scenario(x) for x in df["scenario"]], np.int32).reshape(n, 2)
+    pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
+    rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
+    sc = _per_value(df["scenario"], parse_scenario).astype(np.int32).reshape(n, 2)
     text_cols = ("policy", "reaction", "scenario", "region")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     for c in num:
@@ -205,7 +212,8 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     if np.any(life <= 0):
         raise InputError("obstacle_lifetime_s", "must be > 0")
     # seeded jitter of the trigger point, so repetitions differ as in the paper
-    jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in zip(seed, num["rep"])])
+    pairs, inv = np.unique(np.stack([seed, num["rep"]], axis=1).astype(np.int64), axis=0, return_inverse=True)
+    jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in pairs])[inv.reshape(-1)]
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
     f = lambda x: np.asarray(x, np.float32)
     seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)

@@ -45,7 +45,8 @@ def test_regions_set_stiffness_and_limits():
     np.testing.assert_allclose(prm.policy.stiffness_n_m, [75e3, 40e3, 25e3])
 
 
-def test_batched_policy_id_dispatch_equals_static_dispatch(rng):
+def test_batched_policy_id_dispatch_equals_static_dispatch():
+    rng = np.random.default_rng(1234)  # its own generator: the shared one's state depends on test order
     P_ = 11
     m = rng.normal(size=(6, 6))
     inp = policies.PolicyInputs(

@@ -1,0 +1,281 @@
+"""Sweep specs and the `skinjax sweep` / `skinjax pareto` commands (MuJoCo C backend, tiny sweeps)."""
+import itertools
+import pathlib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from skinjax import cli, iso
+from skinjax.errors import InputError
+from skinjax.sweeps import pareto, runner, spec as S
+
+# Short rollouts (the body part comes early in the +y phase) keep every run to seconds.
+TINY = """
+name = "t"
+reps = 2
+chunk_size = 3
+[axes]
+policy = ["uniform", "effective_mass"]
+v_max_m_s = {start = 0.4, stop = 0.8, num = 2}
+[fixed]
+scenario = "+y:hand"
+trigger_progress = 0.2
+trigger_jitter = 0.0
+[sim]
+max_time_s = 1.5
+"""
+
+
+def write(tmp_path, text, name="spec.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def run_cli(capsys, *argv):
+    rc = cli.main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+# ----------------------------------------------------------------------------- the spec
+def test_grid_spec_rows_ranges_and_regions():
+    sp = S.parse("""
+reps = 3
+[axes]
+policy = "all"
+v_max_m_s = {start = 0.1, stop = 1.0, num = 4, scale = "log"}
+region = ["hand_fingers", "chest"]
+[fixed]
+reaction = "avoid"
+""")
+    df = sp.frame
+    assert len(df) == 4 * 4 * 2 * 3
+    np.testing.assert_allclose(sorted(df.v_max_m_s.unique()), [0.1, 0.1 * 10 ** (1 / 3), 0.1 * 10 ** (2 / 3), 1.0])
+    assert set(df.policy) == {"uniform", "body_parts", "link_velocity", "effective_mass"}
+    assert set(df.reaction) == {"avoid"} and sorted(df.rep.unique()) == [0, 1, 2]
+    for name in ("hand_fingers", "chest"):  # a region sets k, m_H and both limits together
+        r, sel = iso.body_region(name), df[df.region == name]
+        assert set(sel.stiffness_n_m) == {r.stiffness_n_m} and set(sel.human_mass_kg) == {r.mass_kg}
+        assert set(sel.force_limit_n) == set(sel.region_force_limit_n) == {r.transient_force_limit_n}
+    assert not df.duplicated().any()
+
+
+@pytest.mark.parametrize("method", ["sobol", "lhs"])
+def test_sampled_spec_is_seeded_and_crossed_with_the_lists(method):
+    text = f"""
+[axes]
+policy = ["uniform", "link_velocity"]
+v_max_m_s = {{start = 0.2, stop = 1.0}}
+stiffness_n_m = {{start = 1e4, stop = 1e5, scale = "log"}}
+[sample]
+method = "{method}"
+n = 16
+seed = 7
+"""
+    a, b = S.parse(text).frame, S.parse(text).frame
+    pd.testing.assert_frame_equal(a, b)
+    assert len(a) == 32
+    # every policy sees the same 16 design points (paired comparison)
+    pts = {p: g[["v_max_m_s", "stiffness_n_m"]].to_numpy() for p, g in a.groupby("policy")}
+    np.testing.assert_array_equal(pts["uniform"], pts["link_velocity"])
+    v, k = pts["uniform"].T
+    assert v.min() >= 0.2 and v.max() <= 1.0 and k.min() >= 1e4 and k.max() <= 1e5
+    # space-filling: each quarter of the (log) range holds a quarter of the points
+    np.testing.assert_array_equal(np.histogram(v, bins=4, range=(0.2, 1.0))[0], [4, 4, 4, 4])
+    np.testing.assert_array_equal(np.histogram(np.log10(k), bins=4, range=(4, 5))[0], [4, 4, 4, 4])
+    other = S.parse(text.replace("seed = 7", "seed = 8")).frame
+    assert not np.allclose(other.v_max_m_s, a.v_max_m_s)
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[axes]\nspeed = [0.1]", "axes.speed"),
+    ("[axes]\nv_max_m_s = {start = 0.5, stop = 0.1, num = 3}", "v_max_m_s"),
+    ("[axes]\nv_max_m_s = {start = 0.1, stop = 0.5, num = 0}", "v_max_m_s.num"),
+    ("[axes]\nv_max_m_s = []", "v_max_m_s"),
+    ("[axes]\nhuman_mass_kg = [5.6, -1.0]", "human_mass_kg"),
+    ("[axes]\nregion = ['hand', 'chest']", "region"),
+    ("[axes]\nregion = ['face']", "region"),
+    ("[axes]\npolicy = ['fastest']", "policy"),
+    ("[axes]\npolicy = {start = 0, stop = 1, num = 2}", "policy"),
+    ("[axes]\nv_max_m_s = [1e9]", "v_max_m_s"),
+    ("[axes]\nstiffness_n_m = [1e12]", "stiffness_n_m"),
+    ("[fixed]\nv_max_m_s = [0.1, 0.2]", "fixed.v_max_m_s"),
+    ("[fixed]\nrep = 3", "fixed.rep"),
+    ("reps = 0", "reps"),
+    ("reps = 1.5", "reps"),
+    ("chunk_size = -4", "chunk_size"),
+    ("colour = 'red'", "colour"),
+    ("[sim]\nmax_time_s = 1e9", "sim.max_time_s"),
+    ("[sim]\nsubsteps = 0", "sim.substeps"),
+    ("[sim]\nwarp = true", "sim.warp"),
+    ("[axes]\nv_max_m_s = {start = 0.1, stop = 1.0}\n[sample]\nn = 0", "sample.n"),
+    ("[axes]\nv_max_m_s = {start = 0.1, stop = 1.0}\n[sample]\nn = 8\nmethod = 'grid'", "sample.method"),
+    ("[axes]\npolicy = 'all'\n[sample]\nn = 8", "sample"),
+    ("[axes]\nv_max_m_s = [0.1, 0.2\n", "spec"),
+])
+def test_invalid_specs_name_their_field(text, field):
+    with pytest.raises(InputError) as e:
+        S.parse(text)
+    assert e.value.field == field, str(e.value)
+
+
+def test_toml_syntax_error_gives_its_line():
+    with pytest.raises(InputError, match=r"line 3"):
+        S.parse('name = "x"\n[axes]\nv_max_m_s = 0.1 0.2\npolicy = "all"\n')
+
+
+# ----------------------------------------------------------------------------- the commands
+def test_tiny_sweep_end_to_end_and_pareto(tmp_path, capsys):
+    spec = write(tmp_path, TINY)
+    out = tmp_path / "run"
+    rc, o, _ = run_cli(capsys, "sweep", spec, "--dry-run", "--out", out)
+    assert rc == 0 and "8 rollouts in 3 chunks of 3" in o and not out.exists()
+    rc, o, e = run_cli(capsys, "sweep", spec, "--out", out)
+    assert rc == 0, e
+    rows = pd.read_parquet(out / "rollouts.parquet")
+    assert len(rows) == 8 and rows.contact.all() and not rows.nonfinite.any()
+    assert (out / "spec.toml").read_text() == TINY
+    prov = __import__("json").loads((out / "provenance.json").read_text())
+    assert prov["spec_hash"] == S.parse(TINY).hash and prov["rows"] == 8 and prov["backend"] == "mujoco"
+    assert {"jax", "mujoco", "numpy"} <= set(prov["versions"]) and prov["device"]["platform"] == "cpu"
+    rc, o, e = run_cli(capsys, "pareto", out)
+    assert rc == 0, e
+    summary = pd.read_csv(out / "pareto" / "summary.csv")
+    assert len(summary) == 4 and (out / "pareto" / "front_tasks_per_hour_over_limit_pct.png").stat().st_size > 1000
+    for (pol, v), g in rows.groupby(["policy", "v_max_m_s"]):
+        s = summary[(summary.policy == pol) & np.isclose(summary.v_max_m_s, v)].iloc[0]
+        assert s.tasks_per_hour == pytest.approx(3600 / g.total_time_s.mean(), rel=1e-6)
+        assert s.peak_over_limit_max == pytest.approx((g.peak_force_n / g.region_force_limit_n).max(), rel=1e-6)
+    front = pd.read_csv(out / "pareto" / "front.csv")
+    assert 1 <= len(front) <= 4
+    # a different spec in the same directory is refused and nothing there changes
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY.replace("reps = 2", "reps = 3"), "b.toml"), "--out", out)
+    assert rc == 2 and e.count("\n") == 1 and e.startswith("skinjax: error: --out:")
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_resume_after_a_kill_and_shards(tmp_path, capsys, monkeypatch):
+    spec = write(tmp_path, TINY)
+    full = tmp_path / "full"
+    assert run_cli(capsys, "sweep", spec, "--out", full)[0] == 0
+    ref = pd.read_parquet(full / "rollouts.parquet")
+
+    calls = []
+    real = runner.run_frame
+
+    def dies_on_the_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(runner, "run_frame", dies_on_the_second)
+    killed = tmp_path / "killed"
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", killed)
+    assert rc == 130 and "finished results are kept" in e
+    assert sorted(p.name for p in (killed / "chunks").iterdir()) == ["00000.parquet"]
+    calls.clear()
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    assert run_cli(capsys, "sweep", spec, "--out", killed)[0] == 0
+    assert len(calls) == 2  # only the two missing chunks ran
+    pd.testing.assert_frame_equal(pd.read_parquet(killed / "rollouts.parquet"), ref)
+
+    sharded = tmp_path / "sharded"
+    rc, o, _ = run_cli(capsys, "sweep", spec, "--out", sharded, "--shard", "1/2")
+    assert rc == 0 and "1/3 chunks done" in o and not (sharded / "rollouts.parquet").exists()
+    assert run_cli(capsys, "sweep", spec, "--out", sharded, "--shard", "0/2")[0] == 0
+    pd.testing.assert_frame_equal(pd.read_parquet(sharded / "rollouts.parquet"), ref)
+    assert {p.name for p in sharded.glob("provenance*.json")} == {"provenance-shard0of2.json",
+                                                                  "provenance-shard1of2.json"}
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--shard", "2/2"], "--shard"),
+    (["--shard", "a/b"], "--shard"),
+    (["--backend", "bullet"], "--backend"),
+    (["--chunk-size", "-1"], "--chunk-size"),
+])
+def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, field):
+    out = tmp_path / "run"
+    rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--out", out, *argv)
+    assert rc == 2 and e.startswith(f"skinjax: error: {field}:") and e.count("\n") == 1
+    assert not (out / "chunks").exists()
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["simulate", "--policy", "uniform", "--reaction", "stop", "--scenario", "-x:hand", "--max-time", "1e9"],
+     "--max-time"),
+    (["simulate", "--policy", "uniform", "--reaction", "stop", "--scenario", "-x:hand", "--reps", "0"], "--reps"),
+    (["simulate", "--policy", "uniform", "--reaction", "stop", "--scenario", "-x:hand", "--seed", "-1"], "--seed"),
+    (["simulate", "--policy", "uniform", "--reaction", "stop", "--scenario", "-x:hand", "--v-max", "1e30"],
+     "v_max_m_s"),
+    (["simulate", "--policy", "uniform", "--reaction", "stop", "--scenario", "-x:hand", "--human-mass", "1e30"],
+     "human_mass_kg"),
+    (["reproduce", "--reps", "100000000"], "--reps"),
+    (["pareto", "/nonexistent/dir"], "DIR"),
+])
+def test_numeric_extremes_are_one_error_line(capsys, argv, field):
+    rc, _, e = run_cli(capsys, *argv)
+    assert rc == 2 and e.startswith(f"skinjax: error: {field}:") and e.count("\n") == 1, e
+
+
+def test_params_lists_every_column(capsys):
+    rc, o, _ = run_cli(capsys, "params")
+    assert rc == 0
+    from skinjax import params as P
+
+    for c in P.COLUMNS:
+        assert c in o
+    assert "(0, 3]" in o and "m/s" in o
+
+
+# ----------------------------------------------------------------------------- Pareto measures
+def test_productivity_safety_against_a_direct_computation():
+    r = np.random.default_rng(5)
+    rows = []
+    for pol, v, rep in itertools.product(["uniform", "effective_mass"], [0.25, 0.5], range(6)):
+        contact = bool(r.random() < 0.7)
+        lim = float(r.choice([280.0, 320.0]))
+        peak = float(r.uniform(50, 450)) if contact else 0.0
+        rows.append(dict(policy=pol, v_max_m_s=v, rep=rep, contact=contact, peak_force_n=peak,
+                         region_force_limit_n=lim, exceeded_limit=peak > lim, total_time_s=float(r.uniform(4, 12)),
+                         reacted=bool(r.random() < 0.5), timed_out=False, nonfinite=False))
+    df = pd.DataFrame(rows)
+    df.loc[[3, 17], ["nonfinite", "total_time_s", "peak_force_n"]] = [True, 1e9, 1e9]
+    got = pareto.productivity_safety(df, ["policy", "v_max_m_s"])
+    for (pol, v), g in df.groupby(["policy", "v_max_m_s"]):
+        s = got[(got.policy == pol) & (got.v_max_m_s == v)].iloc[0]
+        ok = g[~g.nonfinite]
+        c = ok[ok.contact]
+        assert s.n == len(ok) and s.n_nonfinite == int(g.nonfinite.sum())
+        assert s.total_time_s == pytest.approx(ok.total_time_s.mean())
+        assert s.tasks_per_hour == pytest.approx(3600 / ok.total_time_s.mean())
+        assert s.over_limit_pct == pytest.approx(100 * (c.peak_force_n > c.region_force_limit_n).mean())
+        ratio = np.sort((c.peak_force_n / c.region_force_limit_n).to_numpy())
+        assert s.peak_over_limit_max == pytest.approx(ratio[-1])
+        assert s.peak_over_limit_p95 == pytest.approx(np.quantile(ratio, 0.95))
+    mask = pareto.front(got, "tasks_per_hour", "over_limit_pct")
+    x, y = got.tasks_per_hour.to_numpy(), got.over_limit_pct.to_numpy()
+    for i in range(len(got)):  # brute force: i is kept unless another is at least as good in both, better in one
+        dom = any((x[j] >= x[i]) and (y[j] <= y[i]) and ((x[j] > x[i]) or (y[j] < y[i])) for j in range(len(got)))
+        assert mask[i] == (not dom)
+
+
+def test_ray_runs_the_same_rows_as_one_process(tmp_path, capsys):
+    pytest.importorskip("ray", reason="the optional extra skinjax[ray] is not installed")
+    spec = write(tmp_path, TINY)
+    one, many = tmp_path / "one", tmp_path / "ray"
+    assert run_cli(capsys, "sweep", spec, "--out", one)[0] == 0
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", many, "--ray", "local")
+    assert rc == 0, e
+    pd.testing.assert_frame_equal(pd.read_parquet(many / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
+    assert sorted(p.name for p in (many / "chunks").iterdir()) == ["00000.parquet", "00001.parquet", "00002.parquet"]
+
+
+def test_examples_parse():
+    for p in sorted(pathlib.Path(__file__).resolve().parents[1].joinpath("examples").glob("*.toml")):
+        sp = S.load(p)
+        assert len(sp.frame) > 0, p
