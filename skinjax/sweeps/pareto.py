@@ -49,14 +49,20 @@ MEASURES = {
     "peak_over_limit_p95": ("p95 peak force / limit", False),
     "peak_over_limit_max": ("worst peak force / limit", False),
 }
-NOT_SETTINGS = {"rep", "seed", "grid_hash", "chunk_size"}
+# What a user chooses (a setting) and what the person brings (a condition); scenarios and
+# repetitions are the disturbances a setting's numbers are averaged over.
+DESIGN = ("policy", "reaction", "v_max_m_s", "level0", "level1", "level2", "upper_arm_level", "lower_arm_level",
+          "hand_level", "pressure_range_n", "pressure_tau_s", "noise_std", "force_limit_n")
+CONDITIONS = ("region", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "region_force_limit_n")
+REGION_SET = ("human_mass_kg", "stiffness_n_m", "force_limit_n", "region_force_limit_n")  # set by the region
 
 
 def setting_columns(rows: pd.DataFrame) -> list[str]:
-    """The parameter columns that vary across the sweep (what a setting is), in frame order."""
-    from skinjax import params as P
-
-    return [c for c in P.COLUMNS if c in rows and c not in NOT_SETTINGS and rows[c].nunique(dropna=False) > 1]
+    """The design and condition columns that vary across the sweep; with a varying region, the
+    columns the region sets are left to it."""
+    vary = lambda c: c in rows and rows[c].nunique(dropna=False) > 1
+    skip = REGION_SET if vary("region") else ()
+    return [c for c in DESIGN + CONDITIONS if vary(c) and c not in skip]
 
 
 def productivity_safety(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
@@ -144,4 +150,28 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     runner.atomic_write_text(summary.to_csv(index=False), dest / "summary.csv")
     runner.atomic_write_text(summary[mask].sort_values(x).to_csv(index=False), dest / "front.csv")
     plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
-    return {"summary": summary, "front": summary[mask], "chunks_done": done, "chunks_total": total, "dir": dest}
+    ans = answer(summary, [c for c in by if c in CONDITIONS])
+    runner.atomic_write_text(ans.to_csv(index=False), dest / "answer.csv")
+    return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": done, "chunks_total": total,
+            "dir": dest}
+
+
+def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
+    """Per condition (e.g. body region): the most productive setting with no contact over the
+    limit, beside the most productive such UNIFORM setting and the ratio of their tasks per hour."""
+    safe = summary[(summary["over_limit_pct"].fillna(0) == 0) & (summary["n"] > 0)]
+    groups = safe.groupby(conditions, sort=True) if conditions else [((), safe)]
+    out = []
+    for key, g in groups:
+        key = key if isinstance(key, tuple) else (key,)
+        best = g.loc[g["tasks_per_hour"].idxmax()]
+        uni = g[g["policy"] == "uniform"] if "policy" in g else g.iloc[:0]
+        ub = uni.loc[uni["tasks_per_hour"].idxmax()] if len(uni) else None
+        row = dict(zip(conditions, key))
+        row.update({f"best_{c}": best[c] for c in ("policy", "reaction", "v_max_m_s") if c in best})
+        row.update(best_tasks_per_hour=best["tasks_per_hour"], best_peak_over_limit_max=best["peak_over_limit_max"],
+                   uniform_v_max_m_s=ub["v_max_m_s"] if ub is not None and "v_max_m_s" in ub else np.nan,
+                   uniform_tasks_per_hour=ub["tasks_per_hour"] if ub is not None else np.nan)
+        row["gain_over_uniform"] = row["best_tasks_per_hour"] / row["uniform_tasks_per_hour"]
+        out.append(row)
+    return pd.DataFrame(out)
