@@ -106,3 +106,51 @@ def test_speed_profile():
     assert float(controller.phase_speed_m_s(1.0, 0.5)) == pytest.approx(0.5)
     assert float(controller.phase_speed_m_s(0.04, 0.5)) == pytest.approx(0.25)
     assert float(controller.phase_speed_m_s(0.001, 0.5)) == pytest.approx(0.05)
+
+
+def test_avoid_after_a_noise_detection_finishes():
+    """Contact at 0.74 s, AVOID, then a noise sample over level 0 at 4.07 s with no body part
+    present. The returns used to drive the pad along +u for their 2 s timeouts (the short AVOID
+    had not reversed the arm), out to full reach (y = 1.28 m), where phase 2's target was out of
+    reach and the task crept until the 20 s limit (task_time 20 s)."""
+    df = P.grid(policy="uniform", reaction="avoid", scenario="+y:lower", rep=[9514])
+    res = backends.run_mujoco(P.to_params(df), trace=True)
+    m = rollout.results(res.state, res.params)
+    assert m["contact"][0] and m["n_detections"][0] == 2  # the contact and the noise sample
+    assert not m["timed_out"][0]
+    assert m["task_time_s"][0] < 5.5  # undisturbed 4.93 s; 5.01 s measured
+    tcp, mode = res.traces["tcp_pos"][0], res.traces["mode"][0]
+    assert tcp[:, 1].max() < tcp[0, 1] + 0.60 + 0.02  # never far past the +y line's end
+    assert (mode == rollout.Mode.AVOID_RETURN).sum() <= 5  # no return runs into its timeout
+
+
+def test_a_stalled_task_ends_the_rollout_as_timed_out():
+    """The whole step with the arm frozen at its start pose (no physics): the task makes no
+    progress, and the stall guard ends the rollout after 2 s, as a time-out (20 s)."""
+    import functools
+
+    import jax
+    import mujoco
+
+    from skinjax import kinematics
+    from skinjax.model import START_POSE_RAD, load_model
+    from skinjax.rollout.types import TickSensors
+
+    cfg = rollout.SimConfig()
+    m, meta = load_model(cfg.mass_set)
+    d = mujoco.MjData(m)
+    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
+    mujoco.mj_forward(m, d)
+    kin = kinematics.from_mujoco(m, d, meta)
+    prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], P.to_params(P.grid(scenario="none")))
+    z = np.float32(0.0)
+    sens = TickSensors(pad_force_max_n=np.zeros(meta.n_pads, np.float32), contact_force_max_n=z,
+                       contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s))
+    step = jax.jit(functools.partial(rollout.step, cfg=cfg, meta=meta))
+    s = rollout.init(kin, meta.n_pads)
+    for _ in range(250):
+        s = step(s, kin, sens, prm)
+    assert bool(s.done) and bool(s.timed_out) and not bool(s.nonfinite)
+    assert int(s.tick) == round(controller.STALL_TIME_S / cfg.dt_s)  # frozen since it stalled
+    assert float(s.total_time_s) == pytest.approx(cfg.max_time_s)
+    np.testing.assert_allclose(s.qd_cmd, 0.0)

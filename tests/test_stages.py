@@ -29,15 +29,22 @@ f32 = lambda v: jnp.asarray(v, jnp.float32)
 
 
 # ----------------------------------------------------------------------------- reaction
-def _reaction_run(kind, fire_seq, q_seq, cfg=CFG):
+HIT_VEL = np.array([0.3, 0.0, 0.4])  # u = (0.6, 0, 0.8)
+
+
+def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None):
+    """Contact on tick 0 at the origin; by default the pad is then 5 cm behind it (along -u) and the
+    body part stays present."""
     upd = jax.jit(functools.partial(reaction.update, cfg=cfg))
     rs = reaction.init(np.zeros(6))
     modes = []
     for k, (fire, q) in enumerate(zip(fire_seq, q_seq)):
         prev_fire = fire_seq[k - 1] if k else False
+        pos = pos_seq[k] if pos_seq is not None else (0.0 if k == 0 else -0.05) * HIT_VEL / 0.5
+        present = present_seq[k] if present_seq is not None else True
         inp = reaction.Inputs(q=f32(q), fire=jnp.asarray(fire), rising=jnp.asarray(fire and not prev_fire),
-                              new_contact=jnp.asarray(k == 0), had_contact=jnp.asarray(True),
-                              hit_vel_m_s=f32([0.3, 0.0, 0.4]), hit_normal=f32([0, 0, 1]))
+                              new_contact=jnp.asarray(k == 0), contact_present=jnp.asarray(present),
+                              hit_pos_m=f32(pos), hit_vel_m_s=f32(HIT_VEL), hit_normal=f32([0, 0, 1]))
         rs, _ = upd(rs, inp, ReactionParams(kind=jnp.asarray(kind)))
         modes.append(int(rs.mode))
     return rs, modes
@@ -73,6 +80,50 @@ def test_avoid_return_ends_on_its_timeout():
     first_task = modes.index(Mode.TASK)
     # return_time counts from the first return tick; the switch comes when it exceeds 0.54 s
     assert first_task == 2 + 56, modes
+
+
+def test_avoid_return_ends_back_at_the_impact_point():
+    u = HIT_VEL / 0.5
+    fire = [True] * 3 + [False] * 5
+    far = [np.zeros(6)] + [np.full(6, 0.3)] * 7  # joints never within the 0.05 rad tolerance
+    # the rate limit kept the arm from reversing: the pad is 2 cm beyond its impact point, and a
+    # return along +u would only drive it further out; the return ends on its first tick
+    pos = [np.zeros(3)] + [0.02 * u] * 7
+    _, modes = _reaction_run(Reaction.AVOID, fire, far, pos_seq=pos)
+    assert modes == [Mode.AVOID_AWAY] * 3 + [Mode.AVOID_RETURN] + [Mode.TASK] * 4
+    # behind the impact point it returns until it is back there
+    pos = [np.zeros(3)] + [-0.02 * u] * 5 + [-0.001 * u, 0.0005 * u]
+    _, modes = _reaction_run(Reaction.AVOID, fire, far, pos_seq=pos)
+    assert modes == [Mode.AVOID_AWAY] * 3 + [Mode.AVOID_RETURN] * 4 + [Mode.TASK]
+    # sideways of the impact point (u . offset = 0) counts as back too
+    pos = [np.zeros(3)] + [-0.02 * u] * 4 + [np.array([0.0, 0.03, 0.0])] * 3
+    _, modes = _reaction_run(Reaction.AVOID, fire, far, pos_seq=pos)
+    assert modes == [Mode.AVOID_AWAY] * 3 + [Mode.AVOID_RETURN] * 2 + [Mode.TASK] * 3
+
+
+def test_avoid_detection_without_the_body_part_holds_still():
+    # contact and its detection on ticks 0-2; the body part is gone (withdrawn) when a noise sample
+    # fires again on tick 10, the arm far from the first impact configuration and point
+    fire = [True] * 3 + [False] * 7 + [True] * 3 + [False] * 3
+    q = [np.zeros(6)] * 10 + [np.full(6, 0.5)] * 6
+    pos = [np.zeros(3)] + [-0.05 * HIT_VEL / 0.5] * 9 + [np.array([0.0, 0.7, 0.0])] * 6
+    present = [True] * 5 + [False] * 11
+    rs, modes = _reaction_run(Reaction.AVOID, fire, q, pos_seq=pos, present_seq=present)
+    assert modes[10:13] == [Mode.AVOID_AWAY] * 3
+    np.testing.assert_allclose(rs.u_avoid, 0.0)  # no direction: not the old contact's
+    np.testing.assert_allclose(rs.q_impact, 0.5)  # nothing to return to but where it was
+    np.testing.assert_allclose(rs.p_impact, [0.0, 0.7, 0.0])
+    assert modes[13:] == [Mode.AVOID_RETURN] + [Mode.TASK] * 2
+    assert float(rs.speed_m_s) == pytest.approx(0.5)  # the impact speed is kept for the metrics
+    away = dataclasses.replace(rs, mode=jnp.asarray(Mode.AVOID_AWAY, jnp.int32))
+    qd = reaction.command(away, f32([0.5, 0, 0]), f32(np.eye(6)), f32(np.eye(3, 6)), f32(np.zeros(6)),
+                          SimConfig(max_joint_accel_rad_s2=1e6))
+    np.testing.assert_allclose(qd, 0.0)  # holds still, like STOP
+    # the same detection while the body part is there (a second edge of the same contact) keeps
+    # the contact's direction and impact configuration
+    rs, _ = _reaction_run(Reaction.AVOID, fire, q, pos_seq=pos)
+    np.testing.assert_allclose(rs.u_avoid, [0.6, 0.0, 0.8], atol=1e-6)
+    np.testing.assert_allclose(rs.q_impact, 0.0)
 
 
 def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
@@ -269,6 +320,32 @@ def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
     assert int(ts3.phase) == 1
     np.testing.assert_allclose(ts3.target_m, [0.01, 0.595, -0.35], atol=1e-6)  # from where phase 0 ended
     assert not bool(ev.done)
+
+
+def test_task_stall_guard():
+    tp = TaskParams(v_max_m_s=f32(0.5))
+    upd = jax.jit(functools.partial(task.update, cfg=CFG))
+
+    def run(tcp_y, modes):
+        ts, stalled = task.init(np.zeros(3)), []
+        for y, mode in zip(tcp_y, modes):
+            ts, ev = upd(ts, task.Inputs(f32([0.0, y, 0.0]), jnp.asarray(mode)), tp)
+            stalled.append(bool(ev.stalled))
+        return stalled
+
+    n = round(task.STALL_TIME_S / CFG.dt_s)  # 200 ticks
+    # stuck 10 cm short of the target: stalled after 2 s doing the task
+    stalled = run([0.5] * (n + 5), [Mode.TASK] * (n + 5))
+    assert stalled.index(True) == n and all(stalled[n:])
+    # creeping at 4 mm/s (1 cm in 2.5 s) is a stall too
+    stalled = run(list(0.3 + 0.00004 * np.arange(n + 60)), [Mode.TASK] * (n + 60))
+    assert any(stalled)
+    # moving at 1 cm per second is progress
+    assert not any(run(list(0.01 + 0.0001 * np.arange(3 * n)), [Mode.TASK] * (3 * n)))
+    # time spent reacting (held by STOP) does not count, and the clock restarts when the task resumes
+    modes = [Mode.TASK] * (n // 2) + [Mode.STOPPED] * (2 * n) + [Mode.TASK] * (n - 1)
+    assert not any(run([0.5] * len(modes), modes))
+    assert run([0.5] * (len(modes) + 1), modes + [Mode.TASK])[-1]
 
 
 def test_cross_track_term_brings_the_tcp_back_to_the_line():

@@ -1,8 +1,9 @@
 """Stage: the reaction state machine, STOP and AVOID (docs/method.md §6), and the joint command.
 
 STOP holds still while a pad fires and resumes the task when it stops firing. AVOID moves the
-hit pad back along its impact direction while a pad fires, then returns at half that speed to
-the impact configuration (or until a timeout) and resumes the task.
+hit pad back along its impact direction while a pad fires, then returns at half that speed until
+it is back at the impact configuration or the impact point (or until a timeout) and resumes the
+task. A detection the body part cannot have caused has no impact direction: AVOID holds still.
 """
 from __future__ import annotations
 
@@ -23,8 +24,9 @@ class Inputs(NamedTuple):
     fire: jax.Array  # () bool
     rising: jax.Array  # () bool
     new_contact: jax.Array  # () bool
-    had_contact: jax.Array  # () bool, after this tick
-    hit_vel_m_s: jax.Array  # (3,) velocity of the contact pad's point
+    contact_present: jax.Array  # () bool, the body part has touched (by this tick) and is still there
+    hit_pos_m: jax.Array  # (3,) position of the contact pad's point
+    hit_vel_m_s: jax.Array  # (3,) its velocity
     hit_normal: jax.Array  # (3,) its outward normal (the direction when it is at rest)
 
 
@@ -32,7 +34,7 @@ def init(q) -> ReactionState:
     z = lambda: jnp.asarray(0.0, jnp.float32)
     return ReactionState(mode=jnp.asarray(Mode.TASK, jnp.int32), u_avoid=jnp.zeros(3, jnp.float32),
                          speed_m_s=jnp.asarray(jnp.nan, jnp.float32), q_impact=jnp.asarray(q, jnp.float32),
-                         away_time_s=z(), return_time_s=z())
+                         p_impact=jnp.zeros(3, jnp.float32), away_time_s=z(), return_time_s=z())
 
 
 def next_mode(mode, fire, kind, return_over):
@@ -47,13 +49,23 @@ def next_mode(mode, fire, kind, return_over):
 def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfig) -> tuple[ReactionState, None]:
     dt = jnp.float32(cfg.dt_s)
     returned = jnp.max(jnp.abs(inp.q - rs.q_impact)) < D.RETURN_TOLERANCE_RAD
-    return_over = returned | (rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5))
-    mode = next_mode(rs.mode, inp.fire, params.kind, return_over)
+    # Back at the impact point along u. The rate limit often keeps a short AVOID_AWAY (it lasts
+    # only while the skin fires) from reversing the arm: the pad is then still beyond p_impact, and
+    # a return along +u would only drive it further away until the timeout (out to full reach).
+    back = jnp.dot(inp.hit_pos_m - rs.p_impact, rs.u_avoid) >= 0.0
+    timeout = rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5)
+    mode = next_mode(rs.mode, inp.fire, params.kind, returned | back | timeout)
+    # A detection the body part cannot have caused (not touched yet, or already withdrawn: a noise
+    # sample) has no impact direction: u = 0 makes AVOID hold still there, like STOP, instead of
+    # replaying an earlier contact's motion from wherever the arm is now.
+    stray = inp.rising & ~inp.contact_present
     return ReactionState(
         mode=mode,
-        u_avoid=jnp.where(inp.new_contact, unit(inp.hit_vel_m_s, inp.hit_normal), rs.u_avoid),
+        u_avoid=jnp.where(inp.new_contact, unit(inp.hit_vel_m_s, inp.hit_normal),
+                          jnp.where(stray, 0.0, rs.u_avoid)),
         speed_m_s=jnp.where(inp.new_contact, jnp.linalg.norm(inp.hit_vel_m_s), rs.speed_m_s),
-        q_impact=jnp.where(inp.new_contact | (inp.rising & ~inp.had_contact), inp.q, rs.q_impact),
+        q_impact=jnp.where(inp.new_contact | stray, inp.q, rs.q_impact),
+        p_impact=jnp.where(inp.new_contact | stray, inp.hit_pos_m, rs.p_impact),
         away_time_s=jnp.where(inp.rising, 0.0, rs.away_time_s + jnp.where(rs.mode == Mode.AVOID_AWAY, dt, 0.0)),
         return_time_s=jnp.where(mode == Mode.AVOID_RETURN,
                                 rs.return_time_s + jnp.where(rs.mode == Mode.AVOID_RETURN, dt, 0.0), 0.0),

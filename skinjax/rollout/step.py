@@ -50,14 +50,15 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
     cp = jnp.maximum(con.pad, 0)
     rea, _ = reaction.update(
-        s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact, pad_vel[cp],
-                                    kin.pad_normal[cp]), p.reaction, cfg)
+        s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact & live,
+                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp]), p.reaction, cfg)
     tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
     hum, _ = human.update(
         s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
                               con.ended, con.end_t_s), p.human, cfg, meta)
 
-    timed_out = (s.tick + 1 >= cfg.n_ticks) & ~tev.done
+    # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
+    timed_out = ((s.tick + 1 >= cfg.n_ticks) | tev.stalled) & ~tev.done
     done = tev.done | timed_out
     qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
@@ -67,8 +68,9 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
         s.thresholds.force_n, s.thresholds.mass_kg, rea.speed_m_s, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
         jnp.float32(cfg.dt_s)), p)
 
+    end_t = jnp.where(timed_out, jnp.float32(cfg.n_ticks * cfg.dt_s), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,
-                total_time_s=jnp.where(done, t, s.total_time_s), qd_cmd=qd_cmd, task=tsk, contact=con,
+                total_time_s=jnp.where(done, end_t, s.total_time_s), qd_cmd=qd_cmd, task=tsk, contact=con,
                 thresholds=thr, detection=det, reaction=rea, human=hum, metrics=met)
     keep = ~s.done & finite
     merged = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), new, s)

@@ -16,6 +16,11 @@ PHASE_END_M = 0.0075  # a phase ends this close to its target
 MIN_COMMAND_SPEED_M_S = 0.05  # slowest commanded speed: end of a phase, and AVOID
 DECEL_GAIN_1_M = 12.5
 CROSS_TRACK_GAIN_1_S = 5.0
+# Stall guard: the task has stalled when, doing the task, it has not come 1 cm closer to the
+# phase's target for 2 s (the slowest command covers 1 cm in 0.2 s). The rollout then ends,
+# counted as timed out, instead of creeping at a target it cannot reach.
+STALL_PROGRESS_M = 0.01
+STALL_TIME_S = 2.0
 
 
 def segment_target(start_tcp_m, phase):
@@ -60,21 +65,31 @@ class Events(NamedTuple):
     v_task_m_s: jax.Array  # (3,) TCP velocity the task asks for
     direction: jax.Array  # (3,) unit axis of the current phase
     progress: jax.Array  # () fraction of the current phase covered
+    stalled: jax.Array  # () bool, no progress for STALL_TIME_S while doing the task
 
 
 def init(tcp_pos_m) -> TaskState:
     tcp = jnp.asarray(tcp_pos_m, jnp.float32)
-    return TaskState(phase=jnp.asarray(0, jnp.int32), target_m=segment_target(tcp, 0))
+    seg0 = abs(TASK_SEGMENTS[0][1])
+    return TaskState(phase=jnp.asarray(0, jnp.int32), target_m=segment_target(tcp, 0),
+                     anchor_m=jnp.asarray(seg0, jnp.float32), stall_s=jnp.asarray(0.0, jnp.float32))
 
 
 def update(ts: TaskState, inp: Inputs, params: TaskParams, cfg: SimConfig) -> tuple[TaskState, Events]:
-    """Advance to the next phase when the current one has ended (only while doing the task)."""
+    """Advance to the next phase when the current one has ended (only while doing the task);
+    flag a stall when the task has made no progress for a while (``STALL_TIME_S``)."""
     _, remaining, _ = task_velocity(inp.tcp_pos_m, ts.phase, ts.target_m, params.v_max_m_s)
     advance = (inp.mode == Mode.TASK) & (remaining < PHASE_END_M)
     phase = ts.phase + advance.astype(jnp.int32)
     target = jnp.where(advance, segment_target(inp.tcp_pos_m, phase), ts.target_m)
     v_task, remaining, direction = task_velocity(inp.tcp_pos_m, phase, target, params.v_max_m_s)
     seg_len = jnp.abs(jnp.asarray([s[1] for s in TASK_SEGMENTS], jnp.float32))[jnp.clip(phase, 0, N_PHASES - 1)]
-    events = Events(done=phase >= N_PHASES, v_task_m_s=v_task, direction=direction,
-                    progress=1.0 - remaining / seg_len)
-    return TaskState(phase=phase, target_m=target), events
+    done = phase >= N_PHASES
+    # progress is measured from where the task (re)started: a new phase, the end of a reaction, or
+    # the last 1 cm gained
+    restart = (inp.mode != Mode.TASK) | advance | (remaining < ts.anchor_m - STALL_PROGRESS_M)
+    anchor = jnp.where(restart, remaining, ts.anchor_m)
+    stall_s = jnp.where(restart, 0.0, ts.stall_s + jnp.float32(cfg.dt_s))
+    events = Events(done=done, v_task_m_s=v_task, direction=direction, progress=1.0 - remaining / seg_len,
+                    stalled=(stall_s >= STALL_TIME_S - 0.5 * cfg.dt_s) & ~done)
+    return TaskState(phase=phase, target_m=target, anchor_m=anchor, stall_s=stall_s), events

@@ -170,10 +170,14 @@ class TaskState:
     """Attributes:
     phase: () int current task phase (4 = done).
     target_m: (3,) where the current phase ends, world frame, m.
+    anchor_m: () remaining distance when the task last (re)started or gained 1 cm, m.
+    stall_s: () time doing the task since then, s.
     """
 
     phase: jax.Array
     target_m: jax.Array
+    anchor_m: jax.Array
+    stall_s: jax.Array
 
 
 @pytree_dataclass
@@ -234,6 +238,7 @@ class ReactionState:
     u_avoid: (3,) unit direction of the hit pad's motion at impact.
     speed_m_s: () the hit pad's speed at impact, m/s (NaN before).
     q_impact: (6,) joint configuration at impact (or at a detection without contact), rad.
+    p_impact: (3,) the contact pad's point at impact (or at a detection without contact), m.
     away_time_s: () time spent moving away in the current AVOID, s.
     return_time_s: () time spent returning in the current AVOID, s.
     """
@@ -242,6 +247,7 @@ class ReactionState:
     u_avoid: jax.Array
     speed_m_s: jax.Array
     q_impact: jax.Array
+    p_impact: jax.Array
     away_time_s: jax.Array
     return_time_s: jax.Array
 
@@ -301,8 +307,9 @@ class State:
 
     Attributes:
       tick: () int control ticks done; t_s: () = tick / control rate, s.
-      done, timed_out, nonfinite: () bool; a done rollout is frozen.
-      total_time_s: () task time when done, s (NaN before).
+      done, timed_out, nonfinite: () bool; a done rollout is frozen. timed_out: the task was not
+        done at the time limit, or it stalled (``task.STALL_TIME_S``) and the rollout was ended.
+      total_time_s: () task time when done (the time limit if timed out), s (NaN before).
       qd_cmd: (6,) joint-velocity command for the next tick, rad/s.
       task, contact, thresholds, detection, reaction, human: the control stages.
       metrics: accumulators for the results.

@@ -1,0 +1,73 @@
+"""Scan for stalled rollouts (the task not done at the 20 s limit) on the MuJoCo C backend;
+writes results/bench/stalls.json (one section per --label).
+
+(a) the paper grid: 4 policies x 2 reactions x 9 scenarios x reps 0..N-1, default parameters;
+(b) the mixed workload of bench/sweep.py (v_max ~ U(0.1, 1.0) m/s, m_H ~ U(0.6, 40) kg,
+    k ~ U(10, 150) N/mm), its first M rows.
+Every timed-out row is listed so it can be rerun alone (``params.grid(..., rep=[rep])``).
+
+    python bench/stalls.py --reps 40 --mixed 400 --slots 256 --label after
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import RESULTS, device_info, write_section
+from sweep import workload
+
+from skinjax import backends, params as P, rollout
+from skinjax.policies import POLICIES
+
+KEYS = ["policy", "reaction", "scenario", "rep", "v_max_m_s", "human_mass_kg", "stiffness_n_m"]
+
+
+def scan(df: pd.DataFrame, slots: int, backend: str) -> dict:
+    prm = P.to_params(df)
+    t = time.perf_counter()
+    res = backends.run(prm, backend=backend, slots=slots) if backend == "mujoco" else backends.run(prm, backend=backend)
+    wall = time.perf_counter() - t
+    m = pd.DataFrame(rollout.results(res.state, prm))
+    out = pd.concat([P.table(df).reset_index(drop=True)[KEYS], m], axis=1)
+    bad = out[out["timed_out"].astype(bool)]
+    finite = out[~out["nonfinite"].astype(bool)]
+    return {"rows": len(out), "wall_s": round(wall, 1), "timed_out": len(bad),
+            "timed_out_share": len(bad) / len(out), "nonfinite": int(out["nonfinite"].sum()),
+            "max_task_time_s": float(finite["task_time_s"].max()),
+            "task_time_s_p99": float(np.nanpercentile(finite["task_time_s"], 99)),
+            "mean_task_time_s": float(finite["task_time_s"].mean()),
+            "timed_out_by_reaction": bad.groupby("reaction").size().to_dict(),
+            "timed_out_rows": json.loads(bad[KEYS + ["n_detections", "contact"]].to_json(orient="records"))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=40, help="repetitions of the paper grid (72 rows each)")
+    ap.add_argument("--rep-offset", type=int, default=0)
+    ap.add_argument("--mixed", type=int, default=400, help="rows of the mixed workload")
+    ap.add_argument("--slots", type=int, default=256)
+    ap.add_argument("--backend", default="mujoco")
+    ap.add_argument("--label", default="scan")
+    args = ap.parse_args(argv)
+    out = {"device": device_info(), "backend": args.backend, "slots": args.slots,
+           "command": "python bench/stalls.py " + " ".join(argv if argv is not None else sys.argv[1:])}
+    if args.reps:
+        grid = P.grid(policy=list(POLICIES), reaction=["stop", "avoid"], scenario=list(P.SCENARIOS),
+                      rep=range(args.rep_offset, args.rep_offset + args.reps))
+        out["paper_grid"] = scan(grid, args.slots, args.backend)
+        print("paper grid:", {k: v for k, v in out["paper_grid"].items() if k != "timed_out_rows"}, flush=True)
+    if args.mixed:
+        out["mixed"] = scan(workload(args.mixed), args.slots, args.backend)
+        print("mixed:", {k: v for k, v in out["mixed"].items() if k != "timed_out_rows"}, flush=True)
+    print("written", write_section(RESULTS / "stalls.json", args.label, out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
