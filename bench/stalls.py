@@ -4,7 +4,8 @@ writes results/bench/stalls.json (one section per --label).
 (a) the paper grid: 4 policies x 2 reactions x 9 scenarios x reps 0..N-1, default parameters;
 (b) the mixed workload of bench/sweep.py (v_max ~ U(0.1, 1.0) m/s, m_H ~ U(0.6, 40) kg,
     k ~ U(10, 150) N/mm), its first M rows.
-Every timed-out row is listed so it can be rerun alone (``params.grid(..., rep=[rep])``).
+Every timed-out row is listed so it can be rerun alone (``params.grid(..., rep=[rep])``), with
+whether the stall guard ended it (``ended_early``) or the 20 s limit did.
 
     python bench/stalls.py --reps 40 --mixed 400 --slots 256 --label after
 """
@@ -35,7 +36,9 @@ def scan(df: pd.DataFrame, slots: int, backend: str) -> dict:
     wall = time.perf_counter() - t
     m = pd.DataFrame(rollout.results(res.state, prm))
     out = pd.concat([P.table(df).reset_index(drop=True)[KEYS], m], axis=1)
+    out["ended_early"] = np.asarray(res.state.ticks) < rollout.SimConfig().n_ticks  # by the stall guard
     bad = out[out["timed_out"].astype(bool)]
+    rows = json.loads(bad[KEYS + ["n_detections", "contact", "ended_early"]].to_json(orient="records"))
     finite = out[~out["nonfinite"].astype(bool)]
     return {"rows": len(out), "wall_s": round(wall, 1), "timed_out": len(bad),
             "timed_out_share": len(bad) / len(out), "nonfinite": int(out["nonfinite"].sum()),
@@ -43,7 +46,12 @@ def scan(df: pd.DataFrame, slots: int, backend: str) -> dict:
             "task_time_s_p99": float(np.nanpercentile(finite["task_time_s"], 99)),
             "mean_task_time_s": float(finite["task_time_s"].mean()),
             "timed_out_by_reaction": bad.groupby("reaction").size().to_dict(),
-            "timed_out_rows": json.loads(bad[KEYS + ["n_detections", "contact"]].to_json(orient="records"))}
+            # ended by the stall guard (task.STALL_TIME_S), not at the 20 s limit
+            "stalled": int(bad["ended_early"].sum()),
+            # at the limit while still making progress: v_max so low that the task itself takes
+            # about 20 s (undisturbed: 22.2 s at 0.1 m/s, 20.4 s at 0.11, 18.9 s at 0.12)
+            "timed_out_v_max_below_0_12": int((~bad["ended_early"] & (bad["v_max_m_s"] < 0.12)).sum()),
+            "timed_out_rows": rows}
 
 
 def main(argv=None) -> int:
