@@ -78,10 +78,18 @@ def test_same_seed_same_result_other_seed_other_result():
 
 
 def test_nonfinite_physics_is_flagged_and_excluded():
-    df = P.grid(policy="uniform", scenario="-x:lower", stiffness_n_m=[75_000.0, 1e13], pad_stiffness_n_m=1e13)
-    out = runner.run_frame(df, rollout.SimConfig(max_time_s=6.0))
+    """Springs far stiffer than a 0.5 ms step resolves blow up: validation refuses them, and
+    when they get in anyway (here written into the arrays) the guard flags the row."""
+    with pytest.raises(InputError, match="stiffness_n_m"):
+        P.to_params(P.grid(stiffness_n_m=1e13))
+    df = P.grid(policy="uniform", scenario="-x:lower", stiffness_n_m=[75_000.0, 75_000.0])
+    prm = P.to_params(df)
+    for arr in (prm.human.stiffness_n_m, prm.human.pad_stiffness_n_m):
+        arr[1] = 1e13
+    res = backends.run(prm, rollout.SimConfig(max_time_s=6.0), backend="mujoco")
+    out = pd.DataFrame(rollout.results(res.state, prm))
     assert not out["nonfinite"].iloc[0] and out["nonfinite"].iloc[1]
-    assert np.isnan(out["total_time_s"].iloc[1])
+    assert np.isnan(out["total_time_s"].iloc[1]) and np.isfinite(out["total_time_s"].iloc[0])
     assert len(runner.finite_rows(out)) == 1
 
 
