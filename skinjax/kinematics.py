@@ -152,3 +152,142 @@ def from_mjx(m, d, meta: ModelMeta) -> Kinematics:
         body_jacr=bjr,
         body_inertia=binert,
     )
+
+
+class ArmChain:
+    """The arm's kinematic tree from an ``MjModel``, for ``Kinematics`` of many rollouts at once
+    (numpy, float64): forward kinematics, point Jacobians and the arm's M for a batch of qpos in
+    one pass over the few arm bodies, no per-rollout Python. The same algebra as MuJoCo C's
+    mj_kinematics / mj_jac / mj_crb (rotation matrices instead of quaternions); the two agree to
+    ~1e-14 (``tests/test_backends_agree.py``). Only fixed and hinge joints on the arm's path; the
+    body part (free and slide joints, its own tree) is not part of it and decoupled from the arm.
+    """
+
+    def __init__(self, m: mujoco.MjModel, meta: ModelMeta):
+        arm_dofs = [int(v) for v in meta.joint_dof_adr]
+        self.meta = meta
+        self.qpos_adr = np.asarray(meta.joint_qpos_adr)
+        self.dof_adr = np.asarray(meta.joint_dof_adr)
+        mat = lambda q: _quat2mat(np.asarray(q, float))
+        self.bodies: list[tuple] = []  # (body, parent, pos, R, [(jnt_pos, axis, K, aa, qpos_adr, qpos0, k)])
+        arm: dict[int, np.ndarray] = {0: np.zeros(6, bool)}  # body -> mask of the arm dofs above it
+        for b in range(1, m.nbody):
+            p = int(m.body_parentid[b])
+            if p not in arm:
+                continue
+            mask, joints = arm[p].copy(), []
+            for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
+                dof = int(m.jnt_dofadr[j])
+                if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or dof not in arm_dofs:
+                    break
+                k = arm_dofs.index(dof)
+                a = np.asarray(m.jnt_axis[j], float)
+                skew = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+                joints.append((np.asarray(m.jnt_pos[j], float), a, skew, np.outer(a, a), int(m.jnt_qposadr[j]),
+                               float(m.qpos0[m.jnt_qposadr[j]]), k))
+                mask[k] = True
+            else:
+                arm[b] = mask
+                self.bodies.append((b, p, np.asarray(m.body_pos[b], float), mat(m.body_quat[b]), joints))
+        self.arm_mask = arm
+        mass_bodies = [b for b, *_ in self.bodies if m.body_mass[b] > 0]
+        self.mass_bodies = np.array(mass_bodies, int)
+        self.body_mass = np.asarray(m.body_mass[mass_bodies], float)
+        self.body_inertia = np.asarray(m.body_inertia[mass_bodies], float)
+        self.body_ipos = {b: np.asarray(m.body_ipos[b], float) for b in mass_bodies}
+        self.body_iR = {b: mat(m.body_iquat[b]) for b in mass_bodies}
+        self.armature = np.asarray(m.dof_armature[self.dof_adr], float)
+        chain = [int(b) for b in meta.chain_body_ids]
+        assert all(b in mass_bodies for b in chain), "every chain body must have mass"
+        self.chain_idx = np.array([mass_bodies.index(b) for b in chain])
+        self.site_body = np.asarray(m.site_bodyid)
+        self.site_pos = np.asarray(m.site_pos, float)
+        for s in [meta.tcp_site_id, *meta.pad_site_ids, *meta.pad_frame_site_ids]:
+            assert int(self.site_body[s]) in arm, f"site {s} is not on the arm"
+        for b in [*meta.pad_body_ids]:
+            assert int(b) in arm, f"pad body {b} is not on the arm"
+        # points whose Jacobians ``fill`` takes: the COMs of the mass bodies, then the sites
+        # (TCP, pads, and with chains the pad frames)
+        base = [meta.tcp_site_id, *meta.pad_site_ids]
+        self.site_ids = {False: np.array(base), True: np.array(base + list(meta.pad_frame_site_ids))}
+        self.point_mask = {c: np.stack([arm[b] for b in [*mass_bodies, *self.site_body[ids]]]).astype(float)
+                           for c, ids in self.site_ids.items()}
+        self.body_ipos = np.stack([self.body_ipos[b] for b in mass_bodies])
+        self.body_iR = np.stack([self.body_iR[b] for b in mass_bodies])
+        self.pad_normal_local = np.asarray(meta.pad_normal_local, float)[..., None]
+        self.pad_axis_local = np.asarray(meta.pad_axis_local, float)[..., None]
+
+    def forward(self, qpos: np.ndarray):
+        """Body frames (xpos (S, 3), xmat (S, 3, 3) per body) and joint axes / anchors (S, 6, 3)."""
+        S = qpos.shape[0]
+        xpos = {0: np.zeros((S, 3))}
+        xmat = {0: np.broadcast_to(np.eye(3), (S, 3, 3))}
+        axes, anchors = np.zeros((S, 6, 3)), np.zeros((S, 6, 3))
+        for b, p, pos, R0, joints in self.bodies:
+            pos = xpos[p] + xmat[p] @ pos
+            R = xmat[p] @ R0
+            for jpos, a, skew, aa, adr, q0, k in joints:
+                anchor = R @ jpos + pos
+                axes[:, k] = R @ a
+                anchors[:, k] = anchor
+                th = qpos[:, adr] - q0
+                c, s = np.cos(th)[:, None, None], np.sin(th)[:, None, None]
+                R = R @ (c * np.eye(3) + s * skew + (1.0 - c) * aa)
+                pos = anchor - R @ jpos
+            xpos[b], xmat[b] = pos, R
+        return xpos, xmat, axes, anchors
+
+    def jac(self, points: np.ndarray, mask: np.ndarray, axes: np.ndarray, anchors: np.ndarray):
+        """Point Jacobians: points (S, K, 3) on bodies whose arm-dof masks are ``mask`` (K, 6)
+        -> jacp (S, K, 3, 6), jacr (S, K, 3, 6)."""
+        a = np.swapaxes(axes, -1, -2)[:, None]  # (S, 1, 3, 6)
+        r = points[..., None] - np.swapaxes(anchors, -1, -2)[:, None]  # (S, K, 3, 6)
+        jacp = np.stack([a[:, :, 1] * r[:, :, 2] - a[:, :, 2] * r[:, :, 1],
+                         a[:, :, 2] * r[:, :, 0] - a[:, :, 0] * r[:, :, 2],
+                         a[:, :, 0] * r[:, :, 1] - a[:, :, 1] * r[:, :, 0]], axis=2)
+        mask = mask[None, :, None, :]
+        return jacp * mask, a * mask
+
+    def fill(self, out: Kinematics, rows: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+             chains: bool = True) -> None:
+        """Write rows ``rows`` of a batched numpy ``Kinematics`` from qpos (S, nq), qvel (S, nv):
+        what ``fill_from_mujoco`` writes for each row, with the same ``chains`` meaning."""
+        meta, P, nb = self.meta, self.meta.n_pads, len(self.mass_bodies)
+        xpos, xmat, axes, anchors = self.forward(qpos)
+        bx = lambda ids: np.stack([xpos[int(b)] for b in ids], axis=1)  # (S, K, 3)
+        bR = lambda ids: np.stack([xmat[int(b)] for b in ids], axis=1)  # (S, K, 3, 3)
+        site_ids = self.site_ids[chains]
+        sb = self.site_body[site_ids]
+        sites = bx(sb) + (bR(sb) @ self.site_pos[site_ids][..., None])[..., 0]
+        R = bR(self.mass_bodies)
+        xipos = bx(self.mass_bodies) + (R @ self.body_ipos[..., None])[..., 0]
+        ximat = R @ self.body_iR
+        inertia = ximat @ (self.body_inertia[..., None] * np.swapaxes(ximat, -1, -2))  # (S, nb, 3, 3)
+        jp, jr = self.jac(np.concatenate([xipos, sites], axis=1), self.point_mask[chains], axes, anchors)
+        J = np.concatenate([jp[:, :nb], jr[:, :nb]], axis=2)  # (S, nb, 6, 6): COM linear, angular
+        WJ = np.concatenate([self.body_mass[:, None, None] * jp[:, :nb], inertia @ jr[:, :nb]], axis=2)
+        mass = np.swapaxes(J.reshape(-1, nb * 6, 6), -1, -2) @ WJ.reshape(-1, nb * 6, 6)
+        out.q[rows] = qpos[:, self.qpos_adr]
+        out.qd[rows] = qvel[:, self.dof_adr]
+        out.tcp_pos[rows] = sites[:, 0]
+        out.tcp_jac[rows] = np.concatenate([jp[:, nb], jr[:, nb]], axis=1)
+        out.pad_pos[rows] = sites[:, 1:1 + P]
+        out.pad_jacp[rows] = jp[:, nb + 1:nb + 1 + P]
+        pad_R = bR(meta.pad_body_ids)
+        out.pad_normal[rows] = (pad_R @ self.pad_normal_local)[..., 0]
+        out.pad_axis[rows] = (pad_R @ self.pad_axis_local)[..., 0]
+        out.mass_matrix[rows] = mass + np.diag(self.armature)
+        if not chains:
+            return
+        out.pad_frame_pos[rows] = sites[:, 1 + P:]
+        out.pad_frame_jacp[rows] = jp[:, nb + 1 + P:]
+        ci = self.chain_idx
+        out.body_jacp[rows] = jp[:, ci]
+        out.body_jacr[rows] = jr[:, ci]
+        out.body_inertia[rows] = inertia[:, ci]
+
+
+def _quat2mat(q: np.ndarray) -> np.ndarray:
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, q)
+    return mat.reshape(3, 3)

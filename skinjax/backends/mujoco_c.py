@@ -32,9 +32,10 @@ class Result:
 @functools.lru_cache(maxsize=8)
 def _compiled(cfg: SimConfig):
     m, meta = load_model(cfg.mass_set)
+    chain = kinematics.ArmChain(m, meta)
     step = jax.jit(jax.vmap(functools.partial(rollout.step, cfg=cfg, meta=meta)))
     init = jax.jit(jax.vmap(functools.partial(rollout.init, n_pads=meta.n_pads)))
-    return m, meta, step, init
+    return m, meta, chain, step, init
 
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
@@ -50,7 +51,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
 
     from skinjax.errors import InputError
 
-    m, meta, step, init = _compiled(cfg)
+    m, meta, chain, step, init = _compiled(cfg)
     B = int(np.asarray(params.policy_id).shape[0])
     if slots is not None and not (isinstance(slots, int) and slots >= 1):
         raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
@@ -72,7 +73,6 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     slot_row = np.full(S, -1)
     out = None  # Records of finished rows, filled as they finish
     next_row = n_done = 0
-    scratch: dict = {}
     dt_phys = m.opt.timestep
     nthread = nthread or os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
@@ -95,17 +95,17 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             free = np.nonzero(slot_row < 0)[0][:B - next_row]
             if free.size:  # refill from the queue
                 cs = jax.tree_util.tree_map(np.array, cs)
-                for s in free:
-                    i = next_row
-                    next_row += 1
-                    slot_row[s] = i
+                new_rows = np.arange(next_row, next_row + free.size)
+                next_row += free.size
+                slot_row[free] = new_rows
+                for s, i in zip(free, new_rows):  # one MjModel per slot
                     set_human(models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
                               float(params.human.pad_stiffness_n_m[i]))
-                    state[s] = s0
-                    for leaf, leaf0 in zip(jax.tree_util.tree_leaves(kin_b), jax.tree_util.tree_leaves(kin0)):
-                        leaf[s] = leaf0
-                    for leaf, leaf0 in zip(jax.tree_util.tree_leaves(cs), jax.tree_util.tree_leaves(cs0)):
-                        leaf[s] = leaf0[0]
+                state[free] = s0
+                for leaf, leaf0 in zip(jax.tree_util.tree_leaves(kin_b), jax.tree_util.tree_leaves(kin0)):
+                    leaf[free] = leaf0
+                for leaf, leaf0 in zip(jax.tree_util.tree_leaves(cs), jax.tree_util.tree_leaves(cs0)):
+                    leaf[free] = leaf0[0]
                 p_slots = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.maximum(slot_row, 0)], params)
             if n_done == B:
                 break
@@ -120,12 +120,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             sens = jax.tree_util.tree_map(lambda v: np.zeros((S,) + v.shape[1:], np.float32), red)  # idle: 0
             for full, part in zip(jax.tree_util.tree_leaves(sens), jax.tree_util.tree_leaves(red)):
                 full[active] = part
-            for j, i in enumerate(active):
-                d.qpos[:] = state[i, qa:qa + m.nq]
-                d.qvel[:] = state[i, va:va + m.nv]
-                kinematics.fill_from_mujoco(m, d, meta, kin_b, i, chains=cfg.paper_compat, scratch=scratch)
-                if unstable[j]:
-                    kin_b.q[i] = np.nan
+            # kinematics of all stepped rollouts at once (float64, as MuJoCo C's)
+            chain.fill(kin_b, active, st[:, -1, qa:qa + m.nq], st[:, -1, va:va + m.nv], chains=cfg.paper_compat)
+            kin_b.q[active[unstable]] = np.nan
             cs = step(cs, kin_b, sens, p_slots)
             state[:, qa:qa + m.nq], state[:, va:va + m.nv] = apply_human(
                 state[:, qa:qa + m.nq], state[:, va:va + m.nv], np.asarray(cs.human.cmd),
