@@ -38,15 +38,42 @@ def _compiled(cfg: SimConfig):
     return m, meta, chain, step, init
 
 
+class _Slots:
+    """A group of slots stepped together: per slot a MjModel, the physics state, the controller
+    state and the kinematics, plus the preallocated ``mujoco.rollout`` outputs of one tick."""
+
+    def __init__(self, n: int, usable: int, m, s0, kin0, cs0, nstep: int):
+        tile = lambda x: np.broadcast_to(x, (n,) + np.shape(x)).copy()
+        self.kin = jax.tree_util.tree_map(tile, kin0)
+        cs = jax.tree_util.tree_map(lambda x: np.repeat(x, n, axis=0), cs0)
+        self.cs = dataclasses.replace(cs, done=np.ones(n, bool))  # every slot starts free
+        self.state = np.tile(s0, (n, 1))
+        self.models = [copy.copy(m) for _ in range(n)]
+        self.row = np.full(n, -1)  # row each slot runs, -1: free
+        self.usable = np.arange(n) < usable  # slots past ``usable`` stay idle (equal group shapes)
+        self.p = None  # params of the slots' rows
+        self.active = np.zeros(0, int)
+        self.st = np.empty((n, nstep, s0.size))
+        self.sd = np.empty((n, nstep, m.nsensordata))
+        self.ctrl = np.empty((n, nstep, m.nu))
+        self.x0 = np.empty((n, s0.size))
+
+
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
-        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False) -> Result:
+        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False,
+        pipeline: bool | None = None) -> Result:
     """Run a batch on MuJoCo C. ``params`` fields are numpy arrays with a leading batch axis.
 
     nthread: MuJoCo threads (default: all cores). slots: rollouts stepped together (default: all
     rows); a slot whose rollout is done takes the next row, so no batch waits for its slowest row.
     progress: called with the count of finished rollouts. trace: per-tick traces (all rows at once).
-    Results (``Record``s) come back in row order.
+    pipeline: split the slots in two halves and step one half's physics on the MuJoCo threads while
+    this thread does the other's kinematics, controller and bookkeeping (default: on with 8 or more
+    slots and no trace). Results (``Record``s) come back in row order and do not depend on slots or
+    pipeline.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from mujoco import rollout as mj_rollout
 
     from skinjax.errors import InputError
@@ -56,6 +83,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     if slots is not None and not (isinstance(slots, int) and slots >= 1):
         raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
     S = B if (slots is None or trace) else min(slots, B)
+    pipeline = (S >= 8 and not trace) if pipeline is None else (bool(pipeline) and S >= 2 and not trace)
     d = mujoco.MjData(m)
     d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
     mujoco.mj_forward(m, d)
@@ -63,71 +91,103 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     qa, va = 1, 1 + m.nq  # FULLPHYSICS layout: time, qpos, qvel, ...
     kin0 = kinematics.from_mujoco(m, d, meta)
-    tile = lambda x, n: np.broadcast_to(x, (n,) + np.shape(x)).copy()
-    kin_b = jax.tree_util.tree_map(lambda x: tile(x, S), kin0)
-    cs0 = jax.tree_util.tree_map(np.asarray, init(jax.tree_util.tree_map(lambda x: tile(x, 1), kin0)))
-    cs = jax.tree_util.tree_map(lambda x: np.repeat(x, S, axis=0), cs0)
-    cs = dataclasses.replace(cs, done=np.ones(S, bool))  # every slot starts free
-    state = np.tile(s0, (S, 1))
-    models = [copy.copy(m) for _ in range(S)]
-    slot_row = np.full(S, -1)
+    cs0 = jax.tree_util.tree_map(
+        np.asarray, init(jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (1,) + np.shape(x)), kin0)))
+    half = (S + 1) // 2
+    new_group = lambda n, usable: _Slots(n, usable, m, s0, kin0, cs0, cfg.substeps)
+    groups = [new_group(half, half), new_group(half, S - half)] if pipeline else [new_group(S, S)]
     out = None  # Records of finished rows, filled as they finish
     next_row = n_done = 0
     dt_phys = m.opt.timestep
     nthread = nthread or os.cpu_count() or 1
     datas = [mujoco.MjData(m) for _ in range(nthread)]
     rows: list[dict] = []
-    p_slots = None
+    ctrl_spec = mujoco.mjtState.mjSTATE_CTRL.value
+
+    def bank_and_refill(g: _Slots) -> None:
+        nonlocal out, next_row, n_done
+        finished = np.asarray(g.cs.done) & (g.row >= 0)
+        if finished.any():  # bank finished rows, free their slots
+            rec = jax.tree_util.tree_map(np.asarray, rollout.record(g.cs))
+            if out is None:
+                out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), rec)
+            for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(rec)):
+                o[g.row[finished]] = r[finished]
+            n_done += int(finished.sum())
+            g.row[finished] = -1
+            if progress is not None:
+                progress(n_done)
+        free = np.nonzero((g.row < 0) & g.usable)[0][:B - next_row]
+        if free.size:  # refill from the queue
+            g.cs = jax.tree_util.tree_map(np.array, g.cs)
+            new_rows = np.arange(next_row, next_row + free.size)
+            next_row += free.size
+            g.row[free] = new_rows
+            for s, i in zip(free, new_rows):  # one MjModel per slot
+                set_human(g.models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
+                          float(params.human.pad_stiffness_n_m[i]))
+            g.state[free] = s0
+            for leaf, leaf0 in zip(jax.tree_util.tree_leaves(g.kin), jax.tree_util.tree_leaves(kin0)):
+                leaf[free] = leaf0
+            for leaf, leaf0 in zip(jax.tree_util.tree_leaves(g.cs), jax.tree_util.tree_leaves(cs0)):
+                leaf[free] = leaf0[0]
+            g.p = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.maximum(g.row, 0)], params)
+        g.active = np.nonzero(~np.asarray(g.cs.done) & (g.row >= 0))[0]
+        n = g.active.size
+        g.ctrl[:n] = np.asarray(g.cs.qd_cmd, np.float64)[g.active][:, None, :]
+        g.x0[:n] = g.state[g.active]
+
+    def physics(g: _Slots) -> None:
+        """One control tick of the group's active rollouts on the MuJoCo threads (no GIL held)."""
+        n = g.active.size
+        if n:
+            runner.rollout([g.models[i] for i in g.active], datas, g.x0[:n], g.ctrl[:n], control_spec=ctrl_spec,
+                           skip_checks=True, nstep=cfg.substeps, state=g.st[:n], sensordata=g.sd[:n])
+
+    def post(g: _Slots) -> None:
+        """Sensors, kinematics, controller and spawn / park after the group's physics tick."""
+        active, n = g.active, g.active.size
+        if not n:  # nothing ran (only while the other group finishes the last rows)
+            return
+        last = g.st[:n, -1, :]
+        # MuJoCo C resets unstable data (time jumps back): mark as non-finite (np.isclose, inlined)
+        expected_t = g.x0[:n, 0] + cfg.substeps * dt_phys
+        unstable = ~(np.abs(last[:, 0] - expected_t) <= 1e-9 + 1e-5 * np.abs(expected_t)) | ~np.isfinite(
+            last).all(axis=1)
+        g.state[active] = last
+        red = reduce_sensors(g.sd[:n], meta, dt_phys, cfg.contact_threshold_n)
+        sens = jax.tree_util.tree_map(lambda v: np.zeros((g.row.size,) + v.shape[1:], np.float32), red)  # idle: 0
+        for full, part in zip(jax.tree_util.tree_leaves(sens), jax.tree_util.tree_leaves(red)):
+            full[active] = part
+        # kinematics of all stepped rollouts at once (float64, as MuJoCo C's)
+        chain.fill(g.kin, active, last[:, qa:qa + m.nq], last[:, va:va + m.nv], chains=cfg.paper_compat)
+        g.kin.q[active[unstable]] = np.nan
+        g.cs = step(g.cs, g.kin, sens, g.p)
+        g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv] = apply_human(
+            g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], np.asarray(g.cs.human.cmd),
+            np.asarray(g.cs.human.pose, np.float64), meta)
+        if trace:
+            rows.append({k: np.array(v) for k, v in rollout.trace_row(g.cs, g.kin).items()})
+
     with mj_rollout.Rollout(nthread=nthread) as runner:
-        while True:
-            done = np.asarray(cs.done)
-            finished = done & (slot_row >= 0)
-            if finished.any():  # bank finished rows, free their slots
-                rec = jax.tree_util.tree_map(np.asarray, rollout.record(cs))
-                if out is None:
-                    out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), rec)
-                for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(rec)):
-                    o[slot_row[finished]] = r[finished]
-                n_done += int(finished.sum())
-                slot_row[finished] = -1
-                if progress is not None:
-                    progress(n_done)
-            free = np.nonzero(slot_row < 0)[0][:B - next_row]
-            if free.size:  # refill from the queue
-                cs = jax.tree_util.tree_map(np.array, cs)
-                new_rows = np.arange(next_row, next_row + free.size)
-                next_row += free.size
-                slot_row[free] = new_rows
-                for s, i in zip(free, new_rows):  # one MjModel per slot
-                    set_human(models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
-                              float(params.human.pad_stiffness_n_m[i]))
-                state[free] = s0
-                for leaf, leaf0 in zip(jax.tree_util.tree_leaves(kin_b), jax.tree_util.tree_leaves(kin0)):
-                    leaf[free] = leaf0
-                for leaf, leaf0 in zip(jax.tree_util.tree_leaves(cs), jax.tree_util.tree_leaves(cs0)):
-                    leaf[free] = leaf0[0]
-                p_slots = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.maximum(slot_row, 0)], params)
-            if n_done == B:
-                break
-            active = np.nonzero(~np.asarray(cs.done) & (slot_row >= 0))[0]
-            ctrl = np.asarray(cs.qd_cmd, np.float64)[active][:, None, :]
-            st, sd = runner.rollout([models[i] for i in active], datas, state[active], ctrl, nstep=cfg.substeps)
-            # MuJoCo C resets unstable data (time jumps back): mark as non-finite
-            expected_t = state[active, 0] + cfg.substeps * dt_phys
-            unstable = ~np.isclose(st[:, -1, 0], expected_t, atol=1e-9) | ~np.all(np.isfinite(st[:, -1, :]), axis=1)
-            state[active] = st[:, -1, :]
-            red = reduce_sensors(sd, meta, dt_phys, cfg.contact_threshold_n)
-            sens = jax.tree_util.tree_map(lambda v: np.zeros((S,) + v.shape[1:], np.float32), red)  # idle: 0
-            for full, part in zip(jax.tree_util.tree_leaves(sens), jax.tree_util.tree_leaves(red)):
-                full[active] = part
-            # kinematics of all stepped rollouts at once (float64, as MuJoCo C's)
-            chain.fill(kin_b, active, st[:, -1, qa:qa + m.nq], st[:, -1, va:va + m.nv], chains=cfg.paper_compat)
-            kin_b.q[active[unstable]] = np.nan
-            cs = step(cs, kin_b, sens, p_slots)
-            state[:, qa:qa + m.nq], state[:, va:va + m.nv] = apply_human(
-                state[:, qa:qa + m.nq], state[:, va:va + m.nv], np.asarray(cs.human.cmd),
-                np.asarray(cs.human.pose, np.float64), meta)
-            if trace:
-                rows.append({k: np.array(v) for k, v in rollout.trace_row(cs, kin_b).items()})
+        for g in groups:
+            bank_and_refill(g)
+        if not pipeline:
+            (g,) = groups
+            while n_done < B:
+                physics(g)
+                post(g)
+                bank_and_refill(g)
+        else:
+            with ThreadPoolExecutor(1) as pool:
+                physics(groups[0])
+                k = 0
+                while n_done < B:  # groups[a]'s physics is done; step groups[b]'s while a is post-processed
+                    a, b = groups[k % 2], groups[(k + 1) % 2]
+                    fut = pool.submit(physics, b)
+                    post(a)
+                    bank_and_refill(a)
+                    fut.result()
+                    k += 1
     traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None
     return Result(out, params, traces)
