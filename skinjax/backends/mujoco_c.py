@@ -39,10 +39,10 @@ def _compiled(cfg: SimConfig):
 
 
 class _Slots:
-    """A group of slots stepped together: per slot a MjModel, the physics state, the controller
-    state and the kinematics, plus the preallocated ``mujoco.rollout`` outputs of one tick."""
+    """The slots stepped together: per slot a MjModel, the physics state, the controller state and
+    the kinematics, plus the preallocated ``mujoco.rollout`` inputs and outputs of one tick."""
 
-    def __init__(self, n: int, usable: int, m, s0, kin0, cs0, nstep: int):
+    def __init__(self, n: int, m, s0, kin0, cs0, nstep: int):
         tile = lambda x: np.broadcast_to(x, (n,) + np.shape(x)).copy()
         self.kin = jax.tree_util.tree_map(tile, kin0)
         cs = jax.tree_util.tree_map(lambda x: np.repeat(x, n, axis=0), cs0)
@@ -50,7 +50,6 @@ class _Slots:
         self.state = np.tile(s0, (n, 1))
         self.models = [copy.copy(m) for _ in range(n)]
         self.row = np.full(n, -1)  # row each slot runs, -1: free
-        self.usable = np.arange(n) < usable  # slots past ``usable`` stay idle (equal group shapes)
         self.p = None  # params of the slots' rows
         self.active = np.zeros(0, int)
         self.st = np.empty((n, nstep, s0.size))
@@ -60,20 +59,18 @@ class _Slots:
 
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
-        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False,
-        pipeline: bool | None = None) -> Result:
+        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False) -> Result:
     """Run a batch on MuJoCo C. ``params`` fields are numpy arrays with a leading batch axis.
 
     nthread: MuJoCo threads (default: all cores). slots: rollouts stepped together (default: all
     rows); a slot whose rollout is done takes the next row, so no batch waits for its slowest row.
     progress: called with the count of finished rollouts. trace: per-tick traces (all rows at once).
-    pipeline: split the slots in two halves and step one half's physics on the MuJoCo threads while
-    this thread does the other's kinematics, controller and bookkeeping (default: on with 8 or more
-    slots and no trace). Results (``Record``s) come back in row order and do not depend on slots or
-    pipeline.
-    """
-    from concurrent.futures import ThreadPoolExecutor
+    Results (``Record``s) come back in row order and do not depend on slots.
 
+    Per tick: the active slots' physics on the MuJoCo threads, then for all of them at once the
+    sensor reduction, the kinematics (``kinematics.ArmChain``, float64 numpy), one jitted
+    ``vmap(rollout.step)`` and spawn / park; Python loops only over rows that finish or start.
+    """
     from mujoco import rollout as mj_rollout
 
     from skinjax.errors import InputError
@@ -83,7 +80,6 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     if slots is not None and not (isinstance(slots, int) and slots >= 1):
         raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
     S = B if (slots is None or trace) else min(slots, B)
-    pipeline = (S >= 8 and not trace) if pipeline is None else (bool(pipeline) and S >= 2 and not trace)
     d = mujoco.MjData(m)
     d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
     mujoco.mj_forward(m, d)
@@ -93,9 +89,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     kin0 = kinematics.from_mujoco(m, d, meta)
     cs0 = jax.tree_util.tree_map(
         np.asarray, init(jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (1,) + np.shape(x)), kin0)))
-    half = (S + 1) // 2
-    new_group = lambda n, usable: _Slots(n, usable, m, s0, kin0, cs0, cfg.substeps)
-    groups = [new_group(half, half), new_group(half, S - half)] if pipeline else [new_group(S, S)]
+    g = _Slots(S, m, s0, kin0, cs0, cfg.substeps)
     out = None  # Records of finished rows, filled as they finish
     next_row = n_done = 0
     dt_phys = m.opt.timestep
@@ -117,7 +111,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             g.row[finished] = -1
             if progress is not None:
                 progress(n_done)
-        free = np.nonzero((g.row < 0) & g.usable)[0][:B - next_row]
+        free = np.nonzero(g.row < 0)[0][:B - next_row]
         if free.size:  # refill from the queue
             g.cs = jax.tree_util.tree_map(np.array, g.cs)
             new_rows = np.arange(next_row, next_row + free.size)
@@ -132,23 +126,23 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             for leaf, leaf0 in zip(jax.tree_util.tree_leaves(g.cs), jax.tree_util.tree_leaves(cs0)):
                 leaf[free] = leaf0[0]
             g.p = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.maximum(g.row, 0)], params)
+            # on the device once, not converted again by every tick's step call
+            g.cs, g.p = jax.device_put((g.cs, g.p))
         g.active = np.nonzero(~np.asarray(g.cs.done) & (g.row >= 0))[0]
         n = g.active.size
         g.ctrl[:n] = np.asarray(g.cs.qd_cmd, np.float64)[g.active][:, None, :]
         g.x0[:n] = g.state[g.active]
 
     def physics(g: _Slots) -> None:
-        """One control tick of the group's active rollouts on the MuJoCo threads (no GIL held)."""
+        """One control tick of the active rollouts on the MuJoCo threads."""
         n = g.active.size
         if n:
             runner.rollout([g.models[i] for i in g.active], datas, g.x0[:n], g.ctrl[:n], control_spec=ctrl_spec,
                            skip_checks=True, nstep=cfg.substeps, state=g.st[:n], sensordata=g.sd[:n])
 
     def post(g: _Slots) -> None:
-        """Sensors, kinematics, controller and spawn / park after the group's physics tick."""
+        """Sensors, kinematics, controller and spawn / park after the physics tick."""
         active, n = g.active, g.active.size
-        if not n:  # nothing ran (only while the other group finishes the last rows)
-            return
         last = g.st[:n, -1, :]
         # MuJoCo C resets unstable data (time jumps back): mark as non-finite (np.isclose, inlined)
         expected_t = g.x0[:n, 0] + cfg.substeps * dt_phys
@@ -170,24 +164,10 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             rows.append({k: np.array(v) for k, v in rollout.trace_row(g.cs, g.kin).items()})
 
     with mj_rollout.Rollout(nthread=nthread) as runner:
-        for g in groups:
+        bank_and_refill(g)
+        while n_done < B:
+            physics(g)
+            post(g)
             bank_and_refill(g)
-        if not pipeline:
-            (g,) = groups
-            while n_done < B:
-                physics(g)
-                post(g)
-                bank_and_refill(g)
-        else:
-            with ThreadPoolExecutor(1) as pool:
-                physics(groups[0])
-                k = 0
-                while n_done < B:  # groups[a]'s physics is done; step groups[b]'s while a is post-processed
-                    a, b = groups[k % 2], groups[(k + 1) % 2]
-                    fut = pool.submit(physics, b)
-                    post(a)
-                    bank_and_refill(a)
-                    fut.result()
-                    k += 1
     traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None
     return Result(out, params, traces)
