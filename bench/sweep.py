@@ -10,6 +10,7 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
 
     python bench/sweep.py                       # sizes chosen by platform
     python bench/sweep.py --rows 65536 --skip b,c,d
+    python bench/sweep.py --cpu --reps 3        # (c) and (d) only, (c) around each (d), 3 times
 """
 from __future__ import annotations
 
@@ -116,12 +117,16 @@ def main() -> None:
     ap.add_argument("--c-rows", type=int, default=None)
     ap.add_argument("--c-slots", type=int, default=None)
     ap.add_argument("--skip", default="", help="comma list of a,b,c,d to skip")
+    ap.add_argument("--cpu", action="store_true", help="only the CPU parts (c, d): the same as --skip a,b")
+    ap.add_argument("--reps", type=int, default=1,
+                    help="repeat (c) and (d) alternately; each ratio against the raw runs before and after it")
+    ap.add_argument("--nthread", type=int, default=None, help="MuJoCo threads for (c) and (d) (default all cores)")
     ap.add_argument("--out", default=str(RESULTS / "sweep.json"))
     args = ap.parse_args()
     info = device_info()
     gpu = info["platform"] == "gpu"
-    skip = set(args.skip.split(","))
-    nthread = os.cpu_count() or 1
+    skip = set(args.skip.split(",")) | ({"a", "b"} if args.cpu else set())
+    nthread = args.nthread or os.cpu_count() or 1
     out = {"device": info, "command": " ".join(["python bench/sweep.py"] + sys.argv[1:])}
     if "a" not in skip:
         out["refill_mjx"] = refill_mjx(args.rows or (65_536 if gpu else 16), args.slots, args.chunk_ticks)
@@ -132,21 +137,36 @@ def main() -> None:
         batch = out.get("refill_mjx", {}).get("slots") or (65_536 if gpu else 8)  # the refill's slot count
         out["lockstep_pipeline_mjx"] = pipeline_mjx(batch, 50 if gpu else 5, "jax")
         print("lock-step pipeline", out["lockstep_pipeline_mjx"], flush=True)
-    if "c" not in skip:
-        out["raw_mujoco_rollout"] = raw_mujoco(4 * nthread * 32, 1000, nthread)
-        print("raw mujoco.rollout", out["raw_mujoco_rollout"], flush=True)
-    if "d" not in skip:
-        c_rows = args.c_rows or (2048 if gpu else 256)
-        out["mujoco_c_backend"] = c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread)
-        print("mujoco C backend", out["mujoco_c_backend"], flush=True)
+    raws, cs = [], []
+    c_rows = args.c_rows or (2048 if gpu else 256)
+    for rep in range(max(1, args.reps)):  # c d c d ... c: every d between two raw runs
+        if "c" not in skip and (rep == 0 or "d" not in skip):
+            raws.append(raw_mujoco(4 * nthread * 32, 1000, nthread))
+            print("raw mujoco.rollout", raws[-1], flush=True)
+        if "d" not in skip:
+            cs.append(c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread))
+            print("mujoco C backend", cs[-1], flush=True)
+    if "c" not in skip and "d" not in skip:
+        raws.append(raw_mujoco(4 * nthread * 32, 1000, nthread))
+        print("raw mujoco.rollout", raws[-1], flush=True)
+    if raws:
+        out["raw_mujoco_rollout"] = raws[0] if len(raws) == 1 else {**raws[0], "runs": raws}
+    if cs:
+        out["mujoco_c_backend"] = cs[0] if len(cs) == 1 else {**cs[0], "runs": cs}
     a, b = out.get("refill_mjx"), out.get("lockstep_pipeline_mjx")
-    raw, c = out.get("raw_mujoco_rollout"), out.get("mujoco_c_backend")
+    raw = out.get("raw_mujoco_rollout")
     if a and b:
         out["refill_useful_over_lockstep_step_rate"] = a["useful_env_steps_per_s"] / b["env_steps_per_s"]
     if a and raw:
         out["refill_useful_over_raw_mujoco"] = a["useful_env_steps_per_s"] / raw["env_steps_per_s"]
-    if c and raw:
-        out["c_backend_over_raw_mujoco"] = c["useful_env_steps_per_s"] / raw["env_steps_per_s"]
+    if cs and raws:
+        # each C run against the mean of the raw runs either side of it (other load on the host drifts)
+        around = [raws[0]["env_steps_per_s"] if len(raws) == 1 else
+                  (raws[i]["env_steps_per_s"] + raws[i + 1]["env_steps_per_s"]) / 2 for i in range(len(cs))]
+        ratios = [c["useful_env_steps_per_s"] / r for c, r in zip(cs, around)]
+        out["c_backend_over_raw_mujoco"] = float(np.median(ratios))
+        if len(ratios) > 1:
+            out["c_backend_over_raw_mujoco_runs"] = ratios
     print({k: v for k, v in out.items() if k.endswith(("_over_lockstep_step_rate", "_over_raw_mujoco"))})
     print(write_section(args.out, info["platform"], out))
 

@@ -50,3 +50,32 @@ def test_same_reactions_times_and_forces(both_backends):
     for col in ("peak_force_n", "peak_spring_force_n", "iso_em_force_at_impact_n", "iso_lv_force_at_impact_n"):
         np.testing.assert_allclose(x[col], c[col], rtol=2e-3, err_msg=col)
     np.testing.assert_allclose(x["avoid_distance_m"], c["avoid_distance_m"], rtol=2e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize("mass_set", ["paper", "ur"])
+def test_batched_arm_kinematics_equal_mujoco_c(mass_set):
+    """``kinematics.ArmChain`` (the MuJoCo C backend's batched float64 kinematics) against MuJoCo C's
+    own functions row by row, over random arm poses, every ``Kinematics`` field."""
+    import dataclasses
+
+    import mujoco
+
+    from skinjax import kinematics
+    from skinjax.model import START_POSE_RAD, load_model
+
+    m, meta = load_model(mass_set)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    S = 16
+    qpos = np.tile(m.qpos0, (S, 1))
+    qpos[:, meta.joint_qpos_adr] = START_POSE_RAD + rng.uniform(-np.pi, np.pi, (S, 6))
+    qpos[:, meta.human_qpos_adr:meta.human_qpos_adr + 3] = rng.normal(0.0, 1.0, (S, 3))
+    qvel = rng.normal(0.0, 1.0, (S, m.nv))
+    ref, got = kinematics.empty_batch(meta, S), kinematics.empty_batch(meta, S)
+    for i in range(S):
+        d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
+        kinematics.fill_from_mujoco(m, d, meta, ref, i, chains=True)
+    rows = np.arange(S)[::-1]  # rows written in any order
+    kinematics.ArmChain(m, meta).fill(got, rows, qpos[::-1], qvel[::-1], chains=True)
+    for f in dataclasses.fields(ref):
+        np.testing.assert_allclose(getattr(got, f.name), getattr(ref, f.name), rtol=0, atol=1e-12, err_msg=f.name)
