@@ -224,6 +224,10 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax
     Results come back in row order either way.
     """
     _check_options(chunk_ticks, slots, devices)
+    if cfg.passive_arm:
+        from skinjax.errors import InputError
+
+        raise InputError("passive_arm", "the passive-arm validation runs on the mujoco backend only")
     if refill and not trace:
         return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress)
     cs, traces = _compiled(cfg, impl, chunk_ticks, trace)(jax.tree_util.tree_map(jnp.asarray, params))

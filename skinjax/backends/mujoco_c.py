@@ -16,7 +16,7 @@ import numpy as np
 from skinjax import kinematics, rollout
 from skinjax.backends.common import apply_human, reduce_sensors
 from skinjax.model import START_POSE_RAD, load_model, set_human
-from skinjax.rollout import Record, RolloutParams, SimConfig
+from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 
 
 @dataclasses.dataclass
@@ -99,6 +99,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
                     i = next_row
                     next_row += 1
                     slot_row[s] = i
+                    models[s].opt.disableflags = m.opt.disableflags  # the servos on again
                     set_human(models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
                               float(params.human.pad_stiffness_n_m[i]))
                     state[s] = s0
@@ -130,6 +131,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             state[:, qa:qa + m.nq], state[:, va:va + m.nv] = apply_human(
                 state[:, qa:qa + m.nq], state[:, va:va + m.nv], np.asarray(cs.human.cmd),
                 np.asarray(cs.human.pose, np.float64), meta)
+            if cfg.passive_arm:  # servos off from the spawn on (SimConfig.passive_arm)
+                for s in np.nonzero(np.asarray(cs.human.cmd) == HumanCmd.SPAWN)[0]:
+                    models[s].opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
             if trace:
                 rows.append({k: np.array(v) for k, v in rollout.trace_row(cs, kin_b).items()})
     traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None

@@ -10,7 +10,8 @@ import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax._pytree import pytree_dataclass
-from skinjax.model import series_stiffness
+from skinjax.effective_mass import effective_mass_kg
+from skinjax.model import PADS, series_stiffness
 from skinjax.rollout.types import MetricsState, Mode, Reaction, RolloutParams, TickSensors
 
 
@@ -28,15 +29,29 @@ class Inputs(NamedTuple):
     hit_speed_m_s: jax.Array  # () its speed now
     mode_before: jax.Array  # () Mode during this tick
     dt_s: jax.Array
+    point_vel_m_s: jax.Array  # (P, 3) contact-point velocities at the end of this tick
+    point_jacp: jax.Array  # (P, 3, 6) their Jacobians
+    mass_matrix: jax.Array  # (6, 6) the arm's M
 
 
-def init() -> MetricsState:
+def approach(point_vel_m_s, point_jacp, mass_matrix):
+    """Per pad: the contact point's speed and the Khatib mass of the full arm along its velocity
+    (NaN at rest), whatever the mode: the physical quantities of the closed form."""
+    speed = jnp.linalg.norm(point_vel_m_s, axis=-1)
+    moving = speed > 1e-6
+    u = jnp.where(moving[:, None], point_vel_m_s, jnp.array([1.0, 0.0, 0.0], point_vel_m_s.dtype))
+    return speed, jnp.where(moving, effective_mass_kg(mass_matrix, point_jacp, u), jnp.nan)
+
+
+def init(n_pads: int = len(PADS)) -> MetricsState:
     nan = jnp.asarray(jnp.nan, jnp.float32)
     z = jnp.asarray(0.0, jnp.float32)
+    nan_p = jnp.full(n_pads, jnp.nan, jnp.float32)
     return MetricsState(level_at_impact=jnp.asarray(-1, jnp.int32), force_est_at_impact_n=nan,
                         mass_est_at_impact_kg=nan, speed_at_impact_m_s=nan, iso_lv_force_at_impact_n=nan,
                         iso_em_force_at_impact_n=nan, em_at_impact_kg=nan, peak_force_n=z, impulse_ns=z,
-                        peak_spring_force_n=z, avoid_distance_m=z)
+                        peak_spring_force_n=z, avoid_distance_m=z, speed_before_contact_m_s=nan,
+                        em_before_contact_kg=nan, last_speed_m_s=nan_p, last_em_kg=nan_p)
 
 
 def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[MetricsState, None]:
@@ -46,6 +61,7 @@ def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[Metric
     lv = policies.link_velocity(inp.pads, inp.policy)
     em = policies.effective_mass(inp.pads, inp.policy)
     k_series = series_stiffness(params.human.stiffness_n_m, params.human.pad_stiffness_n_m)
+    speed, m_u = approach(inp.point_vel_m_s, inp.point_jacp, inp.mass_matrix)
     return MetricsState(
         level_at_impact=at_impact(inp.levels_before[cp], ms.level_at_impact),
         force_est_at_impact_n=at_impact(inp.force_est_before_n[cp], ms.force_est_at_impact_n),
@@ -60,14 +76,19 @@ def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[Metric
                                         jnp.where(inp.live, k_series * sens.spring_deflection_max_m, 0.0)),
         avoid_distance_m=ms.avoid_distance_m + jnp.where(inp.mode_before == Mode.AVOID_AWAY,
                                                          inp.hit_speed_m_s * inp.dt_s, 0.0),
+        # the approach: the hit pad at the end of the last tick before the contact began
+        speed_before_contact_m_s=at_impact(ms.last_speed_m_s[cp], ms.speed_before_contact_m_s),
+        em_before_contact_kg=at_impact(ms.last_em_kg[cp], ms.em_before_contact_kg),
+        last_speed_m_s=speed.astype(jnp.float32), last_em_kg=m_u.astype(jnp.float32),
     ), None
 
 
 METRIC_COLUMNS = (
     "total_time_s", "task_time_s", "n_detections", "reacted", "reaction_time_s", "contact", "contact_pad",
     "target_pad", "level_at_impact", "force_est_at_impact_n", "mass_est_at_impact_kg", "speed_at_impact_m_s",
-    "iso_lv_force_at_impact_n", "iso_em_force_at_impact_n", "effective_mass_at_impact_kg", "peak_force_n",
-    "peak_spring_force_n", "impulse_ns", "energy_j", "avoid_distance_m", "exceeded_limit", "timed_out", "nonfinite",
+    "iso_lv_force_at_impact_n", "iso_em_force_at_impact_n", "effective_mass_at_impact_kg",
+    "speed_before_contact_m_s", "effective_mass_before_contact_kg", "peak_force_n", "peak_spring_force_n",
+    "impulse_ns", "energy_j", "avoid_distance_m", "exceeded_limit", "timed_out", "nonfinite",
 )
 
 
@@ -131,6 +152,8 @@ def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
         "iso_lv_force_at_impact_n": g(ms.iso_lv_force_at_impact_n),
         "iso_em_force_at_impact_n": g(ms.iso_em_force_at_impact_n),
         "effective_mass_at_impact_kg": g(ms.em_at_impact_kg),
+        "speed_before_contact_m_s": g(ms.speed_before_contact_m_s),
+        "effective_mass_before_contact_kg": g(ms.em_before_contact_kg),
         "peak_force_n": g(ms.peak_force_n),
         "peak_spring_force_n": g(ms.peak_spring_force_n),
         "impulse_ns": g(ms.impulse_ns),

@@ -28,7 +28,7 @@ def init(kin: Kinematics, n_pads: int) -> State:
         tick=jnp.asarray(0, jnp.int32), t_s=f(), done=no, timed_out=no, nonfinite=no, total_time_s=f(jnp.nan),
         qd_cmd=jnp.zeros(6, jnp.float32), task=task.init(kin.tcp_pos), contact=contact.init(),
         thresholds=thresholds.init(n_pads), detection=detection.init(n_pads), reaction=reaction.init(kin.q),
-        human=human.init(), metrics=metrics.init(),
+        human=human.init(), metrics=metrics.init(n_pads),
     )
 
 
@@ -66,7 +66,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     met, _ = metrics.update(s.metrics, metrics.Inputs(
         sens, live, cev.new, cp, pads, thresholds.policy_params(p, cfg), s.thresholds.levels,
         s.thresholds.force_n, s.thresholds.mass_kg, rea.speed_m_s, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
-        jnp.float32(cfg.dt_s)), p)
+        jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix), p)
 
     end_t = jnp.where(timed_out, jnp.float32(cfg.n_ticks * cfg.dt_s), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,

@@ -55,6 +55,9 @@ class SimConfig:
     contact_threshold_n: float = D.CONTACT_THRESHOLD_N
     return_timeout_s: float = D.RETURN_TIMEOUT_S
     max_joint_accel_rad_s2: float = D.MAX_JOINT_ACCEL_RAD_S2
+    # validation only (docs/method.md §7.1): the servos are switched off from the tick the body part
+    # appears, so a torque-free arm coasts into the contact; MuJoCo C backend only
+    passive_arm: bool = False
 
     def __post_init__(self):
         from skinjax.errors import InputError
@@ -74,6 +77,7 @@ class SimConfig:
         need("release_delay_s", fin(self.release_delay_s) and self.release_delay_s >= 0, "must be >= 0 s")
         need("contact_threshold_n", fin(self.contact_threshold_n) and self.contact_threshold_n > 0, "must be > 0 N")
         need("return_timeout_s", fin(self.return_timeout_s) and self.return_timeout_s > 0, "must be > 0 s")
+        need("passive_arm", isinstance(self.passive_arm, bool), "must be True or False")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
 
@@ -307,6 +311,9 @@ class MetricsState:
       impulse_ns: () contact impulse, N s.
       peak_spring_force_n: () peak force in the tissue + pad spring, N.
       avoid_distance_m: () distance the hit pad travelled away in AVOID, m.
+      speed_before_contact_m_s, em_before_contact_kg: () the hit pad's speed and the Khatib mass
+        along its velocity at the end of the last tick before the first contact, m/s, kg.
+      last_speed_m_s, last_em_kg: (P,) the same per pad at the end of the previous tick.
     """
 
     level_at_impact: jax.Array
@@ -320,6 +327,10 @@ class MetricsState:
     impulse_ns: jax.Array
     peak_spring_force_n: jax.Array
     avoid_distance_m: jax.Array
+    speed_before_contact_m_s: jax.Array
+    em_before_contact_kg: jax.Array
+    last_speed_m_s: jax.Array
+    last_em_kg: jax.Array
 
 
 @pytree_dataclass
