@@ -8,7 +8,10 @@ taken at the end of the last tick before the contact (docs/method.md §7.1). ``s
 with the normal, servoed robot. The contact normal's cosine with the pad's velocity is measured on the
 spawned state: the 1-D closed form holds for a head-on (collinear) impact only.
 
-    python bench/contact_validation.py          # about 2 min on 2 cores (MuJoCo C)
+``padding``: the pad's compliance on (default) vs off (a 1e6 N/m pad), servo on and passive, beside
+Svarny et al. 2022's measured ~40 % reduction.
+
+    python bench/contact_validation.py [--only validation|padding]   # about 2 + 3 min on 2 cores
 """
 from __future__ import annotations
 
@@ -123,8 +126,54 @@ def validation_section() -> dict:
     return out
 
 
+SVARNY_REDUCTION = 0.40  # Svarny et al. 2022 (arXiv 2203.09872): AIRSKIN lowers transient impact forces by ~40 %
+STIFF_PAD_N_M = 1e6  # "no pad": the column's largest value
+SPEEDS_M_S = (0.25, 0.5, 1.0)
+
+
+def padding_section() -> dict:
+    """Padded (default pad_stiffness_n_m) over unpadded (a 1e6 N/m pad) peak force, same rows
+    otherwise, servo on and passive, over the 9 scenarios and three task speeds (m_H 5.6 kg, k 75 N/mm)."""
+    from skinjax import defaults as D
+
+    grid = P.grid(policy="uniform", scenario=list(P.SCENARIOS), pressure_range_n=1e7, v_max_m_s=list(SPEEDS_M_S),
+                  pad_stiffness_n_m=[D.PAD_STIFFNESS_N_M, STIFF_PAD_N_M])
+    keys = ["scenario", "v_max_m_s"]
+    out: dict = {"svarny_reduction": SVARNY_REDUCTION,
+                 "closed_form_ratio": float(np.sqrt(series_stiffness(D.STIFFNESS_N_M, D.PAD_STIFFNESS_N_M)
+                                                    / series_stiffness(D.STIFFNESS_N_M, STIFF_PAD_N_M)))}
+    for name, passive in (("servo", False), ("passive", True)):
+        t = run_with_geometry(grid, rollout.SimConfig(passive_arm=passive, max_time_s=12.0))
+        soft = t[t.pad_stiffness_n_m == D.PAD_STIFFNESS_N_M].set_index(keys)
+        stiff = t[t.pad_stiffness_n_m == STIFF_PAD_N_M].set_index(keys)
+        r = pd.DataFrame({"contact_pad": soft.contact_pad, "cos_normal_velocity": soft.cos_normal_velocity,
+                          "padded_spring_n": soft.peak_spring_force_n, "unpadded_spring_n": stiff.peak_spring_force_n,
+                          "padded_sensor_n": soft.peak_force_n, "unpadded_sensor_n": stiff.peak_force_n})
+        r["spring_ratio"] = r.padded_spring_n / r.unpadded_spring_n
+        r["sensor_ratio"] = r.padded_sensor_n / r.unpadded_sensor_n
+        r = r.reset_index()
+        print(f"\npadding, {name}:\n", r.round(3).to_string())
+        out[name] = {"spring_ratio": stats(r, "spring_ratio"), "sensor_ratio": stats(r, "sensor_ratio"),
+                     "spring_reduction_median": float(1 - r.spring_ratio.median()),
+                     "sensor_reduction_median": float(1 - r.sensor_ratio.median()),
+                     "rows": r.round(5).to_dict(orient="records")}
+    return out
+
+
 def main() -> None:
-    payload = {"device": device_info(), "collinear_cos": COLLINEAR_COS, **validation_section()}
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", choices=("validation", "padding"), help="run one section, keep the other")
+    a = ap.parse_args()
+    import json
+
+    old = json.loads(OUT.read_text()).get("cpu", {}) if OUT.exists() else {}
+    payload = {**old, "device": device_info(), "collinear_cos": COLLINEAR_COS}
+    if a.only in (None, "validation"):
+        payload.update(validation_section())
+    if a.only in (None, "padding"):
+        payload["padding"] = padding_section()
     print(write_section(OUT, "cpu", payload))
 
 
