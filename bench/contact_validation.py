@@ -89,11 +89,12 @@ def run_with_geometry(df: pd.DataFrame, cfg: rollout.SimConfig) -> pd.DataFrame:
 def table(df: pd.DataFrame) -> pd.DataFrame:
     out = df.assign(closed_form_n=closed_form_n(df))
     out["spring_over_closed"] = out.peak_spring_force_n / out.closed_form_n
-    out["sensor_over_closed"] = out.peak_force_n / out.closed_form_n
-    out["sensor_over_spring"] = out.peak_force_n / out.peak_spring_force_n
+    out["sensor_over_closed"] = out.peak_contact_force_n / out.closed_form_n
+    out["sensor_over_spring"] = out.peak_contact_force_n / out.peak_spring_force_n
     cols = ["scenario", "contact_pad", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "v_max_m_s",
             "speed_before_contact_m_s", "effective_mass_before_contact_kg", "cos_normal_velocity", "closed_form_n",
-            "peak_spring_force_n", "peak_force_n", "spring_over_closed", "sensor_over_closed", "sensor_over_spring"]
+            "peak_spring_force_n", "peak_contact_force_n", "spring_over_closed", "sensor_over_closed",
+            "sensor_over_spring"]
     return out[[c for c in cols if c in out]]
 
 
@@ -148,7 +149,8 @@ def padding_section() -> dict:
         stiff = t[t.pad_stiffness_n_m == STIFF_PAD_N_M].set_index(keys)
         r = pd.DataFrame({"contact_pad": soft.contact_pad, "cos_normal_velocity": soft.cos_normal_velocity,
                           "padded_spring_n": soft.peak_spring_force_n, "unpadded_spring_n": stiff.peak_spring_force_n,
-                          "padded_sensor_n": soft.peak_force_n, "unpadded_sensor_n": stiff.peak_force_n})
+                          "padded_sensor_n": soft.peak_contact_force_n,
+                          "unpadded_sensor_n": stiff.peak_contact_force_n})
         r["spring_ratio"] = r.padded_spring_n / r.unpadded_spring_n
         r["sensor_ratio"] = r.padded_sensor_n / r.unpadded_sensor_n
         r = r.reset_index()

@@ -49,7 +49,7 @@ from skinjax.policies import POLICIES
 
 CONTROL_DT_S = 0.01
 TOL = 0.02  # the 2 % criterion
-FLOAT_METRICS = ("peak_force_n", "peak_spring_force_n", "reaction_time_s", "total_time_s")
+FLOAT_METRICS = ("peak_contact_force_n", "peak_spring_force_n", "reaction_time_s", "total_time_s")
 EXTRA_METRICS = ("impulse_ns", "avoid_distance_m")  # reported, not part of the criterion
 OUTCOMES = ("contact", "contact_pad", "detected", "n_detections", "reacted", "timed_out", "nonfinite")
 

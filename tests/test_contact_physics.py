@@ -33,7 +33,7 @@ def _run(passive: bool) -> pd.DataFrame:
                                    out["effective_mass_before_contact_kg"].to_numpy(),
                                    out["human_mass_kg"].to_numpy(), k_s)
     return out.assign(closed_n=np.asarray(closed), ratio=out["peak_spring_force_n"] / np.asarray(closed),
-                      sensor_ratio=out["peak_force_n"] / np.asarray(closed))
+                      sensor_ratio=out["peak_contact_force_n"] / np.asarray(closed))
 
 
 @pytest.fixture(scope="module")

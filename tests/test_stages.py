@@ -364,7 +364,8 @@ def _results(**over):
     base.update(over)
     a = lambda v: np.asarray([v])
     ms = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], metrics.init())
-    ms = ms.__class__(**{**ms.__dict__, "peak_force_n": a(base["peak"]), "peak_spring_force_n": a(base["spring"]),
+    ms = ms.__class__(**{**ms.__dict__, "peak_contact_force_n": a(base["peak"]),
+                         "peak_spring_force_n": a(base["spring"]),
                          "avoid_distance_m": a(base["avoid"])})
     st = types.SimpleNamespace(
         tick=a(500), total_time_s=a(base["total_time_s"]), timed_out=a(base["timed_out"]),
@@ -383,7 +384,11 @@ def test_metrics_definitions():
     assert tuple(r) == metrics.METRIC_COLUMNS
     assert r["reacted"] and r["reaction_time_s"] == pytest.approx(0.02)
     assert r["total_time_s"] == pytest.approx(5.0 + D.DETECTION_PENALTY_S)
-    assert r["exceeded_limit"]  # 300 N > 280 N
+    # the limit is judged on the tissue-spring force (what a measuring device reads), not the contact sensor
+    assert r["peak_force_n"] == r["peak_spring_force_n"] == pytest.approx(150.0)
+    assert r["peak_contact_force_n"] == pytest.approx(300.0)
+    assert not r["exceeded_limit"]  # spring 150 N < 280 N although the sensor read 300 N
+    assert _results(spring=300.0, peak=100.0)["exceeded_limit"]
     assert r["energy_j"] == pytest.approx(150.0**2 / (2 * 75e3))
     assert r["avoid_distance_m"] == pytest.approx(0.02)
     assert np.isnan(_results(kind=Reaction.STOP)["avoid_distance_m"])
@@ -394,12 +399,13 @@ def test_reacted_needs_a_detection_after_the_contact():
     assert not r["reacted"] and np.isnan(r["reaction_time_s"])
     assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + 2 * D.DETECTION_PENALTY_S)
     assert not _results(had_contact=False)["reacted"]
-    assert not _results(peak=280.0)["exceeded_limit"]
+    assert not _results(spring=280.0)["exceeded_limit"]
 
 
 def test_nonfinite_rollouts_get_nan_results():
     r = _results(nonfinite=True)
-    for k in ("total_time_s", "task_time_s", "peak_force_n", "impulse_ns", "energy_j"):
+    for k in ("total_time_s", "task_time_s", "peak_force_n", "peak_contact_force_n", "peak_spring_force_n",
+              "impulse_ns", "energy_j"):
         assert np.isnan(r[k]), k
 
 

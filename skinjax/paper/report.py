@@ -50,9 +50,10 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
          f"r = {corr:.2f} (paper: {ref.REACTION_TIME_FORCE_CORRELATION}). Longest reaction: "
          f"{tables['reaction_time']['max_s'].max():.3f} s (paper: {ref.LONGEST_REACTION_TIME_S} s).\n"),
         "## AVOID travel distance of the hit pad (m) — paper Fig. 5\n", markdown_table(tables["avoid"], 4),
-        "## Estimated force during x / y motion (N) — paper Table V, with our measured peak\n",
+        "## Estimated force during x / y motion (N) — paper Table V, with our measured peak (tissue-spring force)\n",
         markdown_table(tables["estimated_force"], 1),
-        "## Measured peak contact force vs the ISO/TS 15066 estimates (N)\n",
+        "## Measured peak force (through the tissue spring, what a measuring device reads) vs the ISO/TS 15066 "
+        "estimates (N)\n",
         markdown_table(tables["measured_force"], 1),
         differences(),
     ]

@@ -116,7 +116,8 @@ def estimated_force_table(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def measured_force_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Measured peak contact force next to both ISO estimates, per policy and scenario (run order)."""
+    """Measured peak force (``peak_force_n``: through the tissue spring, the device force) next to both ISO
+    estimates, per policy and scenario (run order)."""
     g = df[df.contact.astype(bool)].groupby(["policy", "scenario"], sort=False)
     out = g.agg(n=("peak_force_n", "size"), reacted_pct=("reacted", lambda s: 100 * s.mean()),
                 peak_force_n=("peak_force_n", "mean"), peak_force_max_n=("peak_force_n", "max"),

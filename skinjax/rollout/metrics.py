@@ -49,7 +49,7 @@ def init(n_pads: int = len(PADS)) -> MetricsState:
     nan_p = jnp.full(n_pads, jnp.nan, jnp.float32)
     return MetricsState(level_at_impact=jnp.asarray(-1, jnp.int32), force_est_at_impact_n=nan,
                         mass_est_at_impact_kg=nan, speed_at_impact_m_s=nan, iso_lv_force_at_impact_n=nan,
-                        iso_em_force_at_impact_n=nan, em_at_impact_kg=nan, peak_force_n=z, impulse_ns=z,
+                        iso_em_force_at_impact_n=nan, em_at_impact_kg=nan, peak_contact_force_n=z, impulse_ns=z,
                         peak_spring_force_n=z, avoid_distance_m=z, speed_before_contact_m_s=nan,
                         em_before_contact_kg=nan, last_speed_m_s=nan_p, last_em_kg=nan_p)
 
@@ -70,7 +70,7 @@ def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[Metric
         iso_lv_force_at_impact_n=at_impact(lv.force_n[cp], ms.iso_lv_force_at_impact_n),
         iso_em_force_at_impact_n=at_impact(em.force_n[cp], ms.iso_em_force_at_impact_n),
         em_at_impact_kg=at_impact(em.effective_mass_kg[cp], ms.em_at_impact_kg),
-        peak_force_n=jnp.maximum(ms.peak_force_n, jnp.where(inp.live, sens.contact_force_max_n, 0.0)),
+        peak_contact_force_n=jnp.maximum(ms.peak_contact_force_n, jnp.where(inp.live, sens.contact_force_max_n, 0.0)),
         impulse_ns=ms.impulse_ns + jnp.where(inp.live, sens.contact_impulse_ns, 0.0),
         peak_spring_force_n=jnp.maximum(ms.peak_spring_force_n,
                                         jnp.where(inp.live, k_series * sens.spring_deflection_max_m, 0.0)),
@@ -87,8 +87,8 @@ METRIC_COLUMNS = (
     "total_time_s", "task_time_s", "n_detections", "reacted", "reaction_time_s", "contact", "contact_pad",
     "target_pad", "level_at_impact", "force_est_at_impact_n", "mass_est_at_impact_kg", "speed_at_impact_m_s",
     "iso_lv_force_at_impact_n", "iso_em_force_at_impact_n", "effective_mass_at_impact_kg",
-    "speed_before_contact_m_s", "effective_mass_before_contact_kg", "peak_force_n", "peak_spring_force_n",
-    "impulse_ns", "energy_j", "avoid_distance_m", "exceeded_limit", "timed_out", "nonfinite",
+    "speed_before_contact_m_s", "effective_mass_before_contact_kg", "peak_force_n", "peak_contact_force_n",
+    "peak_spring_force_n", "impulse_ns", "energy_j", "avoid_distance_m", "exceeded_limit", "timed_out", "nonfinite",
 )
 
 
@@ -154,16 +154,19 @@ def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
         "effective_mass_at_impact_kg": g(ms.em_at_impact_kg),
         "speed_before_contact_m_s": g(ms.speed_before_contact_m_s),
         "effective_mass_before_contact_kg": g(ms.em_before_contact_kg),
-        "peak_force_n": g(ms.peak_force_n),
+        # the force a measuring device would read (ISO/TS 15066): the one through the tissue spring
+        "peak_force_n": g(ms.peak_spring_force_n),
+        "peak_contact_force_n": g(ms.peak_contact_force_n),  # the contact sensor, plate impact included
         "peak_spring_force_n": g(ms.peak_spring_force_n),
         "impulse_ns": g(ms.impulse_ns),
         "energy_j": g(ms.peak_spring_force_n).astype(np.float64) ** 2 / (2.0 * g(params.human.stiffness_n_m)),
         "avoid_distance_m": np.where(g(params.reaction.kind) == Reaction.AVOID, g(ms.avoid_distance_m), np.nan),
-        "exceeded_limit": g(ms.peak_force_n) > g(params.human.force_limit_n),
+        "exceeded_limit": g(ms.peak_spring_force_n) > g(params.human.force_limit_n),
         "timed_out": g(rec.timed_out),
         "nonfinite": g(rec.nonfinite),
     }
     bad = out["nonfinite"]
-    for k in ("total_time_s", "task_time_s", "peak_force_n", "impulse_ns", "energy_j"):
+    for k in ("total_time_s", "task_time_s", "peak_force_n", "peak_contact_force_n", "peak_spring_force_n",
+              "impulse_ns", "energy_j"):
         out[k] = np.where(bad, np.nan, out[k])
     return out

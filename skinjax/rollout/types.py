@@ -307,7 +307,7 @@ class MetricsState:
       iso_lv_force_at_impact_n, iso_em_force_at_impact_n: () ISO estimates with half the moving
         mass and with the Khatib mass, whatever the policy, N.
       em_at_impact_kg: () the Khatib mass, kg.
-      peak_force_n: () peak contact force on the body part, N.
+      peak_contact_force_n: () peak contact-sensor force on the body part, N.
       impulse_ns: () contact impulse, N s.
       peak_spring_force_n: () peak force in the tissue + pad spring, N.
       avoid_distance_m: () distance the hit pad travelled away in AVOID, m.
@@ -323,7 +323,7 @@ class MetricsState:
     iso_lv_force_at_impact_n: jax.Array
     iso_em_force_at_impact_n: jax.Array
     em_at_impact_kg: jax.Array
-    peak_force_n: jax.Array
+    peak_contact_force_n: jax.Array
     impulse_ns: jax.Array
     peak_spring_force_n: jax.Array
     avoid_distance_m: jax.Array
