@@ -16,7 +16,7 @@ import numpy as np
 from skinjax import kinematics, rollout
 from skinjax.backends.common import apply_human, reduce_sensors
 from skinjax.model import START_POSE_RAD, load_model, set_human
-from skinjax.rollout import Record, RolloutParams, SimConfig
+from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 
 
 @dataclasses.dataclass
@@ -118,6 +118,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             next_row += free.size
             g.row[free] = new_rows
             for s, i in zip(free, new_rows):  # one MjModel per slot
+                g.models[s].opt.disableflags = m.opt.disableflags  # the servos on again (passive_arm)
                 set_human(g.models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
                           float(params.human.pad_stiffness_n_m[i]))
             g.state[free] = s0
@@ -160,6 +161,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
         g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv] = apply_human(
             g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], np.asarray(g.cs.human.cmd),
             np.asarray(g.cs.human.pose, np.float64), meta)
+        if cfg.passive_arm:  # servos off from the spawn on (SimConfig.passive_arm)
+            for s in np.nonzero(np.asarray(g.cs.human.cmd) == HumanCmd.SPAWN)[0]:
+                g.models[s].opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
         if trace:
             rows.append({k: np.array(v) for k, v in rollout.trace_row(g.cs, g.kin).items()})
 
