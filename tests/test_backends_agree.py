@@ -1,7 +1,7 @@
 """MJX (float32) and MuJoCo C (float64) run the same rollouts and must agree.
 
-On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs one scenario with STOP
-and AVOID to the end of the task; ``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios
+On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs two rollouts to the end
+of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring); ``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios
 x 2 reactions x 2 policies, in the default and the paper-compatible mode.
 
 Tolerances: on an H100 the peak forces agreed to 0.03 % and every time to the tick
@@ -11,6 +11,7 @@ import os
 
 import jax
 import numpy as np
+import pandas as pd
 import pytest
 
 from skinjax import params as P, rollout
@@ -26,7 +27,10 @@ SHOW = ["policy", "reaction", "scenario", "reacted", "total_time_s", "reaction_t
 def _grid():
     if FULL:
         return P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=list(P.SCENARIOS))
-    return P.grid(policy="uniform", reaction=["stop", "avoid"], scenario="-x:hand")
+    # two scenarios, both reactions, and a per-rollout body mass and spring (MJX's in_axes model tree)
+    return pd.concat([P.grid(policy="uniform", reaction="stop", scenario="-x:hand"),
+                      P.grid(policy="uniform", reaction="avoid", scenario="-x:lower", human_mass_kg=2.0,
+                             stiffness_n_m=40e3)], ignore_index=True)
 
 
 @pytest.fixture(scope="session", params=[False, True] if FULL else [False], ids=["default", "paper_compat"][:1 + FULL])
@@ -47,7 +51,7 @@ def test_same_reactions_times_and_forces(both_backends):
         np.testing.assert_array_equal(x[col].to_numpy(), c[col].to_numpy(), err_msg=col)
     for col in ("total_time_s", "task_time_s", "reaction_time_s"):
         np.testing.assert_allclose(x[col], c[col], rtol=0, atol=TICK_S + 1e-6, err_msg=col)
-    for col in ("peak_force_n", "peak_spring_force_n", "iso_em_force_at_impact_n", "iso_lv_force_at_impact_n"):
+    for col in ("peak_force_n", "peak_contact_force_n", "iso_em_force_at_impact_n", "iso_lv_force_at_impact_n"):
         np.testing.assert_allclose(x[col], c[col], rtol=2e-3, err_msg=col)
     np.testing.assert_allclose(x["avoid_distance_m"], c["avoid_distance_m"], rtol=2e-3, atol=1e-4)
 
@@ -79,3 +83,19 @@ def test_batched_arm_kinematics_equal_mujoco_c(mass_set):
     kinematics.ArmChain(m, meta).fill(got, rows, qpos[::-1], qvel[::-1], chains=True)
     for f in dataclasses.fields(ref):
         np.testing.assert_allclose(getattr(got, f.name), getattr(ref, f.name), rtol=0, atol=1e-12, err_msg=f.name)
+
+
+def test_paper_compat_levels_agree_tick_by_tick():
+    """The paper-compatible policies (chain-truncated inertia, frame Jacobians, base mass) on MJX
+    and MuJoCo C: the same level on every pad at every tick of the task's first 0.6 s (the levels
+    change over it), and the TCP path to 0.1 mm."""
+    from skinjax import backends
+
+    prm = P.to_params(P.grid(policy=["link_velocity", "effective_mass"], scenario="none", v_max_m_s=1.0))
+    cfg = rollout.SimConfig(paper_compat=True, max_time_s=0.6)
+    c = backends.run(prm, cfg, backend="mujoco", trace=True).traces
+    x = backends.run(prm, cfg, backend="mjx", trace=True).traces
+    np.testing.assert_allclose(x["t_s"], c["t_s"], atol=1e-6)
+    np.testing.assert_array_equal(x["levels"], c["levels"])
+    assert len({tuple(r) for r in c["levels"][1].tolist()}) > 1, "the levels must change along the path"
+    np.testing.assert_allclose(x["tcp_pos"], c["tcp_pos"], atol=1e-4)

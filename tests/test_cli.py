@@ -145,3 +145,52 @@ def test_simulate_bad_input_one_line(capsys, args, field):
     rc, _, err = run_cli(capsys, "simulate", "--policy", "uniform", "--reaction", "stop", *args)
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and field in lines[0]
+
+
+def test_thresholds_paper_compat_at_rest(capsys):
+    """At rest every pad's estimate is undefined: the default fails safe (level 0), the authors'
+    code gives level 2 (docs/method.md §5); the flag must reach the policy."""
+    base = ["thresholds", "--policy", "effective_mass", "--q", START, "--qd", "0,0,0,0,0,0", "--json"]
+    rc, out, _ = run_cli(capsys, *base)
+    rc_c, out_c, _ = run_cli(capsys, *base, "--paper-compat")
+    assert rc == rc_c == 0
+    assert [r["level"] for r in json.loads(out)] == [0] * 11
+    assert [r["level"] for r in json.loads(out_c)] == [2] * 11
+
+
+def test_simulate_out_writes_what_it_prints(capsys, tmp_path):
+    import pandas as pd
+
+    out = tmp_path / "runs.parquet"
+    rc, text, err = run_cli(capsys, "simulate", "--policy", "link_velocity", "--reaction", "stop", "--scenario",
+                            "-x:hand", "--reps", "2", "--max-time", "6", "--out", str(out))
+    assert rc == 0, err
+    rows = pd.read_parquet(out)
+    assert len(rows) == 2 and rows.rep.tolist() == [0, 1] and set(rows.policy) == {"link_velocity"}
+    assert rows.contact.all() and not rows.nonfinite.any()
+    lines = [ln for ln in text.splitlines() if ln.startswith("link_velocity")]
+    assert len(lines) == 2 and f"wrote 2 rollouts to {out}" in text
+    for ln, r in zip(lines, rows.itertuples()):
+        assert f"total {r.total_time_s:6.2f} s" in ln and f"F_peak {r.peak_force_n:6.1f} N" in ln
+
+
+def test_reproduce_paper_compat_through_the_cli(capsys, tmp_path):
+    """--paper-compat reaches the simulation: the rows equal a direct paper-compatible run and
+    differ from the default one."""
+    import pandas as pd
+
+    from skinjax import params as P, rollout
+    from skinjax.sweeps import runner
+
+    out = tmp_path / "compat"
+    rc, _, err = run_cli(capsys, "reproduce", "--paper-compat", "--reps", "1", "--scenarios", "-x:hand",
+                         "--policies", "effective_mass", "--no-figures", "--out", str(out))
+    assert rc == 0, err
+    got = pd.read_parquet(out / "rollouts.parquet")
+    df = P.grid(policy="effective_mass", reaction=["stop", "avoid"], scenario="-x:hand", rep=[0])
+    want = runner.run_frame(df, rollout.SimConfig(paper_compat=True), backend="mujoco")
+    cols = ["reaction", "total_time_s", "level_at_impact", "force_est_at_impact_n", "mass_est_at_impact_kg"]
+    pd.testing.assert_frame_equal(got[cols].reset_index(drop=True), want[cols].reset_index(drop=True))
+    default = runner.run_frame(df, rollout.SimConfig(), backend="mujoco")
+    assert not np.allclose(default["mass_est_at_impact_kg"], got["mass_est_at_impact_kg"])
+    assert "paper-compat" in (out / "report.md").read_text()
