@@ -1,7 +1,8 @@
 """MJX (float32) and MuJoCo C (float64) run the same rollouts and must agree.
 
 On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs two rollouts to the end
-of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring); ``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios
+of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring);
+``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios
 x 2 reactions x 2 policies, in the default and the paper-compatible mode.
 
 Tolerances: on an H100 the peak forces agreed to 0.03 % and every time to the tick
