@@ -152,6 +152,7 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
     ans = answer(summary, [c for c in by if c in CONDITIONS])
     runner.atomic_write_text(ans.to_csv(index=False), dest / "answer.csv")
+    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y), dest / "answer.md")
     return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": done, "chunks_total": total,
             "dir": dest}
 
@@ -175,3 +176,30 @@ def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
         row["gain_over_uniform"] = row["best_tasks_per_hour"] / row["uniform_tasks_per_hour"]
         out.append(row)
     return pd.DataFrame(out)
+
+
+def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str) -> str:
+    """The answer table with what produced it (spec, command, wall time, device) from provenance."""
+    import glob
+    import json
+    import pathlib
+
+    paths = sorted(glob.glob(str(pathlib.Path(out_dir) / "provenance*.json")))
+    provs = [json.loads(pathlib.Path(p).read_text()) for p in paths]
+    lines = [f"# {pathlib.Path(out_dir).name}: the most productive safe setting per condition", ""]
+    for p in provs:
+        dev = p.get("device", {})
+        lines.append(f"- `{p.get('command', 'skinjax sweep')}`: {p.get('rows')} rollouts, shard {p.get('shard')},"
+                     f" wall {p.get('wall_s', '?')} s on {dev.get('kind')} ({dev.get('platform')}, "
+                     f"{dev.get('cpu_count')} CPU cores), {p.get('backend')} backend,"
+                     f" git {str(p.get('git_revision'))[:10]}")
+    lines += [f"- {n_rows} rollouts read; settings compared on {x} vs {y}; scenarios and repetitions averaged.",
+              "- Safe: no contact with a peak tissue-spring force over the row's ISO/TS 15066 limit.", ""]
+    if len(ans):
+        lines.append("| " + " | ".join(ans.columns) + " |")
+        lines.append("|" + "---|" * len(ans.columns))
+        fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)
+        lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in ans.itertuples(index=False)]
+    else:
+        lines.append("No setting kept every contact under its limit.")
+    return "\n".join(lines) + "\n"

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import time
 
 import pandas as pd
 
@@ -85,14 +86,20 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     _check_dir(out_dir, sp)
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
-    runner.atomic_write_text(S.dumps(S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk}),
-                             out_dir / f"provenance{tag}.json")
+    prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk}
+    runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
+    t0 = time.perf_counter()
     if ray is not None:
         from skinjax.sweeps import ray_runner
 
         rows = ray_runner.run(sp, out_dir, b, chunk, address=ray)
     else:
         rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n))
+    # this invocation's wall time (a resumed run counts only what it ran), for the report
+    prov["wall_s"] = round(time.perf_counter() - t0, 1)
+    prov["command"] = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
+                               + (["--backend", b] if backend else []) + (["--shard", shard] if shard else []))
+    runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)
     return rows
 
