@@ -44,6 +44,28 @@ def effective_mass_kg(mass_matrix, jacp, direction):
     return 1.0 / jnp.sum(y * y, axis=-1)
 
 
+def effective_mass_small_kg(mass_matrix, jacp, direction):
+    """``effective_mass_kg`` for one small (nv, nv) M shared by the points, with the Cholesky
+    factor and the triangular solve unrolled into elementwise ops (nv is static and small).
+
+    Used where it runs on every tick of a large CPU batch: there the LAPACK calls of
+    ``jnp.linalg.cholesky``/``solve_triangular`` left XLA CPU hung in about half the runs of a
+    720-rollout batch (a per-tick metric on the MuJoCo C backend); this form has no custom calls.
+    """
+    n_dof = mass_matrix.shape[-1]
+    u = direction / jnp.linalg.norm(direction, axis=-1, keepdims=True)
+    w = jnp.sum(u[..., :, None] * jacp, axis=-2)  # (..., nv) = J_p^T u
+    L = [[None] * n_dof for _ in range(n_dof)]
+    for j in range(n_dof):
+        L[j][j] = jnp.sqrt(mass_matrix[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros(())))
+        for i in range(j + 1, n_dof):
+            L[i][j] = (mass_matrix[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros(()))) / L[j][j]
+    y = []
+    for i in range(n_dof):  # forward substitution L y = w
+        y.append((w[..., i] - sum((L[i][k] * y[k] for k in range(i)), jnp.zeros(()))) / L[i][i])
+    return 1.0 / sum(yi * yi for yi in y)
+
+
 def chain_mass_matrix(body_jacp, body_jacr, body_inertia, body_mass, chain_len):
     """Joint-space inertia of the chain truncated after ``chain_len`` moving bodies (paper quirk a).
 

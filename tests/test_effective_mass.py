@@ -244,3 +244,17 @@ def test_truncated_chain_equals_massless_distal_bodies(model):
         # arm's); the gripper pad's chain is the whole arm
         assert np.all(em[:10] < 0.99 * em_full[:10])
         assert em[10] == pytest.approx(em_full[10], rel=1e-5)
+
+
+def test_unrolled_effective_mass_equals_the_lapack_one():
+    """The per-tick metric's unrolled Cholesky (no custom calls) gives the library's value."""
+    from skinjax.effective_mass import effective_mass_small_kg
+
+    r = np.random.default_rng(11)
+    for _ in range(20):
+        a = r.normal(size=(6, 6))
+        m = a @ a.T + 0.3 * np.eye(6)
+        jacp, u = r.normal(size=(11, 3, 6)), r.normal(size=(11, 3))
+        ref = np.array([np_effective_mass(m, jacp[p], u[p]) for p in range(11)])
+        got = np.asarray(effective_mass_small_kg(jnp.asarray(m), jnp.asarray(jacp), jnp.asarray(u)))
+        np.testing.assert_allclose(got, ref, rtol=2e-4)

@@ -10,7 +10,7 @@ import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax._pytree import pytree_dataclass
-from skinjax.effective_mass import effective_mass_kg
+from skinjax.effective_mass import effective_mass_small_kg
 from skinjax.model import PADS, series_stiffness
 from skinjax.rollout.types import MetricsState, Mode, Reaction, RolloutParams, TickSensors
 
@@ -40,7 +40,7 @@ def approach(point_vel_m_s, point_jacp, mass_matrix):
     speed = jnp.linalg.norm(point_vel_m_s, axis=-1)
     moving = speed > 1e-6
     u = jnp.where(moving[:, None], point_vel_m_s, jnp.array([1.0, 0.0, 0.0], point_vel_m_s.dtype))
-    return speed, jnp.where(moving, effective_mass_kg(mass_matrix, point_jacp, u), jnp.nan)
+    return speed, jnp.where(moving, effective_mass_small_kg(mass_matrix, point_jacp, u), jnp.nan)
 
 
 def init(n_pads: int = len(PADS)) -> MetricsState:
