@@ -44,7 +44,7 @@ from _common import RESULTS, device_info
 
 from skinjax import params as P, rollout
 from skinjax.backends import mujoco_c
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
 from skinjax.policies import POLICIES
 
 CONTROL_DT_S = 0.01
@@ -161,13 +161,11 @@ def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 1.0, r
     """Bare ``mujoco.rollout`` of the model at ``s`` (no controller, no contact): best of ``repeats``."""
     from mujoco import rollout as mj_rollout
 
+    from skinjax.backends.mujoco_c import start_state
+
     m = make_model(s)
     _, meta = load_model()
-    d = mujoco.MjData(m)
-    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
-    mujoco.mj_forward(m, d)
-    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
-    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    _, s0 = start_state(m, meta)
     steps = round(sim_s / s.timestep_s)
     state = np.tile(s0, (batch, 1))
     ctrl = np.full((batch, steps, m.nu), 0.1)

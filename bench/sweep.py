@@ -27,7 +27,7 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import RESULTS, device_info, peak_gpu_bytes, write_section
 
 from skinjax import backends, params as P, rollout
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
 from skinjax.policies import POLICIES
 
 COMPILE_S = [0.0]
@@ -81,12 +81,10 @@ def refill_mjx(rows: int, slots: int | None, chunk_ticks: int) -> dict:
 def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
     from mujoco import rollout as mj_rollout
 
+    from skinjax.backends.mujoco_c import start_state
+
     m, meta = load_model()
-    d = mujoco.MjData(m)
-    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
-    mujoco.mj_forward(m, d)
-    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
-    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    _, s0 = start_state(m, meta)
     state = np.tile(s0, (batch, 1))
     ctrl = np.full((batch, steps, m.nu), 0.1)
     datas = [mujoco.MjData(m) for _ in range(nthread)]

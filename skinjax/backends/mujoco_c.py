@@ -29,6 +29,16 @@ class Result:
     traces: dict[str, np.ndarray] | None = None
 
 
+def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
+    """MjData at the task's start pose (forward-computed) and its mjSTATE_FULLPHYSICS vector."""
+    d = mujoco.MjData(m)
+    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
+    mujoco.mj_forward(m, d)
+    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return d, s0
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled(cfg: SimConfig):
     m, meta = load_model(cfg.mass_set)
@@ -80,11 +90,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     if slots is not None and not (isinstance(slots, int) and slots >= 1):
         raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
     S = B if (slots is None or trace) else min(slots, B)
-    d = mujoco.MjData(m)
-    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
-    mujoco.mj_forward(m, d)
-    s0 = np.zeros(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS))
-    mujoco.mj_getState(m, d, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    d, s0 = start_state(m, meta)
     qa, va = 1, 1 + m.nq  # FULLPHYSICS layout: time, qpos, qvel, ...
     kin0 = kinematics.from_mujoco(m, d, meta)
     cs0 = jax.tree_util.tree_map(

@@ -109,7 +109,8 @@ def plot(summary: pd.DataFrame, mask: np.ndarray, x: str, y: str, panel: str | N
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False, sharey=True)
     for ax, key in zip(axes[0], keys):
         sel = (summary[panel].astype(str) == key).to_numpy() if panel else np.ones(len(summary), bool)
-        sub, m = summary[sel], mask[sel] if panel is None else front(summary[sel], x, y)
+        sub = summary[sel]
+        m = front(sub, x, y) if panel else mask  # each panel's own front
         ax.scatter(sub[x], sub[y], s=10, color="0.7", label="settings")
         f = sub[m].sort_values(x)
         ax.plot(f[x], f[y], "o-", color="C3", ms=4, label="front")
