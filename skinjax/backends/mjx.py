@@ -173,8 +173,14 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: i
     local = jax.local_devices()
     n_dev = devices or len(local)
     B = int(np.asarray(params.policy_id).shape[0])
-    rows = -(-B // n_dev)  # per device; device k takes rows k, k + n_dev, ... (mixed lengths on each)
-    order = np.arange(rows * n_dev).reshape(rows, n_dev).T.reshape(-1)  # device-major global row ids
+    rows = -(-B // n_dev)  # per device
+    # Longest first (task length ~ 1 / TCP speed): the slowest rollouts start at once and the short
+    # ones fill the slots at the end, so the last slots drain quickly (LPT scheduling). The j-th
+    # longest row goes to device j mod n_dev: every device gets a like mix.
+    v = np.asarray(params.task.v_max_m_s, np.float64).reshape(-1)
+    by_len = np.argsort(-1.0 / np.maximum(np.broadcast_to(v, (B,)), 1e-6), kind="stable")
+    ids = np.concatenate([by_len, np.arange(B, rows * n_dev)])
+    order = ids.reshape(rows, n_dev).T.reshape(-1)  # device-major global row ids
     n_rows = np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
     n_slots = int(min(slots or DEFAULT_SLOTS, rows))
     mesh, start, chunk, bank = _refill_fns(cfg, impl, chunk_ticks, n_slots, tuple(local[:n_dev]))

@@ -62,12 +62,25 @@ def grid_hash(df: pd.DataFrame) -> str:
     return hashlib.sha256(pd.util.hash_pandas_object(df.astype(str), index=True).values.tobytes()).hexdigest()[:16]
 
 
+MJX_SWEEP_SLOTS = 32_768  # per device; bench/sweep.py measures this size
+
+
+def jax_device_count() -> int:
+    import jax
+
+    return len(jax.local_devices())
+
+
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
               backend: str | None = None, progress=None) -> pd.DataFrame:
     """Run every row of a parameter frame; returns the frame with metric columns appended.
     ``progress`` (optional) is called with the count of finished rollouts."""
     prm = P.to_params(df)
     opts = {"progress": progress} if progress is not None else {}
+    if (backend or backends.default_backend()) == "mjx":
+        # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
+        # (its slowest rollouts draining) is a small share of its time
+        opts["slots"] = max(1, min(MJX_SWEEP_SLOTS, -(-len(df) // (4 * max(1, jax_device_count())))))
     res = backends.run(prm, cfg, backend=backend, **opts)
     return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
 

@@ -19,7 +19,7 @@ from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
 
 DEFAULT_ROOT = pathlib.Path("runs")
-CHUNK = {"mujoco": 256, "mjx": 65_536}
+CHUNK = {"mujoco": 256, "mjx": 262_144}  # rows per resumable chunk
 TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
 
