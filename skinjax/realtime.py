@@ -1,8 +1,13 @@
-"""Single-robot, real-time threshold logic for deployment (same policy code as the batch path).
+"""Single-robot, real-time threshold logic for deployment (same policy math as the batch path).
 
-``ThresholdEstimator.update(q, qd, stamp_s)`` takes one joint-state message, computes the
-kinematics with MuJoCo C and the policy with one jitted call, and returns per-pad levels.
-It fails safe: a malformed, non-finite or stale message gives every pad level 0.
+``ThresholdEstimator.update(q, qd, stamp_s)`` takes one joint-state message and returns per-pad
+levels, force estimates and robot masses. In the default mode it runs MuJoCo C's kinematics,
+composite inertia and its factorised M, then a few whole-array numpy float64 operations for all
+pads at once (``PadKinematics``, ``policies.iso_estimate`` under ``numpy``): no per-pad Python and
+no jitted dispatch, about 3x faster than a plain per-pad MuJoCo C + numpy loop
+(``bench/serve_latency.py``). ``paper_compat`` (chain-truncated inertias, docs/method.md §5.6)
+takes the jitted batch functions. It fails safe: a malformed, non-finite or stale message gives
+every pad level 0 (docs/method.md §5.5).
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ import numpy as np
 
 from skinjax import defaults as D, kinematics, policies
 from skinjax.errors import InputError
-from skinjax.model import BODY_PARTS, load_model
+from skinjax.model import BODY_PARTS, ModelMeta, load_model
 
 
 @functools.lru_cache(maxsize=16)
@@ -34,6 +39,85 @@ def _compiled(mass_set: str, paper_compat: bool, pid: int):
     return m, meta, full_step, lean_step
 
 
+def _slice(idx):
+    idx = np.asarray(idx)
+    return slice(int(idx[0]), int(idx[0]) + idx.size) if np.array_equal(idx, idx[0] + np.arange(idx.size)) else idx
+
+
+def levels_from_force(force_n, speed_m_s, force_limit_n: float) -> np.ndarray:
+    """``iso.force_to_level`` with the default mode's at-rest rule of ``policies._iso_levels``, in
+    numpy: F >= F_lim -> 0, >= F_lim/2 -> 1, else 2; a non-finite F (every comparison false) or a pad
+    slower than ``UNDEFINED_SPEED_M_S`` -> 0 (docs/method.md §5.5). Few ufunc calls: this is per message."""
+    return ((force_n < force_limit_n).astype(np.int32) + (force_n < 0.5 * force_limit_n)) * (
+        speed_m_s >= D.UNDEFINED_SPEED_M_S)
+
+
+def _levi_civita() -> np.ndarray:
+    """(3, 9) E with (a @ E).reshape(3, 3) = [a]x, the cross-product matrix of a."""
+    eps = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[i, j, k], eps[i, k, j] = 1.0, -1.0
+    return eps.transpose(1, 0, 2).reshape(3, 9)
+
+
+class PadKinematics:
+    """Pad-point velocities and Khatib masses of one robot from MuJoCo C, all pads at once (float64).
+
+    A pad point's Jacobian column for hinge j is a_j x (p - anchor_j) (docs/method.md §5), zero for
+    joints after the pad's link; MuJoCo's sparse factor of M (``mj_factorM``/``mj_solveM``) gives
+    M^-1 J^T v without forming M. Same values as ``kinematics.from_mujoco`` + ``effective_mass_kg``.
+    """
+
+    def __init__(self, m: mujoco.MjModel, meta: ModelMeta):
+        self.m, self.meta = m, meta
+        self.d = mujoco.MjData(m)
+        dof = np.asarray(meta.joint_dof_adr)
+        jnt = np.array([int(np.nonzero(m.jnt_dofadr == k)[0][0]) for k in dof])
+        assert all(m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in jnt), "arm joints must be hinges"
+        # index arrays as slices where contiguous: a view instead of a fancy-index copy per call
+        self.qpos, self.jnt, self.dof = _slice(meta.joint_qpos_adr), _slice(jnt), _slice(dof)
+
+        def ancestors(b):
+            out = set()
+            while b > 0:
+                out.add(int(b))
+                b = int(m.body_parentid[b])
+            return out
+
+        site_body = m.site_bodyid[meta.pad_site_ids]
+        moves = [[int(m.jnt_bodyid[j]) in ancestors(b) for j in jnt] for b in site_body]
+        self.mask = np.asarray(moves, float).T[:, None, :]  # (6, 1, P): joint j moves pad p
+        self.pad_sites = np.asarray(meta.pad_site_ids)
+        self.E = _levi_civita()
+        P = meta.n_pads
+        self.w = np.zeros((P, m.nv))  # rows J_p^T v in MuJoCo's dof layout (body-part dofs stay 0)
+        self.x = np.zeros((P, m.nv))
+
+    def update(self, q: np.ndarray, qd: np.ndarray):
+        """-> pad velocities (3, P) m/s, speeds (P,) m/s, and m_u (P,) kg along each pad's velocity
+        (along (1, 1, 1) for a pad at rest, as ``policies.effective_mass``)."""
+        m, d = self.m, self.d
+        d.qpos[self.qpos] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        mujoco.mj_factorM(m, d)
+        skew = (d.xaxis[self.jnt] @ self.E).reshape(6, 3, 3)
+        r = (d.site_xpos[self.pad_sites].T - d.xanchor[self.jnt][:, :, None]) * self.mask  # (6, 3, P)
+        jac = skew @ r  # (6, 3, P): jac[j, :, p] = a_j x (p - anchor_j)
+        vel = (qd @ jac.reshape(6, -1)).reshape(3, -1)
+        sq = (vel * vel).sum(0)
+        speed = np.sqrt(sq)
+        u = vel
+        if not sq.all():  # a pad at rest: the batch path's stand-in direction
+            u = np.where(sq > 0, vel, 1.0)
+            sq = (u * u).sum(0)
+        self.w[:, self.dof] = (jac * u).sum(1).T  # J_p^T u
+        mujoco.mj_solveM(m, d, self.x, self.w)
+        mass = sq / (self.x * self.w).sum(1)  # |u|^2 / (u^T J M^-1 J^T u); body-part dofs of w are 0
+        return vel, speed, mass
+
+
 class ThresholdEstimator:
     """Live threshold updates for one robot (the 25 Hz loop of the paper, or faster)."""
 
@@ -42,6 +126,7 @@ class ThresholdEstimator:
                  paper_compat: bool = False, mass_set: str = "paper",
                  max_age_s: float = 0.1):
         self.policy_id = policies.policy_id(policy)
+        self.policy = list(policies.POLICIES)[self.policy_id]
         for name, v in (("human_mass_kg", human_mass_kg), ("stiffness_n_m", stiffness_n_m),
                         ("force_limit_n", force_limit_n)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -50,29 +135,55 @@ class ThresholdEstimator:
         self.d = mujoco.MjData(self.m)
         self._scratch: dict = {}
         self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
+        self._hm, self._k, self._flim = float(human_mass_kg), float(stiffness_n_m), float(force_limit_n)
         self.max_age_s = max_age_s
+        self.pads = None if paper_compat else PadKinematics(self.m, self.meta)
+        meta = self.meta
+        self._half_moving_mass_kg = 0.5 * np.cumsum(meta.chain_body_mass_kg)[meta.pad_chain_len - 1]
+        self._body_part_levels = np.asarray(D.BODY_PART_LEVELS, np.int32)[meta.pad_body_part]
+        self._nan = np.full(meta.n_pads, np.nan)
 
     def kinematics(self, q, qd) -> kinematics.Kinematics:
         self.d.qpos[self.meta.joint_qpos_adr] = q
         self.d.qvel[self.meta.joint_dof_adr] = qd
         return kinematics.from_mujoco(self.m, self.d, self.meta)
 
+    def failsafe(self) -> policies.PolicyOutput:
+        """Every pad at level 0, no estimates: the answer to input that cannot be used."""
+        return policies.PolicyOutput(np.zeros(self.meta.n_pads, np.int32), self._nan, self._nan, self._nan)
+
     def update(self, q, qd, stamp_s: float | None = None, now_s: float | None = None) -> policies.PolicyOutput:
         """Levels for one joint-state message. Malformed, non-finite or stale input -> all level 0."""
         q, qd = np.asarray(q, np.float64).ravel(), np.asarray(qd, np.float64).ravel()
-        now_s = time.monotonic() if now_s is None else now_s
-        stale = stamp_s is not None and (now_s - stamp_s > self.max_age_s or not math.isfinite(stamp_s))
-        ok = q.shape == (6,) and qd.shape == (6,) and np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
-        if not ok:
-            P = self.meta.n_pads
-            nan = np.full(P, np.nan)
-            return policies.PolicyOutput(np.zeros(P, np.int32), nan, nan, nan)
-        stale = np.asarray(bool(stale))
-        if self.params.paper_compat:  # truncated chains need every body's Jacobian
-            out = self._full_step(self.kinematics(q, qd), self.params, stale)
+        stale = False
+        if stamp_s is not None:
+            now_s = time.monotonic() if now_s is None else now_s
+            stale = not math.isfinite(stamp_s) or now_s - stamp_s > self.max_age_s
+        # a finite sum means finite entries (one that overflows is refused too: fail safe)
+        if q.shape != (6,) or qd.shape != (6,) or not math.isfinite(sum(q.tolist()) + sum(qd.tolist())):
+            return self.failsafe()
+        if self.pads is None:  # paper_compat: truncated chains need every body's Jacobian
+            out = self._full_step(self.kinematics(q, qd), self.params, np.asarray(stale))
+            return jax.tree_util.tree_map(np.asarray, out)
+        return self.update_valid(q, qd, stale)
+
+    def update_valid(self, q: np.ndarray, qd: np.ndarray, stale: bool = False) -> policies.PolicyOutput:
+        """``update`` for six finite float64 joint angles and velocities already checked (not in
+        ``paper_compat``): the numpy path. Same levels as ``policies.thresholds`` on the same state."""
+        vel, speed, mass = self.pads.update(q, qd)
+        name = self.policy
+        if name in ("effective_mass", "link_velocity"):
+            if name == "link_velocity":
+                mass = self._half_moving_mass_kg
+            force = speed * np.sqrt(self._k * (mass * self._hm / (mass + self._hm)))  # iso.transient_force_n
+            levels = levels_from_force(force, speed, self._flim)
         else:
-            out = self._lean_step(qd.astype(np.float32), *self._pad_jacobians_and_inertia(q), self.params, stale)
-        return jax.tree_util.tree_map(np.asarray, out)
+            force = mass = self._nan
+            levels = np.zeros(speed.shape, np.int32) if name == "uniform" else self._body_part_levels.copy()
+        # as policies.evaluate: non-finite pad velocity or stale input -> level 0 in every policy
+        if stale or not math.isfinite(sum(speed.tolist())):
+            levels = np.where(np.isfinite(speed) & (not stale), levels, 0).astype(np.int32)
+        return policies.PolicyOutput(levels, force, mass, speed)
 
     def _pad_jacobians_and_inertia(self, q):
         """Pad-point Jacobians (P, 3, 6) and the arm's M (6, 6) from MuJoCo C, as float32 (no
