@@ -1,4 +1,4 @@
-"""Command line: ``skinjax thresholds | model-path | params | simulate | reproduce | sweep | pareto``.
+"""Command line: ``skinjax thresholds | model-path | params | simulate | run | serve | reproduce | sweep | pareto``.
 
 Bad input ends with one line ``skinjax: error: <field>: <reason>`` and exit code 2.
 """
@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from skinjax import defaults as D
@@ -107,6 +108,18 @@ def cmd_simulate(args) -> int:
     return simulate.main(args)
 
 
+def cmd_run(args) -> int:
+    from skinjax import live
+
+    return live.main(args)
+
+
+def cmd_serve(args) -> int:
+    from skinjax import serve
+
+    return serve.main(args)
+
+
 def cmd_reproduce(args) -> int:
     from skinjax.paper import experiment
 
@@ -175,6 +188,54 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.set_defaults(fn=cmd_simulate)
 
 
+def _run_arguments(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--policy", default="effective_mass", help="uniform | body_parts | link_velocity | effective_mass")
+    sp.add_argument("--reaction", default="stop", help="stop | avoid")
+    sp.add_argument("--scenario", default="-x:hand", help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; "
+                    "or none (default -x:hand)")
+    sp.add_argument("--speed", type=_num, default=D.RUN_SPEED,
+                    help=f"simulated s per wall-clock s (default {D.RUN_SPEED:g}; 0: as fast as possible)")
+    sp.add_argument("--viewer", action="store_true", help="the MuJoCo viewer (a status line without a display)")
+    sp.add_argument("--trace", default=None, help="write every tick to FILE.parquet or .csv (serve --replay reads it)")
+    sp.add_argument("--record", default=None, help="render offscreen to FILE.gif (or FILE.mp4 with imageio)")
+    sp.add_argument("--quiet", action="store_true", help="no status line")
+    sp.add_argument("--rep", type=int, default=0, help="repetition (seeds the trigger point and the skin noise)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--v-max", type=_num, default=D.V_MAX_M_S, help="TCP speed, m/s")
+    sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help="kg")
+    sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
+    sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help="policy force limit, N")
+    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
+    sp.add_argument("--max-time", type=_num, default=D.MAX_TIME_S, help="s of simulated time")
+    sp.add_argument("--paper-compat", action="store_true")
+    sp.set_defaults(fn=cmd_run)
+
+
+def _serve_arguments(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("--stdin", action="store_true", help='JSON lines {"t": s, "name": [6], "q": [6], "qd": [6]}')
+    sp.add_argument("--udp", default=None, help="[HOST:]PORT: the same JSON, one datagram per message")
+    sp.add_argument("--rtde", default=None, help="HOST: a UR controller through ur_rtde (pip install 'skinjax[ur]')")
+    sp.add_argument("--replay", default=None, help="a trace of skinjax run --trace (parquet or CSV)")
+    sp.add_argument("--bind", default=None, help=f"listen on this host (default {D.SERVE_BIND_HOST}, loopback)")
+    sp.add_argument("--reply", default=None, help="HOST:PORT: send the JSON lines there by UDP (default stdout)")
+    sp.add_argument("--rate", type=_num, default=D.SERVE_RATE_HZ,
+                    help=f"output rate, Hz (default {D.SERVE_RATE_HZ:g}); the watchdog allows "
+                         f"{D.WATCHDOG_PERIODS} periods")
+    sp.add_argument("--per-message", action="store_true", help="also answer every fresh message at once")
+    sp.add_argument("--policy", default="effective_mass")
+    sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
+    sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help=f"N/m (default {D.STIFFNESS_N_M:g})")
+    sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help=f"N (default {D.FORCE_LIMIT_N:g})")
+    sp.add_argument("--mass-set", default="paper", choices=("paper", "ur"))
+    sp.add_argument("--paper-compat", action="store_true")
+    sp.add_argument("--stamp-max-age", type=_num, default=None,
+                    help="s: also refuse messages whose epoch stamp (ROS) is older than this on the host clock")
+    sp.add_argument("--max-bytes", type=int, default=D.MAX_MESSAGE_BYTES, help="largest datagram or line")
+    sp.add_argument("--speed", type=_num, default=1.0, help="--replay pace (default 1; 0: as fast as possible)")
+    sp.add_argument("--rtde-frequency", type=_num, default=D.RTDE_FREQUENCY_HZ, help="Hz (default -1: the robot's)")
+    sp.set_defaults(fn=cmd_serve)
+
+
 def _reproduce_arguments(sp: argparse.ArgumentParser) -> None:
     from skinjax.paper.experiment import DEFAULT_OUT, DEFAULT_REPS
 
@@ -214,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
     pa.set_defaults(fn=cmd_params)
 
     _simulate_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))
+    _run_arguments(sub.add_parser("run", help="one rollout on MuJoCo C in wall-clock time: viewer, trace, video"))
+    _serve_arguments(sub.add_parser("serve", help="the live, fail-safe threshold loop for one robot"))
 
     sw = sub.add_parser("sweep", help="run a TOML sweep spec (resumable, shardable)")
     sw.add_argument("spec", help="the sweep spec (TOML); see examples/")
@@ -238,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = _join_dash_values(list(sys.argv[1:] if argv is None else argv))
+    if argv[:1] == ["run"] and any(a.startswith("--record") for a in argv) and not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is imported: offscreen without a display
     try:
         args = build_parser().parse_args(argv)
         return int(args.fn(args) or 0)

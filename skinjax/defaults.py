@@ -50,3 +50,16 @@ UNDEFINED_SPEED_M_S = 1e-3  # below this a pad's impact direction is undefined
 
 # --- metrics (§7)
 DETECTION_PENALTY_S = 5.0
+
+# --- deployment loop: skinjax serve / run (§13)
+SERVE_RATE_HZ = 25.0  # output rate; the paper's policy rate
+WATCHDOG_PERIODS = 2  # no fresh joint state for this many output periods -> every pad at level 0
+SERVE_BIND_HOST = "127.0.0.1"  # loopback unless told otherwise
+MAX_MESSAGE_BYTES = 4096  # a joint-state message is ~200 bytes; a larger datagram or line is refused
+STAMP_RESET_S = 1.0  # a stamp this far behind the last one is a restarted clock, not a repeat
+RTDE_FREQUENCY_HZ = -1.0  # ur_rtde: -1 = the controller's own rate (500 Hz on e-Series)
+RTDE_RECONNECT_S = 1.0
+LATENCY_WINDOW = 1_000_000  # latency statistics over the last this many replies
+RUN_SPEED = 1.0  # skinjax run: simulated seconds per wall-clock second (0: as fast as possible)
+RECORD_FPS = 25.0
+RECORD_SIZE_PX = (480, 360)  # width, height

@@ -8,6 +8,7 @@ import dataclasses
 import functools
 import os
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import mujoco
@@ -27,6 +28,21 @@ class Result:
     state: Record
     params: RolloutParams
     traces: dict[str, np.ndarray] | None = None
+
+
+class TickView(NamedTuple):
+    """The slots after one control tick (numpy, or JAX arrays for the controller state).
+
+    rows: (S,) row each slot runs, -1 free; state: (S, nstate) mjSTATE_FULLPHYSICS after the tick and
+    the body part's spawn / park; cs: the controller ``State``; kin: the ``Kinematics`` it read;
+    sens: the tick's ``TickSensors``; models: one MjModel per slot."""
+
+    rows: np.ndarray
+    state: np.ndarray
+    cs: rollout.State
+    kin: kinematics.Kinematics
+    sens: rollout.TickSensors
+    models: list
 
 
 def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
@@ -69,12 +85,15 @@ class _Slots:
 
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
-        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False) -> Result:
+        slots: int | None = None, progress: Callable[[int], None] | None = None, trace: bool = False,
+        on_tick: Callable[[TickView], None] | None = None) -> Result:
     """Run a batch on MuJoCo C. ``params`` fields are numpy arrays with a leading batch axis.
 
     nthread: MuJoCo threads (default: all cores). slots: rollouts stepped together (default: all
     rows); a slot whose rollout is done takes the next row, so no batch waits for its slowest row.
     progress: called with the count of finished rollouts. trace: per-tick traces (all rows at once).
+    on_tick: called after every control tick with a ``TickView`` of the slots (``skinjax run`` paces,
+    shows and records a rollout through it: the same per-tick code path as any batch).
     Results (``Record``s) come back in row order and do not depend on slots.
 
     Per tick: the active slots' physics on the MuJoCo threads, then for all of them at once the
@@ -172,6 +191,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
                 g.models[s].opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
         if trace:
             rows.append({k: np.array(v) for k, v in rollout.trace_row(g.cs, g.kin).items()})
+        if on_tick is not None:
+            on_tick(TickView(g.row, g.state, g.cs, g.kin, sens, g.models))
 
     with mj_rollout.Rollout(nthread=nthread) as runner:
         bank_and_refill(g)

@@ -1,0 +1,558 @@
+"""``skinjax serve``: the threshold logic live on one robot, fail-safe (docs/method.md §13).
+
+Joint states come in as JSON lines on stdin, UDP datagrams, from a UR controller through
+``ur_rtde`` (the optional extra ``skinjax[ur]``), or from a recorded trace (``--replay``); per-pad
+levels, force estimates and robot masses go out as JSON lines on stdout or to a UDP address, at a
+fixed rate or per message. One thread, ``selectors`` for the inputs and the timers.
+
+Fail-safe rules: no fresh joint state for ``WATCHDOG_PERIODS`` output periods (judged on the host's
+monotonic clock at arrival) -> every pad at level 0 until states return; a malformed message
+(bad JSON, wrong lengths, unknown joint names, an oversize datagram) is counted, reported and
+skipped; a non-finite value drops the current state at once (level 0). The loop never exits on
+bad input; SIGINT/SIGTERM (or the end of stdin / the trace) stop it with a last all-level-0 line
+and the statistics on stderr.
+"""
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from skinjax import defaults as D
+from skinjax.errors import InputError
+from skinjax.model.build import JOINT_NAMES
+
+TRACE_Q = tuple(f"q{i}_rad" for i in range(6))
+TRACE_QD = tuple(f"qd{i}_rad_s" for i in range(6))
+
+
+class BadMessage(ValueError):
+    def __init__(self, reason: str, detail: str):
+        self.reason, self.detail = reason, detail
+        super().__init__(f"{reason}: {detail}")
+
+
+def joint_index(name: str) -> int | None:
+    """Model joint index of a joint name as drivers publish it: ``shoulder_pan``, ``shoulder_pan_joint``,
+    ``ur10e_shoulder_pan_joint``, ``arm/shoulder_pan_joint``; None if none matches."""
+    n = name.strip().lower()
+    n = n[:-len("_joint")] if n.endswith("_joint") else n
+    for i, base in enumerate(JOINT_NAMES):
+        if n == base or n.endswith("_" + base) or n.endswith("/" + base):
+            return i
+    return None
+
+
+class JointOrder:
+    """Maps a message's joint order to the model's by name (UR's ROS driver publishes them sorted
+    alphabetically); remembers each order it has seen."""
+
+    def __init__(self):
+        self._perm: dict[tuple, list[int]] = {}
+
+    def permutation(self, names) -> list[int]:
+        key = tuple(names) if isinstance(names, list) else None
+        perm = self._perm.get(key)
+        if perm is not None:
+            return perm
+        if key is None or len(key) != 6 or not all(isinstance(n, str) for n in key):
+            raise BadMessage("name", "expected a list of 6 joint names")
+        idx = [joint_index(n) for n in key]
+        if None in idx:
+            raise BadMessage("name", f"unknown joint name {key[idx.index(None)]!r}")
+        if sorted(idx) != list(range(6)):
+            raise BadMessage("name", f"joint names repeat: {list(key)}")
+        perm = [idx.index(k) for k in range(6)]  # model joint k is the message's entry perm[k]
+        self._perm[key] = perm
+        return perm
+
+
+def _vector(msg: dict, key: str) -> list[float]:
+    v = msg.get(key)
+    if not isinstance(v, list) or len(v) != 6:
+        raise BadMessage(key, f"expected a list of 6 numbers, got {_describe(v)}")
+    for x in v:
+        if type(x) not in (float, int):  # bool is an int subclass, not a joint value
+            raise BadMessage(key, f"expected a list of 6 numbers, got an entry {x!r}")
+    if not math.isfinite(math.fsum(v)):
+        raise BadMessage("nonfinite", f"{key} has a non-finite value")
+    return v
+
+
+def _describe(v) -> str:
+    return f"{len(v)} entries" if isinstance(v, list) else ("nothing" if v is None else type(v).__name__)
+
+
+def joint_state(msg, order: JointOrder) -> tuple[float | None, list[float], list[float]]:
+    """A decoded message ``{"t": s, "name": [6], "q": [6], "qd": [6]}`` -> (stamp, q, qd) in the
+    model's joint order. Raises ``BadMessage``."""
+    if not isinstance(msg, dict):
+        raise BadMessage("json", "not a JSON object")
+    q, qd = _vector(msg, "q"), _vector(msg, "qd")
+    names = msg.get("name")
+    if names is not None:
+        perm = order.permutation(names)
+        q, qd = [q[i] for i in perm], [qd[i] for i in perm]
+    t = msg.get("t")
+    if t is not None and (type(t) not in (float, int) or not math.isfinite(t)):
+        raise BadMessage("t", f"expected a finite number of seconds, got {t!r}")
+    return t, q, qd
+
+
+def _finite_list(a) -> list:
+    return [x if math.isfinite(x) else None for x in a.tolist()]
+
+
+def percentiles_us(values) -> dict:
+    if not len(values):
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    a = np.asarray(values) * 1e6
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+class Loop:
+    """The deployment loop's logic, free of I/O: feed it messages (``handle``) or states
+    (``joint_state``) with their arrival times, call ``tick`` when ``next_wake`` comes; it calls
+    ``emit`` with each output line."""
+
+    def __init__(self, estimator, emit: Callable[[str], None], *, rate_hz: float = D.SERVE_RATE_HZ,
+                 per_message: bool = False, stamp_max_age_s: float | None = None,
+                 max_bytes: int = D.MAX_MESSAGE_BYTES, clock: Callable[[], float] = time.monotonic,
+                 log: Callable[[str], None] | None = None):
+        self.est, self._emit_line = estimator, emit
+        self.period_s = 1.0 / rate_hz
+        self.max_age_s = D.WATCHDOG_PERIODS * self.period_s
+        self.per_message, self.stamp_max_age_s, self.max_bytes = per_message, stamp_max_age_s, max_bytes
+        self.clock = clock
+        self.log = log or (lambda text: print(f"skinjax serve: {text}", file=sys.stderr, flush=True))
+        self.order = JointOrder()
+        self.out = None  # latest output from a fresh state
+        self.fresh_at_s: float | None = None  # host arrival time of that state
+        self.stamp_s: float | None = None
+        self.last_stamp_s: float | None = None
+        self.stale = True  # no state yet: level 0
+        self.next_tick_s: float | None = None
+        self.fast = getattr(estimator, "pads", None) is not None
+        self.counts = collections.Counter()
+        self.malformed = collections.Counter()
+        self.latency_s = collections.deque(maxlen=D.LATENCY_WINDOW)
+        self.seq = 0
+        self.latency_is = "arrival to reply sent" if per_message else "arrival to update done"
+        self.log("every pad at level 0 until the first joint state")
+
+    # ---- input
+    def handle(self, data: bytes, arrival_s: float) -> None:
+        """One datagram or line."""
+        self.counts["messages"] += 1
+        try:
+            if len(data) > self.max_bytes:
+                raise BadMessage("oversize", f"more than {self.max_bytes} bytes")
+            try:
+                msg = json.loads(data)
+            except (ValueError, UnicodeDecodeError):
+                raise BadMessage("json", "not valid JSON") from None
+            stamp, q, qd = joint_state(msg, self.order)
+        except BadMessage as e:
+            self.bad(e, arrival_s)
+            return
+        self.joint_state(stamp, q, qd, arrival_s)
+
+    def bad(self, e: BadMessage, arrival_s: float) -> None:
+        n = self.malformed[e.reason] = self.malformed[e.reason] + 1
+        if n == 1 or math.log10(n).is_integer():  # the first, then at 10, 100, ...
+            self.log(f"malformed message ({e.detail}); skipped, {n} of this kind so far")
+        if e.reason == "nonfinite":  # the sender reports an undefined state: do not keep the old one
+            self._enter_stale(arrival_s, "a non-finite joint state")
+
+    def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
+        """A well-formed state (six finite angles and velocities in the model's order)."""
+        if stamp is not None:
+            last = self.last_stamp_s
+            if last is not None and last - D.STAMP_RESET_S < stamp <= last:
+                self.counts["repeated_stamps"] += 1  # the same sample again, or out of order: not fresh
+                return
+            self.last_stamp_s = stamp
+            if self.stamp_max_age_s is not None and time.time() - stamp > self.stamp_max_age_s:
+                self.counts["stale_stamps"] += 1  # epoch stamps only (--stamp-max-age)
+                return
+        q, qd = np.array(q, np.float64), np.array(qd, np.float64)
+        self.out = self.est.update_valid(q, qd) if self.fast else self.est.update(q, qd)
+        self.fresh_at_s, self.stamp_s = arrival_s, stamp
+        self.counts["fresh"] += 1
+        if self.stale:
+            self.stale = False
+            if self.counts["fresh"] > 1 or self.counts["stale_episodes"]:
+                self.log("joint states are back")
+            else:
+                self.log("first joint state")
+        if self.per_message:
+            self._emit(self.out, True, arrival_s)
+        self.latency_s.append(self.clock() - arrival_s)
+
+    # ---- timers
+    def next_wake(self, now_s: float) -> float:
+        if self.next_tick_s is None:
+            self.next_tick_s = now_s
+        wake = self.next_tick_s
+        if not self.stale:
+            wake = min(wake, self.fresh_at_s + self.max_age_s)
+        return wake
+
+    def tick(self, now_s: float) -> None:
+        """The watchdog, and the output of a rate period that has come."""
+        if not self.stale and now_s - self.fresh_at_s > self.max_age_s:
+            self._enter_stale(now_s, f"no fresh joint state for {(now_s - self.fresh_at_s) * 1e3:.0f} ms")
+        if self.next_tick_s is None or now_s >= self.next_tick_s:
+            if self.stale:
+                self._emit(None, False, now_s)
+            elif not self.per_message:
+                self._emit(self.out, True, now_s)
+            nt = (now_s if self.next_tick_s is None else self.next_tick_s) + self.period_s
+            self.next_tick_s = nt if nt > now_s else now_s + self.period_s  # behind: skip, do not burst
+
+    def _enter_stale(self, now_s: float, why: str) -> None:
+        if not self.stale:
+            self.stale = True
+            self.counts["stale_episodes"] += 1
+            self.log(f"{why}: every pad at level 0 until fresh states return")
+            self._emit(None, False, now_s)
+        self.out = None
+
+    # ---- output
+    def _emit(self, out, fresh: bool, t_s: float) -> None:
+        if out is None:
+            out = self.est.failsafe()
+            self.counts["failsafe_replies"] += 1
+        self.seq += 1
+        self.counts["replies"] += 1
+        self._emit_line(json.dumps({
+            "seq": self.seq, "t_s": t_s, "stamp_s": self.stamp_s if fresh else None, "fresh": fresh,
+            "levels": out.levels.tolist(), "force_n": _finite_list(out.force_n),
+            "effective_mass_kg": _finite_list(out.effective_mass_kg), "speed_m_s": _finite_list(out.speed_m_s),
+        }, separators=(",", ":")))
+
+    def finish(self, now_s: float, why: str) -> dict:
+        """The last line (every pad at level 0: whoever reads it must not keep an old answer) and
+        the statistics."""
+        self.stamp_s = None
+        self._emit(None, False, now_s)
+        stats = {"stopped": why, **{k: self.counts[k] for k in (
+            "messages", "fresh", "replies", "failsafe_replies", "stale_episodes", "stale_stamps", "repeated_stamps")},
+            "malformed": sum(self.malformed.values()), "malformed_by_reason": dict(self.malformed),
+            "latency_us": percentiles_us(self.latency_s), "latency_is": self.latency_is}
+        lat = stats["latency_us"]
+        summary = (f"stopped ({why}): {stats['messages']} messages, {stats['replies']} replies; "
+                   + (f"latency p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, max {lat['max']:.0f} us "
+                      f"({stats['latency_is']}); " if lat["n"] else "")
+                   + f"{stats['malformed']} malformed, {stats['stale_episodes']} stale episodes, "
+                     f"{stats['stale_stamps'] + stats['repeated_stamps']} stale or repeated stamps")
+        self.log(summary)
+        print("skinjax serve: stats " + json.dumps(stats), file=sys.stderr, flush=True)
+        return stats
+
+
+# ----------------------------------------------------------------------------- addresses, sources
+def parse_address(field: str, text: str, default_host: str | None = None) -> tuple[str, int]:
+    host, sep, port = str(text).rpartition(":")
+    if not sep:
+        host = default_host
+    if not host:
+        raise InputError(field, f"expected HOST:PORT, got {text!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise InputError(field, f"port {port!r} is not a number") from None
+    if not 0 <= p <= 65535:
+        raise InputError(field, f"port must be in [0, 65535] (got {p})")
+    return host.strip("[]"), p
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class UdpSource:
+    def __init__(self, host: str, port: int, max_bytes: int):
+        self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            raise InputError("--udp", f"cannot listen on {host}:{port}: {e.strerror or e}") from None
+        self.sock.setblocking(False)
+        self.bufsize = max_bytes + 1  # one byte more shows an oversize datagram
+        self.eof = False
+        self.name = "udp {}:{}".format(*self.sock.getsockname()[:2])
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self, loop: Loop) -> None:
+        while True:
+            try:
+                data = self.sock.recv(self.bufsize)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable from an earlier reply: not input
+                continue
+            loop.handle(data, loop.clock())
+
+
+class StdinSource:
+    def __init__(self, max_bytes: int, stream=None):
+        self.fd = (stream or sys.stdin.buffer).fileno()
+        os.set_blocking(self.fd, False)
+        self.buf = b""
+        self.max_bytes = max_bytes
+        self.skipping = False  # inside an oversize line: drop it up to its newline
+        self.eof = False
+        self.name = "stdin"
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def read(self, loop: Loop) -> None:
+        try:
+            chunk = os.read(self.fd, 1 << 16)
+        except (BlockingIOError, InterruptedError):
+            return
+        if not chunk:
+            self.eof = True
+            chunk = b"\n"  # a last line without its newline still counts
+        now = loop.clock()
+        self.buf += chunk
+        *lines, self.buf = self.buf.split(b"\n")
+        for line in lines:
+            if self.skipping:
+                self.skipping = False
+                continue
+            if line.strip():
+                loop.handle(line, now)
+        if len(self.buf) > self.max_bytes and not self.skipping:
+            loop.handle(self.buf, now)  # counted as oversize
+            self.buf, self.skipping = b"", True
+        elif self.skipping:
+            self.buf = b""
+
+
+class RtdeSource:
+    """A UR controller through ``ur_rtde``'s receive interface (actual_q, actual_qd, timestamp only).
+    Polled; its timestamp is the controller's uptime, so freshness is "the stamp advanced"."""
+
+    poll_s = 0.002
+
+    def __init__(self, host: str, frequency_hz: float = D.RTDE_FREQUENCY_HZ, module=None):
+        if module is None:
+            try:
+                import rtde_receive as module
+            except ImportError:
+                raise InputError("--rtde", "needs ur_rtde, the optional extra: pip install 'skinjax[ur]'") from None
+        self.module, self.host, self.frequency_hz = module, host, frequency_hz
+        self.r = None
+        self.next_connect_s = 0.0
+        self.eof = False
+        self.name = f"rtde {host}"
+        self._connect(time.monotonic(), first=True)
+
+    def _connect(self, now_s: float, first: bool = False) -> None:
+        self.next_connect_s = now_s + D.RTDE_RECONNECT_S
+        try:
+            if self.r is None:
+                self.r = self.module.RTDEReceiveInterface(self.host, self.frequency_hz,
+                                                          ["actual_q", "actual_qd", "timestamp"])
+            elif not self.r.isConnected():
+                self.r.reconnect()
+        except Exception as e:  # a robot that is off or unreachable is not a reason to stop
+            if first:
+                print(f"skinjax serve: rtde {self.host}: {e}; retrying every {D.RTDE_RECONNECT_S:g} s",
+                      file=sys.stderr, flush=True)
+
+    def poll(self, loop: Loop) -> None:
+        now = loop.clock()
+        if self.r is None or not self.r.isConnected():
+            if now >= self.next_connect_s:
+                self._connect(now)
+            return
+        try:
+            msg = {"t": float(self.r.getTimestamp()), "q": list(self.r.getActualQ()),
+                   "qd": list(self.r.getActualQd())}
+        except Exception:
+            return
+        loop.counts["messages"] += 1
+        try:
+            stamp, q, qd = joint_state(msg, loop.order)
+        except BadMessage as e:
+            loop.bad(e, now)
+            return
+        loop.joint_state(stamp, q, qd, now)
+
+
+def run_loop(loop: Loop, source) -> dict:
+    """Serve until SIGINT/SIGTERM or the end of the input."""
+    stop = []
+    wake_r, wake_w = socket.socketpair()
+    for s in (wake_r, wake_w):
+        s.setblocking(False)
+    old_fd = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
+    handler = lambda signum, frame: stop.append(signal.Signals(signum).name)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    sel = selectors.DefaultSelector()
+    sel.register(wake_r, selectors.EVENT_READ)
+    polled = isinstance(source, RtdeSource)
+    if not polled:
+        sel.register(source, selectors.EVENT_READ)
+    loop.log(f"listening on {source.name}; replies every {loop.period_s * 1e3:g} ms"
+             + (" and per message" if loop.per_message else ""))
+    try:
+        while not stop and not source.eof:
+            now = loop.clock()
+            wake = loop.next_wake(now)
+            if polled:
+                wake = min(wake, now + source.poll_s)
+            for key, _ in sel.select(max(0.0, wake - now)):
+                if key.fileobj is wake_r:
+                    try:
+                        wake_r.recv(64)
+                    except BlockingIOError:
+                        pass
+                else:
+                    source.read(loop)
+            if polled:
+                source.poll(loop)
+            loop.tick(loop.clock())
+    finally:
+        signal.set_wakeup_fd(old_fd)
+        for s, h in old.items():
+            signal.signal(s, h)
+        sel.close()
+        wake_r.close()
+        wake_w.close()
+    return loop.finish(loop.clock(), stop[0] if stop else "end of input")
+
+
+# ----------------------------------------------------------------------------- replay
+def read_trace(path: str):
+    """A trace of ``skinjax run --trace`` (parquet or CSV); t_s, q0_rad..q5_rad, qd0_rad_s..qd5_rad_s at least."""
+    import pandas as pd
+
+    p = str(path)
+    try:
+        df = pd.read_parquet(p) if p.endswith(".parquet") else pd.read_csv(p)
+    except FileNotFoundError:
+        raise InputError("--replay", f"no such file {p!r}") from None
+    except Exception as e:
+        raise InputError("--replay", f"cannot read {p!r} as {'parquet' if p.endswith('.parquet') else 'CSV'}: "
+                                     f"{e}") from None
+    missing = [c for c in ("t_s", *TRACE_Q, *TRACE_QD) if c not in df.columns]
+    if missing:
+        raise InputError("--replay", f"{p!r} lacks the columns {', '.join(missing)}")
+    return df
+
+
+def replay(loop: Loop, df, speed: float = 1.0) -> dict:
+    """Feed a trace through ``loop`` on the trace's clock. At a rate, the output of a period is the
+    state of the first row in it, as the rollout latches its policy (``rollout.common.crossed``);
+    rows whose state is malformed go through the same checks as live messages."""
+    t = df["t_s"].to_numpy(np.float64)
+    Q, QD = df[list(TRACE_Q)].to_numpy(np.float64), df[list(TRACE_QD)].to_numpy(np.float64)
+    clock_t = [t[0] if len(t) else 0.0]
+    loop.clock = lambda: clock_t[0]
+    rate = 1.0 / loop.period_s
+    start = time.monotonic()
+    prev = None
+    for i in range(len(t)):
+        ti = float(t[i])
+        if speed > 0:
+            delay = start + (ti - t[0]) / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        if prev is not None and ti - prev > loop.max_age_s and not loop.stale:
+            loop.tick(prev + loop.max_age_s + 1e-9)  # a gap in the trace: the watchdog's answer
+        clock_t[0] = ti
+        loop.counts["messages"] += 1
+        q, qd = Q[i].tolist(), QD[i].tolist()
+        if not math.isfinite(math.fsum(q) + math.fsum(qd)) or not math.isfinite(ti):
+            loop.bad(BadMessage("nonfinite", f"row {i} has a non-finite value"), ti)
+        else:
+            loop.joint_state(None, q, qd, ti)
+        due = prev is None or math.floor(ti * rate + 1e-4) != math.floor(prev * rate + 1e-4)
+        if due and not loop.per_message:
+            loop.next_tick_s = None
+            loop.tick(ti)
+        prev = ti
+    loop.latency_s.clear()  # on the trace's clock there is no latency to measure
+    loop.latency_is = "not measured in a replay"
+    return loop.finish(clock_t[0], "end of trace")
+
+
+# ----------------------------------------------------------------------------- command
+def main(args) -> int:
+    from skinjax import realtime
+
+    sources = [n for n in ("stdin", "udp", "rtde", "replay") if getattr(args, n) not in (None, False)]
+    if len(sources) != 1:
+        raise InputError("input", "give exactly one of --stdin, --udp [HOST:]PORT, --rtde HOST, --replay FILE"
+                         + (f" (got {', '.join('--' + s for s in sources)})" if sources else ""))
+    if not (math.isfinite(args.rate) and 0 < args.rate <= 10_000):
+        raise InputError("--rate", f"must be in (0, 10000] Hz (got {args.rate:g})")
+    if not 64 <= args.max_bytes <= 65507:
+        raise InputError("--max-bytes", f"must be in [64, 65507] (got {args.max_bytes})")
+    if args.stamp_max_age is not None and not (math.isfinite(args.stamp_max_age) and args.stamp_max_age > 0):
+        raise InputError("--stamp-max-age", f"must be a positive number of seconds (got {args.stamp_max_age:g})")
+    if not (math.isfinite(args.speed) and args.speed >= 0):
+        raise InputError("--speed", f"must be >= 0 (0: as fast as possible; got {args.speed:g})")
+    bind = args.bind or D.SERVE_BIND_HOST
+    if args.udp is not None:
+        host, port = parse_address("--udp", args.udp, default_host=bind)
+        if not is_loopback(host) and host != args.bind:
+            raise InputError("--udp", f"{host} is not loopback; pass --bind {host} to listen there on purpose")
+    reply = parse_address("--reply", args.reply) if args.reply else None
+    df = read_trace(args.replay) if args.replay else None
+    est = realtime.ThresholdEstimator(
+        policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
+        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set)
+
+    if reply is not None:
+        out_sock = socket.socket(socket.AF_INET6 if ":" in reply[0] else socket.AF_INET, socket.SOCK_DGRAM)
+
+        def emit(line: str) -> None:
+            try:
+                out_sock.sendto(line.encode(), reply)
+            except OSError:  # nobody listening yet: the next period tries again
+                pass
+    else:
+        write = sys.stdout.write
+
+        def emit(line: str) -> None:
+            write(line + "\n")
+            sys.stdout.flush()
+
+    loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
+                max_bytes=args.max_bytes)
+    if df is not None:
+        replay(loop, df, speed=args.speed)
+        return 0
+    if args.stdin:
+        source = StdinSource(args.max_bytes)
+    elif args.udp is not None:
+        source = UdpSource(host, port, args.max_bytes)
+    else:
+        source = RtdeSource(args.rtde, args.rtde_frequency)
+    run_loop(loop, source)
+    return 0
