@@ -198,6 +198,9 @@ def _run_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--viewer", action="store_true", help="the MuJoCo viewer (a status line without a display)")
     sp.add_argument("--trace", default=None, help="write every tick to FILE.parquet or .csv (serve --replay reads it)")
     sp.add_argument("--record", default=None, help="render offscreen to FILE.gif (or FILE.mp4 with imageio)")
+    sp.add_argument("--record-fps", type=_num, default=D.RECORD_FPS, help=f"frames per simulated s "
+                    f"(default {D.RECORD_FPS:g})")
+    sp.add_argument("--record-size", default="{}x{}".format(*D.RECORD_SIZE_PX), help="WIDTHxHEIGHT in pixels")
     sp.add_argument("--quiet", action="store_true", help="no status line")
     sp.add_argument("--rep", type=int, default=0, help="repetition (seeds the trigger point and the skin noise)")
     sp.add_argument("--seed", type=int, default=0)

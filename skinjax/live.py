@@ -131,6 +131,16 @@ def _caption(img: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(im)
 
 
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in str(text).lower().split("x"))
+    except ValueError:
+        raise InputError("--record-size", f"expected WIDTHxHEIGHT, e.g. 480x360 (got {text!r})") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise InputError("--record-size", f"each side must be in [16, 4096] pixels (got {w}x{h})")
+    return w, h
+
+
 def check_video_path(path: pathlib.Path) -> None:
     if path.suffix.lower() not in (".gif", ".mp4"):
         raise InputError("--record", f"write .gif or .mp4 (got {path.name!r})")
@@ -242,6 +252,9 @@ def main(args) -> int:
     rec_path = pathlib.Path(args.record) if args.record else None
     if rec_path is not None:
         check_video_path(rec_path)
+    size_px = parse_size(args.record_size)
+    if not (math.isfinite(args.record_fps) and 0 < args.record_fps <= D.CONTROL_RATE_HZ):
+        raise InputError("--record-fps", f"must be in (0, {D.CONTROL_RATE_HZ:g}] (got {args.record_fps:g})")
     from skinjax.sweeps.runner import check_writable
 
     for p in (trace_path, rec_path):
@@ -256,7 +269,7 @@ def main(args) -> int:
 
     hooks: list = [Pacer(args.speed)]
     trace = Trace(meta.n_pads) if trace_path is not None else None
-    recorder = Recorder(m, meta, rec_path) if rec_path is not None else None
+    recorder = Recorder(m, meta, rec_path, size_px, args.record_fps) if rec_path is not None else None
     viewer = None
     if args.viewer and has_display():
         try:

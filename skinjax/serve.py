@@ -390,9 +390,9 @@ class RtdeSource:
                 self._connect(now)
             return
         try:
-            msg = {"t": float(self.r.getTimestamp()), "q": list(self.r.getActualQ()),
-                   "qd": list(self.r.getActualQd())}
-        except Exception:
+            msg = {"t": float(self.r.getTimestamp()), "q": [float(x) for x in self.r.getActualQ()],
+                   "qd": [float(x) for x in self.r.getActualQd()]}
+        except Exception:  # a connection lost between the calls: nothing fresh, the watchdog decides
             return
         loop.counts["messages"] += 1
         try:
@@ -412,7 +412,8 @@ def run_loop(loop: Loop, source) -> dict:
     old_fd = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
     handler = lambda signum, frame: stop.append(signal.Signals(signum).name)
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    sel = selectors.DefaultSelector()
+    # select() also takes a regular file on stdin (always readable), which epoll refuses
+    sel = selectors.SelectSelector() if isinstance(source, StdinSource) else selectors.DefaultSelector()
     sel.register(wake_r, selectors.EVENT_READ)
     polled = isinstance(source, RtdeSource)
     if not polled:
@@ -543,16 +544,17 @@ def main(args) -> int:
             write(line + "\n")
             sys.stdout.flush()
 
-    loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
-                max_bytes=args.max_bytes)
-    if df is not None:
-        replay(loop, df, speed=args.speed)
-        return 0
+    source = None
     if args.stdin:
         source = StdinSource(args.max_bytes)
     elif args.udp is not None:
         source = UdpSource(host, port, args.max_bytes)
-    else:
+    elif args.rtde is not None:
         source = RtdeSource(args.rtde, args.rtde_frequency)
-    run_loop(loop, source)
+    loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
+                max_bytes=args.max_bytes)
+    if df is not None:
+        replay(loop, df, speed=args.speed)
+    else:
+        run_loop(loop, source)
     return 0

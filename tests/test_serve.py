@@ -1,0 +1,410 @@
+"""``skinjax serve`` and ``skinjax run``: the live loop as a real UDP subprocess (batch-equal replies, the
+watchdog, bad messages), stdin, replay of a ``run --trace``, ``run`` against the batch backend, the video."""
+import json
+import math
+import os
+import pathlib
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import jax
+import mujoco
+import numpy as np
+import pandas as pd
+import pytest
+
+from skinjax import backends, kinematics, params as P, policies, realtime, rollout, serve
+from skinjax.cli import main
+from skinjax.model import START_POSE_RAD
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+RATE_HZ = 10.0  # watchdog after 2 periods = 0.2 s; the rate tick after that would come at 0.3 s
+QD = [0.4, 1.2, -1.6, 0.8, 0.6, 0.4]  # levels spread over 0, 1, 2 at the start pose (test_realtime)
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "skinjax.cli", *args], env=ENV, capture_output=True, text=True,
+                          timeout=kw.pop("timeout", 240), **kw)
+
+
+def random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    q = START_POSE_RAD + rng.uniform(-0.6, 0.6, (n, 6))
+    qd = rng.uniform(-1.2, 1.2, (n, 6))
+    qd[0] = 0.0  # every pad at rest: undefined direction, level 0
+    qd[1, 1:] = 0.0  # only the base turns
+    return q, qd
+
+
+def batch_outputs(policy, q, qd, paper_compat=False):
+    """``policies.thresholds`` (float32, vmapped: the batch path) on MuJoCo C kinematics."""
+    from skinjax.model import load_model
+
+    m, meta = load_model()
+    d = mujoco.MjData(m)
+    kins = []
+    for qi, qdi in zip(q, qd):
+        d.qpos[meta.joint_qpos_adr], d.qvel[meta.joint_dof_adr] = qi, qdi
+        kins.append(kinematics.from_mujoco(m, d, meta))
+    stack = jax.tree_util.tree_map(lambda *x: np.stack(x).astype(np.float32), *kins)
+    pid, pp = policies.policy_id(policy), policies.policy_params(paper_compat=paper_compat)
+    return jax.tree_util.tree_map(np.asarray, jax.vmap(lambda k: policies.thresholds(pid, k, meta, pp))(stack))
+
+
+def assert_close_or_both_nan(a, b, what):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert np.array_equal(np.isnan(a), np.isnan(b)), what
+    np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=2e-5, atol=1e-5, err_msg=what)
+
+
+@pytest.mark.parametrize("policy", list(policies.POLICIES))
+def test_numpy_path_equals_batch_functions(policy):
+    q, qd = random_states(24)
+    ref = batch_outputs(policy, q, qd)
+    est = realtime.ThresholdEstimator(policy)
+    outs = [est.update(qi, qdi) for qi, qdi in zip(q, qd)]
+    assert np.array_equal(np.stack([o.levels for o in outs]), ref.levels)
+    for field in ("force_n", "effective_mass_kg", "speed_m_s"):
+        assert_close_or_both_nan(np.stack([getattr(o, field) for o in outs]), getattr(ref, field), field)
+    if policy in ("link_velocity", "effective_mass"):
+        assert set(np.unique(ref.levels)) == {0, 1, 2}  # the states exercise every level
+        assert outs[0].levels.tolist() == [0] * 11  # at rest: no direction, no estimate
+    assert est.update(q[2], qd[2], stamp_s=0.0, now_s=1.0).levels.tolist() == [0] * 11  # stale
+
+
+# ----------------------------------------------------------------------------- UDP subprocess
+class UdpServer:
+    def __init__(self, *extra):
+        self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.rx.bind(("127.0.0.1", 0))
+        self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "skinjax.cli", "serve", "--udp", "127.0.0.1:0", "--reply",
+             f"127.0.0.1:{self.rx.getsockname()[1]}", "--rate", str(RATE_HZ), "--per-message", *extra],
+            env=ENV, stderr=subprocess.PIPE, text=True)
+        self.err: list[str] = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = self.proc.stderr.readline()
+            assert line, f"serve ended early: {''.join(self.err)}"
+            self.err.append(line)
+            if "listening on udp" in line:
+                self.port = int(line.split("listening on udp ")[1].split(";")[0].rsplit(":", 1)[1])
+                return
+        raise AssertionError("serve did not start: " + "".join(self.err))
+
+    def send(self, payload) -> None:
+        data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+        self.tx.sendto(data, ("127.0.0.1", self.port))
+
+    def recv(self, timeout=5.0) -> dict:
+        self.rx.settimeout(timeout)
+        return json.loads(self.rx.recv(65536))
+
+    def drain(self) -> None:
+        self.rx.setblocking(False)
+        try:
+            while True:
+                self.rx.recv(65536)
+        except BlockingIOError:
+            pass
+
+    def answer(self, q, qd, **extra) -> dict:
+        """Send a fresh state; the reply that answers it (its stamp), skipping the watchdog's lines."""
+        t = time.time()
+        self.send({"t": t, "q": list(map(float, q)), "qd": list(map(float, qd)), **extra})
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            r = self.recv()
+            if r["fresh"] and r["stamp_s"] == t:
+                return r
+        raise AssertionError("no reply to a good message")
+
+    def stop(self) -> dict:
+        self.proc.send_signal(signal.SIGTERM)
+        _, err = self.proc.communicate(timeout=20)
+        self.err.append(err)
+        assert self.proc.returncode == 0, "".join(self.err)
+        stats = [ln for ln in "".join(self.err).splitlines() if ln.startswith("skinjax serve: stats ")]
+        return json.loads(stats[-1][len("skinjax serve: stats "):])
+
+
+@pytest.fixture(scope="module")
+def udp():
+    s = UdpServer()
+    yield s
+    if s.proc.poll() is None:
+        s.proc.kill()
+
+
+def test_udp_replies_equal_batch_functions(udp):
+    q, qd = random_states(8, seed=1)
+    ref = batch_outputs("effective_mass", q, qd)
+    for i in range(len(q)):
+        r = udp.answer(q[i], qd[i])
+        assert r["levels"] == ref.levels[i].tolist()
+        for key, field in (("force_n", "force_n"), ("effective_mass_kg", "effective_mass_kg")):
+            got = np.array([np.nan if x is None else x for x in r[key]])
+            assert_close_or_both_nan(got, getattr(ref, field)[i], key)
+    # joint names in the ROS driver's alphabetical order map to the model's order
+    names = ["elbow_joint", "shoulder_lift_joint", "shoulder_pan_joint", "wrist_1_joint", "wrist_2_joint",
+             "wrist_3_joint"]
+    order = [2, 1, 0, 3, 4, 5]  # model index of each name
+    r = udp.answer(np.asarray(START_POSE_RAD)[order], np.asarray(QD)[order], name=names)
+    assert r["levels"] == udp.answer(START_POSE_RAD, QD)["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+
+
+def test_watchdog_sets_level_0_within_two_periods_and_recovers(udp):
+    udp.answer(START_POSE_RAD, QD)
+    sent = time.monotonic()  # the last state; the sender stops here
+    while True:
+        r = udp.recv()
+        if not r["fresh"]:
+            break
+    elapsed = time.monotonic() - sent
+    assert r["levels"] == [0] * 11
+    two_periods = 2 / RATE_HZ
+    assert two_periods - 0.01 <= elapsed <= two_periods + 0.07, elapsed  # not at the next rate tick (0.3 s)
+    later = [udp.recv() for _ in range(2)]  # and it stays there, at the rate
+    assert all(not x["fresh"] and x["levels"] == [0] * 11 for x in later)
+    assert udp.answer(START_POSE_RAD, QD)["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]  # states are back
+
+
+GOOD = {"q": list(START_POSE_RAD), "qd": QD}
+BAD_MESSAGES = {
+    "truncated JSON": (b'{"q": [0.1, 0.2', "json"),
+    "not an object": (b"[1, 2, 3]", "json"),
+    "q too short": (json.dumps({**GOOD, "q": GOOD["q"][:5]}).encode(), "q"),
+    "qd too long": (json.dumps({**GOOD, "qd": [*QD, 0.0]}).encode(), "qd"),
+    "qd missing": (json.dumps({"q": GOOD["q"]}).encode(), "qd"),
+    "a string in q": (json.dumps({**GOOD, "q": ["0.1", *GOOD["q"][1:]]}).encode(), "q"),
+    "NaN in q": (json.dumps({**GOOD, "q": [float("nan"), *GOOD["q"][1:]]}).encode(), "nonfinite"),
+    "Infinity in qd": (json.dumps({**GOOD, "qd": [*QD[:5], float("inf")]}).encode(), "nonfinite"),
+    "unknown joint name": (json.dumps({**GOOD, "name": ["a", "b", "c", "d", "e", "f"]}).encode(), "name"),
+    "repeated joint name": (json.dumps({**GOOD, "name": ["elbow"] * 6}).encode(), "name"),
+    "stamp not a number": (json.dumps({**GOOD, "t": "now"}).encode(), "t"),
+    "oversize datagram": (json.dumps({**GOOD, "pad": "x" * 5000}).encode(), "oversize"),
+    "not UTF-8": (b"\xff\xfe\x00", "json"),
+}
+
+
+def test_survives_each_bad_message_and_keeps_answering(udp):
+    """Last of the UDP tests: it stops the server and reads its statistics."""
+    want = udp.answer(START_POSE_RAD, QD)["levels"]
+    for what, (payload, _) in BAD_MESSAGES.items():
+        udp.send(payload)
+        if what.startswith(("NaN", "Infinity")):  # an undefined state: level 0 at once, not after the watchdog
+            r = udp.recv(timeout=0.09)
+            assert not r["fresh"] and r["levels"] == [0] * 11, what
+        assert udp.answer(START_POSE_RAD, QD)["levels"] == want, what
+    assert udp.proc.poll() is None
+    stats = udp.stop()
+    reasons = {}
+    for _, reason in BAD_MESSAGES.values():
+        reasons[reason] = reasons.get(reason, 0) + 1
+    assert stats["malformed_by_reason"] == reasons
+    assert stats["malformed"] == len(BAD_MESSAGES)
+    assert stats["fresh"] >= len(BAD_MESSAGES) + 1 and stats["stopped"] == "SIGTERM"
+    assert stats["latency_us"]["n"] == stats["fresh"] and stats["latency_us"]["p99"] > 0
+    err = "".join(udp.err)
+    assert err.count("malformed message (not valid JSON)") == 1  # reported once, then counted
+
+
+def test_stdin_lines_and_a_last_level_0_line_at_end_of_input(capsys, monkeypatch):
+    lines = [json.dumps({"t": 1.0, **GOOD}), '{"q": [1, 2', json.dumps({"t": 1.0, **GOOD}),
+             json.dumps({"t": 2.0, **GOOD})]  # the repeated stamp is the same sample: not fresh
+    r, w = os.pipe()
+    os.write(w, ("\n".join(lines) + "\n").encode())
+    os.close(w)
+    with open(r, "rb", buffering=0) as stdin:
+        monkeypatch.setattr(sys, "stdin", type("Stdin", (), {"buffer": stdin})())
+        assert main(["serve", "--stdin", "--per-message", "--policy", "link_velocity"]) == 0
+    cap = capsys.readouterr()
+    out = [json.loads(x) for x in cap.out.splitlines()]
+    fresh = [x for x in out if x["fresh"]]
+    assert [x["stamp_s"] for x in fresh] == [1.0, 2.0]
+    assert fresh[0]["levels"] == batch_outputs("link_velocity", [START_POSE_RAD], [QD]).levels[0].tolist()
+    assert out[-1]["levels"] == [0] * 11 and not out[-1]["fresh"]
+    stats = json.loads(cap.err.split("skinjax serve: stats ")[1])
+    assert stats["malformed_by_reason"] == {"json": 1} and stats["repeated_stamps"] == 1
+
+
+class FakeRtde:
+    """Stands in for ``rtde_receive`` (its method names): a controller whose timestamp advances only when told."""
+
+    def __init__(self):
+        self.t, self.connected, self.asked = 0.0, True, None
+
+    def RTDEReceiveInterface(self, host, frequency, variables):
+        self.asked = variables
+        return self
+
+    def isConnected(self):
+        return self.connected
+
+    def getTimestamp(self):
+        return self.t
+
+    def getActualQ(self):
+        return list(START_POSE_RAD)
+
+    def getActualQd(self):
+        return QD
+
+
+def test_rtde_source_uses_stamps_as_freshness():
+    fake, lines = FakeRtde(), []
+    src = serve.RtdeSource("ur", module=fake)
+    assert fake.asked == ["actual_q", "actual_qd", "timestamp"]
+    loop = serve.Loop(realtime.ThresholdEstimator(), lines.append, per_message=True, log=lambda s: None)
+    for _ in range(3):  # a stamp that does not advance is the same sample
+        src.poll(loop)
+    fake.t = 0.002
+    src.poll(loop)
+    assert loop.counts["fresh"] == 2 and loop.counts["repeated_stamps"] == 2
+    assert json.loads(lines[-1])["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+    fake.connected = False  # the cable is pulled: nothing fresh, the watchdog takes over
+    src.poll(loop)
+    loop.tick(loop.fresh_at_s + loop.max_age_s + 1e-3)
+    assert json.loads(lines[-1])["levels"] == [0] * 11 and loop.stale
+
+
+# ----------------------------------------------------------------------------- run, trace, replay, video
+RUN = ("--policy", "effective_mass", "--reaction", "stop", "--scenario", "+y:hand", "--rep", "0")
+
+
+@pytest.fixture(scope="module")
+def run_once(tmp_path_factory):
+    """One ``run --speed 0`` with a trace and a small video (without a working GL, the video is left out)."""
+    d = tmp_path_factory.mktemp("run")
+    trace, video = d / "trace.csv", d / "run.gif"
+    video_args = ("--record", str(video), "--record-fps", "5", "--record-size", "160x120")
+    r = cli("run", *RUN, "--speed", "0", "--quiet", "--trace", str(trace), *video_args)
+    no_gl = None
+    if r.returncode != 0 and "skinjax: error: --record: no offscreen OpenGL" in r.stderr:
+        no_gl = r.stderr.strip()
+        r = cli("run", *RUN, "--speed", "0", "--quiet", "--trace", str(trace))
+    assert r.returncode == 0, r.stderr
+    return r.stdout, trace, (video if no_gl is None else None), no_gl
+
+
+def test_run_agrees_with_the_batch_backend(run_once):
+    stdout, *_ = run_once
+    summary = stdout.splitlines()[0]
+    total = float(summary.split("total")[1].split()[0])
+    reacted = "reacted in" in summary
+    df = P.grid(policy="effective_mass", reaction="stop", scenario="+y:hand", rep=[1, 0])
+    prm = P.to_params(df)
+    res = backends.run(prm, rollout.SimConfig(), backend="mujoco", slots=1)  # two rows through one slot
+    want = rollout.results(res.state, prm)
+    assert reacted == bool(want["reacted"][1]) is True
+    assert total == pytest.approx(float(want["total_time_s"][1]), rel=0.02)
+
+
+def test_replay_of_a_run_trace_reproduces_its_levels(run_once, tmp_path, capsys):
+    _, trace, *_ = run_once
+    tr = pd.read_csv(trace)
+    assert tr["t_s"].is_monotonic_increasing and len(tr) > 400
+    levels = tr[[f"pad{p}_level" for p in range(11)]].to_numpy()
+    assert main(["serve", "--replay", str(trace), "--speed", "0"]) == 0
+    out = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    fresh = [x for x in out if x["fresh"]]
+    assert len(fresh) == pytest.approx(tr["t_s"].iloc[-1] * 25, abs=2)  # one line per 25 Hz period
+    row = {round(t, 6): i for i, t in enumerate(tr["t_s"])}
+    for x in fresh:
+        i = row[round(x["t_s"], 6)]
+        assert x["levels"] == levels[i].tolist(), x["t_s"]
+        est = tr[[f"pad{p}_force_est_n" for p in range(11)]].to_numpy()[i]
+        assert_close_or_both_nan([np.nan if v is None else v for v in x["force_n"]], est, "force")
+    assert len({tuple(x["levels"]) for x in fresh}) > 3  # the levels change during the rollout
+    # the same trace as parquet, through the loop in-process
+    pq = tmp_path / "trace.parquet"
+    tr.to_parquet(pq)
+    lines = []
+    loop = serve.Loop(realtime.ThresholdEstimator(), lines.append, log=lambda s: None)
+    serve.replay(loop, serve.read_trace(str(pq)), speed=0)
+    assert [json.loads(x)["levels"] for x in lines if json.loads(x)["fresh"]] == [x["levels"] for x in fresh]
+
+
+def test_record_writes_a_playable_video(run_once):
+    *_, video, no_gl = run_once
+    if video is None:
+        pytest.skip(f"no offscreen GL backend here: {no_gl}")
+    from PIL import Image, ImageSequence
+
+    with Image.open(video) as im:
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+    assert len(frames) >= 20 and frames[0].shape == (120, 160, 3)  # 5 fps over about 5 s
+    assert np.std(frames[len(frames) // 2]) > 5  # not blank
+    assert any(not np.array_equal(frames[0], f) for f in frames[1:])  # the robot moves
+
+
+def test_pacer_holds_wall_clock_time():
+    from types import SimpleNamespace
+
+    from skinjax.live import Pacer
+
+    p, t0 = Pacer(2.0), time.monotonic()
+    for t in np.arange(1, 41) * 0.01:  # 0.4 s simulated at 2x
+        p.add(SimpleNamespace(cs=SimpleNamespace(t_s=np.array([t]))))
+    assert 0.18 <= time.monotonic() - t0 <= 0.5
+
+
+# ----------------------------------------------------------------------------- bad command lines
+BAD_CLI = [
+    (["serve"], "input"),
+    (["serve", "--stdin", "--udp", "5000"], "input"),
+    (["serve", "--udp", "10.1.2.3:5000"], "--udp"),
+    (["serve", "--udp", "127.0.0.1:99999"], "--udp"),
+    (["serve", "--udp", "127.0.0.1:port"], "--udp"),
+    (["serve", "--stdin", "--rate", "0"], "--rate"),
+    (["serve", "--stdin", "--rate", "nan"], "--rate"),
+    (["serve", "--stdin", "--reply", "nowhere"], "--reply"),
+    (["serve", "--stdin", "--policy", "nope"], "policy"),
+    (["serve", "--stdin", "--human-mass", "-1"], "human_mass_kg"),
+    (["serve", "--replay", "/nonexistent/trace.csv"], "--replay"),
+    (["run", "--speed", "-1"], "--speed"),
+    (["run", "--record", "out.avi"], "--record"),
+    (["run", "--record-size", "big"], "--record-size"),
+    (["run", "--trace", "out.txt"], "--trace"),
+    (["run", "--policy", "nope"], "policy"),
+    (["run", "--scenario", "+q:hand"], "scenario"),
+]
+
+
+@pytest.mark.parametrize("argv,field", BAD_CLI, ids=[" ".join(a) for a, _ in BAD_CLI])
+def test_bad_options_give_one_error_line(capsys, argv, field):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"skinjax: error: {field}: "), err
+
+
+def test_rtde_without_ur_rtde_is_one_error_line(capsys):
+    try:
+        import rtde_receive  # noqa: F401
+
+        pytest.skip("ur_rtde is installed here")
+    except ImportError:
+        pass
+    assert main(["serve", "--rtde", "192.0.2.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["skinjax: error: --rtde: needs ur_rtde, the optional extra: pip install 'skinjax[ur]'"]
+
+
+def test_replay_of_a_trace_with_a_gap_goes_to_level_0(tmp_path):
+    t = np.round(np.arange(1, 31) * 0.01, 6)
+    t[15:] += 0.5  # the recording stopped for half a second
+    df = pd.DataFrame({"t_s": t, **{f"q{i}_rad": START_POSE_RAD[i] for i in range(6)},
+                       **{f"qd{i}_rad_s": QD[i] for i in range(6)}})
+    lines = []
+    loop = serve.Loop(realtime.ThresholdEstimator(), lines.append, log=lambda s: None)
+    stats = serve.replay(loop, df, speed=0)
+    out = [json.loads(x) for x in lines]
+    gap = [x for x in out if not x["fresh"] and 0.15 < x["t_s"] < 0.66]
+    assert gap and all(x["levels"] == [0] * 11 for x in gap)
+    assert math.isclose(gap[0]["t_s"], 0.15 + 2 / 25, abs_tol=1e-6)  # two 25 Hz periods after the last row
+    assert out[-2]["fresh"] and stats["stale_episodes"] == 1
