@@ -15,7 +15,8 @@ RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results" / "bench"
 
 def device_info() -> dict:
     dev = jax.devices()[0]
-    info = {"platform": dev.platform, "device": getattr(dev, "device_kind", str(dev)), "cpu_count": os.cpu_count(),
+    info = {"platform": dev.platform, "device": getattr(dev, "device_kind", str(dev)), "cpu": cpu_model(),
+            "cpu_count": os.cpu_count(),
             "jax": jax.__version__, "python": platform.python_version(), "date": datetime.date.today().isoformat()}
     try:
         import mujoco
@@ -30,6 +31,16 @@ def device_info() -> dict:
         except (OSError, subprocess.SubprocessError):
             pass
     return info
+
+
+def cpu_model() -> str:
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def write_section(path: pathlib.Path, section: str, payload: dict) -> pathlib.Path:

@@ -48,8 +48,8 @@ def levels_from_force(force_n, speed_m_s, force_limit_n: float) -> np.ndarray:
     """``iso.force_to_level`` with the default mode's at-rest rule of ``policies._iso_levels``, in
     numpy: F >= F_lim -> 0, >= F_lim/2 -> 1, else 2; a non-finite F (every comparison false) or a pad
     slower than ``UNDEFINED_SPEED_M_S`` -> 0 (docs/method.md §5.5). Few ufunc calls: this is per message."""
-    return ((force_n < force_limit_n).astype(np.int32) + (force_n < 0.5 * force_limit_n)) * (
-        speed_m_s >= D.UNDEFINED_SPEED_M_S)
+    levels = np.add(force_n < force_limit_n, force_n < 0.5 * force_limit_n, dtype=np.int32)
+    return levels * (speed_m_s >= D.UNDEFINED_SPEED_M_S)
 
 
 def _levi_civita() -> np.ndarray:
