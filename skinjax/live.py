@@ -222,9 +222,11 @@ class Pacer:
     """Holds the rollout to ``speed`` simulated seconds per wall second (0: no waiting)."""
 
     def __init__(self, speed: float):
-        self.speed, self.start = speed, None
+        self.speed, self.start, self.first_tick_wall_s = speed, None, None
 
     def add(self, v, slot: int = 0) -> None:
+        if self.first_tick_wall_s is None:  # after the controller's compile (or its cache load)
+            self.first_tick_wall_s = time.monotonic()
         if self.speed <= 0:
             return
         t = float(np.asarray(v.cs.t_s)[slot])
@@ -267,7 +269,8 @@ def main(args) -> int:
     cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat)
     m, meta = load_model(cfg.mass_set)
 
-    hooks: list = [Pacer(args.speed)]
+    pacer = Pacer(args.speed)
+    hooks: list = [pacer]
     trace = Trace(meta.n_pads) if trace_path is not None else None
     recorder = Recorder(m, meta, rec_path, size_px, args.record_fps) if rec_path is not None else None
     viewer = None
@@ -277,7 +280,8 @@ def main(args) -> int:
         except Exception as e:  # a display that cannot open a GL window: the status line instead
             print(f"skinjax run: no viewer ({e}); showing a status line", file=sys.stderr)
     elif args.viewer:
-        print("skinjax run: no display; showing a status line instead of the viewer", file=sys.stderr)
+        note = "" if args.quiet else "; a status line instead"
+        print(f"skinjax run: no display for the viewer{note}", file=sys.stderr)
     status = None if viewer is not None or args.quiet else Status()
     hooks += [h for h in (trace, recorder, viewer, status) if h is not None]
 
@@ -285,7 +289,6 @@ def main(args) -> int:
         for h in hooks:
             h.add(v)
 
-    t0 = time.monotonic()
     try:
         res = backends.run(prm, cfg, backend="mujoco", on_tick=on_tick)
     finally:
@@ -293,13 +296,14 @@ def main(args) -> int:
             status.close()
         if viewer is not None:
             viewer.close()
-    wall_s = time.monotonic() - t0
+    wall_s = time.monotonic() - (pacer.first_tick_wall_s or time.monotonic())
     frame = P.table(df).reset_index(drop=True)
     import pandas as pd
 
     out = pd.concat([frame, pd.DataFrame(rollout.results(res.state, prm))], axis=1)
     print(simulate.summary_line(next(out.itertuples())))
-    print(f"simulated {float(out.task_time_s.iloc[0]):.2f} s in {wall_s:.2f} s wall time")
+    print(f"simulated {float(out.task_time_s.iloc[0]):.2f} s in {wall_s:.2f} s wall time from the first tick "
+          f"(--speed {args.speed:g})")
     if trace is not None:
         trace.write(trace_path)
         print(f"wrote {len(trace.rows)} ticks to {trace_path}")

@@ -60,12 +60,12 @@ class JointOrder:
         self._perm: dict[tuple, list[int]] = {}
 
     def permutation(self, names) -> list[int]:
-        key = tuple(names) if isinstance(names, list) else None
+        if not isinstance(names, list) or len(names) != 6 or not all(isinstance(n, str) for n in names):
+            raise BadMessage("name", "expected a list of 6 joint names")
+        key = tuple(names)
         perm = self._perm.get(key)
         if perm is not None:
             return perm
-        if key is None or len(key) != 6 or not all(isinstance(n, str) for n in key):
-            raise BadMessage("name", "expected a list of 6 joint names")
         idx = [joint_index(n) for n in key]
         if None in idx:
             raise BadMessage("name", f"unknown joint name {key[idx.index(None)]!r}")
@@ -80,12 +80,19 @@ def _vector(msg: dict, key: str) -> list[float]:
     v = msg.get(key)
     if not isinstance(v, list) or len(v) != 6:
         raise BadMessage(key, f"expected a list of 6 numbers, got {_describe(v)}")
-    for x in v:
-        if type(x) not in (float, int):  # bool is an int subclass, not a joint value
-            raise BadMessage(key, f"expected a list of 6 numbers, got an entry {x!r}")
-    if not math.isfinite(math.fsum(v)):
+    return [_number(key, x) for x in v]
+
+
+def _number(key: str, x) -> float:
+    if type(x) not in (float, int):  # bool is an int subclass, not a joint value
+        raise BadMessage(key, f"expected numbers, got {x!r}"[:200])
+    try:
+        x = float(x)
+    except OverflowError:  # an integer beyond float range
+        raise BadMessage("nonfinite", f"{key} has a value beyond float range") from None
+    if not math.isfinite(x):
         raise BadMessage("nonfinite", f"{key} has a non-finite value")
-    return v
+    return x
 
 
 def _describe(v) -> str:
@@ -103,8 +110,11 @@ def joint_state(msg, order: JointOrder) -> tuple[float | None, list[float], list
         perm = order.permutation(names)
         q, qd = [q[i] for i in perm], [qd[i] for i in perm]
     t = msg.get("t")
-    if t is not None and (type(t) not in (float, int) or not math.isfinite(t)):
-        raise BadMessage("t", f"expected a finite number of seconds, got {t!r}")
+    if t is not None:
+        try:
+            t = _number("t", t)
+        except BadMessage:
+            raise BadMessage("t", f"expected a finite number of seconds, got {t!r}"[:200]) from None
     return t, q, qd
 
 
@@ -152,26 +162,27 @@ class Loop:
 
     # ---- input
     def handle(self, data: bytes, arrival_s: float) -> None:
-        """One datagram or line."""
+        """One datagram or line. Never raises: whatever goes wrong with a message is counted."""
         self.counts["messages"] += 1
         try:
             if len(data) > self.max_bytes:
                 raise BadMessage("oversize", f"more than {self.max_bytes} bytes")
             try:
                 msg = json.loads(data)
-            except (ValueError, UnicodeDecodeError):
+            except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError; deep nesting recurses
                 raise BadMessage("json", "not valid JSON") from None
             stamp, q, qd = joint_state(msg, self.order)
+            self.joint_state(stamp, q, qd, arrival_s)
         except BadMessage as e:
             self.bad(e, arrival_s)
-            return
-        self.joint_state(stamp, q, qd, arrival_s)
+        except Exception as e:  # a case the checks above missed: fail safe and keep serving
+            self.bad(BadMessage("error", f"{type(e).__name__}: {e}"[:200]), arrival_s)
 
     def bad(self, e: BadMessage, arrival_s: float) -> None:
         n = self.malformed[e.reason] = self.malformed[e.reason] + 1
         if n == 1 or math.log10(n).is_integer():  # the first, then at 10, 100, ...
             self.log(f"malformed message ({e.detail}); skipped, {n} of this kind so far")
-        if e.reason == "nonfinite":  # the sender reports an undefined state: do not keep the old one
+        if e.reason in ("nonfinite", "error"):  # an undefined state: do not keep the old one
             self._enter_stale(arrival_s, "a non-finite joint state")
 
     def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
@@ -210,7 +221,7 @@ class Loop:
 
     def tick(self, now_s: float) -> None:
         """The watchdog, and the output of a rate period that has come."""
-        if not self.stale and now_s - self.fresh_at_s > self.max_age_s:
+        if not self.stale and now_s - self.fresh_at_s >= self.max_age_s:
             self._enter_stale(now_s, f"no fresh joint state for {(now_s - self.fresh_at_s) * 1e3:.0f} ms")
         if self.next_tick_s is None or now_s >= self.next_tick_s:
             if self.stale:
@@ -463,6 +474,15 @@ def read_trace(path: str):
     missing = [c for c in ("t_s", *TRACE_Q, *TRACE_QD) if c not in df.columns]
     if missing:
         raise InputError("--replay", f"{p!r} lacks the columns {', '.join(missing)}")
+    for c in ("t_s", *TRACE_Q, *TRACE_QD):
+        try:
+            df[c] = df[c].astype(np.float64)
+        except (TypeError, ValueError):
+            raise InputError("--replay", f"column {c} of {p!r} is not numeric") from None
+    if len(df) == 0:
+        raise InputError("--replay", f"{p!r} has no rows")
+    if not df["t_s"].is_monotonic_increasing:
+        raise InputError("--replay", f"t_s of {p!r} goes backwards")
     return df
 
 
@@ -488,7 +508,7 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
         clock_t[0] = ti
         loop.counts["messages"] += 1
         q, qd = Q[i].tolist(), QD[i].tolist()
-        if not math.isfinite(math.fsum(q) + math.fsum(qd)) or not math.isfinite(ti):
+        if not all(map(math.isfinite, q + qd)) or not math.isfinite(ti):
             loop.bad(BadMessage("nonfinite", f"row {i} has a non-finite value"), ti)
         else:
             loop.joint_state(None, q, qd, ti)

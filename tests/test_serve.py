@@ -189,6 +189,9 @@ BAD_MESSAGES = {
     "stamp not a number": (json.dumps({**GOOD, "t": "now"}).encode(), "t"),
     "oversize datagram": (json.dumps({**GOOD, "pad": "x" * 5000}).encode(), "oversize"),
     "not UTF-8": (b"\xff\xfe\x00", "json"),
+    "deeply nested JSON": (b"[" * 4000, "json"),
+    "an integer beyond float range": (json.dumps({**GOOD, "q": [10**400, *GOOD["q"][1:]]}).encode(), "nonfinite"),
+    "names not strings": (json.dumps({**GOOD, "name": [[1], {}, 2, 3, 4, 5]}).encode(), "name"),
 }
 
 
@@ -197,7 +200,7 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
     want = udp.answer(START_POSE_RAD, QD)["levels"]
     for what, (payload, _) in BAD_MESSAGES.items():
         udp.send(payload)
-        if what.startswith(("NaN", "Infinity")):  # an undefined state: level 0 at once, not after the watchdog
+        if BAD_MESSAGES[what][1] == "nonfinite":  # an undefined state: level 0 at once, not after the watchdog
             r = udp.recv(timeout=0.09)
             assert not r["fresh"] and r["levels"] == [0] * 11, what
         assert udp.answer(START_POSE_RAD, QD)["levels"] == want, what
