@@ -79,8 +79,8 @@ def cpu_section(n: int) -> dict:
         "policy_update_jit_s": policy_only, "full_update_s": full_update, "reference_loop_s": ref,
         "speedup_full_update_vs_reference": ref / full_update, "speedup_policy_vs_reference": ref / policy_only,
         "levels_agree_with_reference": bool(np.array_equal(ref_levels, ours)), "iterations": n,
-        "note": "median of n calls; full_update = ThresholdEstimator.update: MuJoCo C pad Jacobians and M + the "
-                "jitted policy; policy_update_jit = the jitted policy alone on precomputed Jacobians and M",
+        "note": "median of n calls; full_update = ThresholdEstimator.update (since issue 13 its numpy path, "
+                "bench/serve_latency.py); policy_update_jit = the jitted policy alone on precomputed Jacobians and M",
     }
 
 

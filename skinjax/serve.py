@@ -314,6 +314,9 @@ class UdpSource:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    def close(self) -> None:
+        self.sock.close()
+
     def read(self, loop: Loop) -> None:
         while True:
             try:
@@ -328,7 +331,8 @@ class UdpSource:
 class StdinSource:
     def __init__(self, max_bytes: int, stream=None):
         self.fd = (stream or sys.stdin.buffer).fileno()
-        os.set_blocking(self.fd, False)
+        self.was_blocking = os.get_blocking(self.fd)
+        os.set_blocking(self.fd, False)  # the flag is shared with whoever else holds the terminal: restored in close
         self.buf = b""
         self.max_bytes = max_bytes
         self.skipping = False  # inside an oversize line: drop it up to its newline
@@ -337,6 +341,9 @@ class StdinSource:
 
     def fileno(self) -> int:
         return self.fd
+
+    def close(self) -> None:
+        os.set_blocking(self.fd, self.was_blocking)
 
     def read(self, loop: Loop) -> None:
         try:
@@ -455,6 +462,8 @@ def run_loop(loop: Loop, source) -> dict:
         sel.close()
         wake_r.close()
         wake_w.close()
+        if hasattr(source, "close"):
+            source.close()
     return loop.finish(loop.clock(), stop[0] if stop else "end of input")
 
 
@@ -564,6 +573,9 @@ def main(args) -> int:
             write(line + "\n")
             sys.stdout.flush()
 
+    from skinjax.model import START_POSE_RAD
+
+    est.update(START_POSE_RAD, np.zeros(6))  # one-time costs (paper_compat compiles) before any message
     source = None
     if args.stdin:
         source = StdinSource(args.max_bytes)

@@ -32,7 +32,7 @@ def test_fresh_message_equals_batch_thresholds(estimators, name, paper):
     out = est.update(START_POSE_RAD, QD, stamp_s=NOW_S - 0.05, now_s=NOW_S)  # 50 ms old, limit 100 ms
     ref = batch_reference(est, START_POSE_RAD, QD)
     assert np.asarray(out.levels).tolist() == np.asarray(ref.levels).tolist()
-    # the real-time path casts MuJoCo's Jacobians and M to float32 first: measured 4e-7 relative
+    # the batch functions run in float32, the real-time path in float64 (paper_compat: float32 too)
     for field in ("speed_m_s", "effective_mass_kg", "force_n"):
         np.testing.assert_allclose(getattr(out, field), np.asarray(getattr(ref, field)), rtol=1e-5, atol=1e-6,
                                    err_msg=field)
