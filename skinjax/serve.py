@@ -553,6 +553,11 @@ def main(args) -> int:
         if not is_loopback(host) and host != args.bind:
             raise InputError("--udp", f"{host} is not loopback; pass --bind {host} to listen there on purpose")
     reply = parse_address("--reply", args.reply) if args.reply else None
+    if reply is not None:
+        try:  # a name that does not resolve would fail every send, silently
+            socket.getaddrinfo(reply[0], reply[1], type=socket.SOCK_DGRAM)
+        except OSError as e:
+            raise InputError("--reply", f"cannot resolve {reply[0]!r}: {e.strerror or e}") from None
     df = read_trace(args.replay) if args.replay else None
     est = realtime.ThresholdEstimator(
         policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
