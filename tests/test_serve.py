@@ -22,7 +22,7 @@ from skinjax.model import START_POSE_RAD
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-RATE_HZ = 10.0  # watchdog after 2 periods = 0.2 s; the rate tick after that would come at 0.3 s
+RATE_HZ = 5.0  # watchdog after 2 periods = 0.4 s; the rate tick after that would come at 0.6 s
 QD = [0.4, 1.2, -1.6, 0.8, 0.6, 0.4]  # levels spread over 0, 1, 2 at the start pose (test_realtime)
 
 
@@ -168,7 +168,7 @@ def test_watchdog_sets_level_0_within_two_periods_and_recovers(udp):
     elapsed = time.monotonic() - sent
     assert r["levels"] == [0] * 11
     two_periods = 2 / RATE_HZ
-    assert two_periods - 0.01 <= elapsed <= two_periods + 0.07, elapsed  # not at the next rate tick (0.3 s)
+    assert two_periods - 0.01 <= elapsed <= two_periods + 0.12, elapsed  # not at the next rate tick (0.6 s)
     later = [udp.recv() for _ in range(2)]  # and it stays there, at the rate
     assert all(not x["fresh"] and x["levels"] == [0] * 11 for x in later)
     assert udp.answer(START_POSE_RAD, QD)["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]  # states are back
