@@ -259,9 +259,9 @@ def main(args) -> int:
         raise InputError("--record-fps", f"must be in (0, {D.CONTROL_RATE_HZ:g}] (got {args.record_fps:g})")
     from skinjax.sweeps.runner import check_writable
 
-    for p in (trace_path, rec_path):
+    for field, p in (("--trace", trace_path), ("--record", rec_path)):
         if p is not None:
-            check_writable(p.parent if str(p.parent) else pathlib.Path("."))
+            check_writable(p.parent, field)
     df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
                 region=args.region, seed=args.seed, rep=args.rep)

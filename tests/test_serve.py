@@ -377,6 +377,8 @@ BAD_CLI = [
     (["run", "--record", "out.avi"], "--record"),
     (["run", "--record-size", "big"], "--record-size"),
     (["run", "--trace", "out.txt"], "--trace"),
+    (["run", "--trace", "/proc/no/trace.csv"], "--trace"),
+    (["run", "--record-fps", "0"], "--record-fps"),
     (["run", "--policy", "nope"], "policy"),
     (["run", "--scenario", "+q:hand"], "scenario"),
 ]
@@ -387,6 +389,18 @@ def test_bad_options_give_one_error_line(capsys, argv, field):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"skinjax: error: {field}: "), err
+
+
+def test_mp4_without_imageio_is_one_error_line(capsys):
+    try:
+        import imageio.v3  # noqa: F401
+
+        pytest.skip("imageio is installed here")
+    except ImportError:
+        pass
+    assert main(["run", "--record", "run.mp4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("skinjax: error: --record: writing .mp4 needs imageio"), err
 
 
 def test_rtde_without_ur_rtde_is_one_error_line(capsys):
