@@ -183,7 +183,8 @@ class Loop:
         if n == 1 or math.log10(n).is_integer():  # the first, then at 10, 100, ...
             self.log(f"malformed message ({e.detail}); skipped, {n} of this kind so far")
         if e.reason in ("nonfinite", "error"):  # an undefined state: do not keep the old one
-            self._enter_stale(arrival_s, "a non-finite joint state")
+            self._enter_stale(arrival_s, "a non-finite joint state" if e.reason == "nonfinite" else
+                              "a message that could not be handled")
 
     def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
         """A well-formed state (six finite angles and velocities in the model's order)."""
@@ -192,6 +193,8 @@ class Loop:
             if last is not None and last - D.STAMP_RESET_S < stamp <= last:
                 self.counts["repeated_stamps"] += 1  # the same sample again, or out of order: not fresh
                 return
+            if last is not None and stamp <= last:
+                self.counts["stamp_resets"] += 1  # the sender's clock restarted (a rebooted controller)
             self.last_stamp_s = stamp
             if self.stamp_max_age_s is not None and time.time() - stamp > self.stamp_max_age_s:
                 self.counts["stale_stamps"] += 1  # epoch stamps only (--stamp-max-age)
@@ -258,7 +261,8 @@ class Loop:
         self.stamp_s = None
         self._emit(None, False, now_s)
         stats = {"stopped": why, **{k: self.counts[k] for k in (
-            "messages", "fresh", "replies", "failsafe_replies", "stale_episodes", "stale_stamps", "repeated_stamps")},
+            "messages", "fresh", "replies", "failsafe_replies", "stale_episodes", "stale_stamps", "repeated_stamps",
+            "stamp_resets")},
             "malformed": sum(self.malformed.values()), "malformed_by_reason": dict(self.malformed),
             "latency_us": percentiles_us(self.latency_s), "latency_is": self.latency_is}
         lat = stats["latency_us"]
@@ -317,8 +321,10 @@ class UdpSource:
     def close(self) -> None:
         self.sock.close()
 
+    burst = 64  # datagrams per wake at most: a flood must not starve the watchdog and the rate
+
     def read(self, loop: Loop) -> None:
-        while True:
+        for _ in range(self.burst):
             try:
                 data = self.sock.recv(self.bufsize)
             except (BlockingIOError, InterruptedError):
