@@ -37,6 +37,7 @@ def random_states(n, seed=0):
     qd = rng.uniform(-1.2, 1.2, (n, 6))
     qd[0] = 0.0  # every pad at rest: undefined direction, level 0
     qd[1, 1:] = 0.0  # only the base turns
+    qd[2, :5] = 0.0  # only wrist_3 turns: pads 0-9 exactly at rest, pad 10 moving
     return q, qd
 
 
@@ -73,7 +74,7 @@ def test_numpy_path_equals_batch_functions(policy):
     if policy in ("link_velocity", "effective_mass"):
         assert set(np.unique(ref.levels)) == {0, 1, 2}  # the states exercise every level
         assert outs[0].levels.tolist() == [0] * 11  # at rest: no direction, no estimate
-    assert est.update(q[2], qd[2], stamp_s=0.0, now_s=1.0).levels.tolist() == [0] * 11  # stale
+    assert est.update(q[3], qd[3], stamp_s=0.0, now_s=1.0).levels.tolist() == [0] * 11  # stale
 
 
 # ----------------------------------------------------------------------------- UDP subprocess
