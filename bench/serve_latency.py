@@ -67,6 +67,7 @@ def update_section(n: int, rounds: int = 5) -> dict:
         "speedup_update_vs_reference_loop": med["reference_loop"] / med["update"],
         "speedup_update_vs_jitted_update": med["jitted_update"] / med["update"],
         "update_p99_s": float(np.percentile(np.concatenate(samples["update"]), 99)),
+        "target_update_s": 50e-6, "target_speedup_vs_reference_loop": 2.0,
         "levels_agree_with_reference_loop": bool(np.array_equal(levels, reference_loop(m, d, meta, q, qd))),
         "levels": levels.tolist(), "iterations_each": n,
         "note": "median of n calls each, interleaved in 5 blocks; update = ThresholdEstimator.update "
