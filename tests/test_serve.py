@@ -88,6 +88,7 @@ class UdpServer:
              f"127.0.0.1:{self.rx.getsockname()[1]}", "--rate", str(RATE_HZ), "--per-message", *extra],
             env=ENV, stderr=subprocess.PIPE, text=True)
         self.err: list[str] = []
+        self.stamp_s = 1000.0
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             line = self.proc.stderr.readline()
@@ -116,7 +117,8 @@ class UdpServer:
 
     def answer(self, q, qd, **extra) -> dict:
         """Send a fresh state; the reply that answers it (its stamp), skipping the watchdog's lines."""
-        t = time.time()
+        self.stamp_s += 0.002  # stamps must advance, or the message is a repeat
+        t = self.stamp_s
         self.send({"t": t, "q": list(map(float, q)), "qd": list(map(float, qd)), **extra})
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
@@ -202,7 +204,7 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
     for what, (payload, _) in BAD_MESSAGES.items():
         udp.send(payload)
         if BAD_MESSAGES[what][1] == "nonfinite":  # an undefined state: level 0 at once, not after the watchdog
-            r = udp.recv(timeout=0.09)
+            r = udp.recv(timeout=0.3)  # the watchdog would take 0.4 s
             assert not r["fresh"] and r["levels"] == [0] * 11, what
         assert udp.answer(START_POSE_RAD, QD)["levels"] == want, what
     assert udp.proc.poll() is None
