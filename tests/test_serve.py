@@ -203,7 +203,7 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
     want = udp.answer(START_POSE_RAD, QD)["levels"]
     for what, (payload, _) in BAD_MESSAGES.items():
         udp.send(payload)
-        if BAD_MESSAGES[what][1] == "nonfinite":  # an undefined state: level 0 at once, not after the watchdog
+        if BAD_MESSAGES[what][1] == "nonfinite":  # an undefined state: a level-0 line before the watchdog
             r = udp.recv(timeout=0.3)  # the watchdog would take 0.4 s
             assert not r["fresh"] and r["levels"] == [0] * 11, what
         assert udp.answer(START_POSE_RAD, QD)["levels"] == want, what
