@@ -431,3 +431,27 @@ def test_replay_of_a_trace_with_a_gap_goes_to_level_0(tmp_path):
     assert gap and all(x["levels"] == [0] * 11 for x in gap)
     assert math.isclose(gap[0]["t_s"], 0.15 + 2 / 25, abs_tol=1e-6)  # two 25 Hz periods after the last row
     assert out[-2]["fresh"] and stats["stale_episodes"] == 1
+
+
+def test_loop_rate_watchdog_and_non_finite_on_a_fake_clock():
+    lines, now = [], [0.0]
+    loop = serve.Loop(realtime.ThresholdEstimator(), lines.append, rate_hz=25.0, clock=lambda: now[0],
+                      log=lambda s: None)
+    out = lambda: [json.loads(x) for x in lines]
+    loop.tick(0.0)  # no state yet: level 0
+    assert out()[-1]["levels"] == [0] * 11 and not out()[-1]["fresh"]
+    loop.handle(json.dumps({"t": 1.0, **GOOD}).encode(), 0.01)
+    assert len(lines) == 1  # at a rate, answers go out on the ticks only
+    assert loop.next_wake(0.01) == pytest.approx(0.04)
+    loop.tick(0.04)
+    assert out()[-1]["fresh"] and out()[-1]["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+    assert loop.next_wake(0.05) == pytest.approx(0.08)  # the next tick, before the watchdog at 0.09
+    loop.tick(0.08)
+    assert loop.next_wake(0.085) == pytest.approx(0.09)  # the watchdog's deadline comes before the tick at 0.12
+    loop.tick(0.09)
+    assert loop.stale and out()[-1]["levels"] == [0] * 11
+    loop.handle(json.dumps({"t": 2.0, **GOOD}).encode(), 0.10)
+    assert not loop.stale
+    n = len(lines)
+    loop.handle(json.dumps({**GOOD, "qd": [*QD[:5], float("nan")]}).encode(), 0.11)  # undefined: at once
+    assert len(lines) == n + 1 and out()[-1]["levels"] == [0] * 11 and loop.stale
