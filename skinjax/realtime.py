@@ -52,69 +52,49 @@ def levels_from_force(force_n, speed_m_s, force_limit_n: float) -> np.ndarray:
     return levels * (speed_m_s >= D.UNDEFINED_SPEED_M_S)
 
 
-def _levi_civita() -> np.ndarray:
-    """(3, 9) E with (a @ E).reshape(3, 3) = [a]x, the cross-product matrix of a."""
-    eps = np.zeros((3, 3, 3))
-    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-        eps[i, j, k], eps[i, k, j] = 1.0, -1.0
-    return eps.transpose(1, 0, 2).reshape(3, 9)
-
-
 class PadKinematics:
     """Pad-point velocities and Khatib masses of one robot from MuJoCo C, all pads at once (float64).
 
-    A pad point's Jacobian column for hinge j is a_j x (p - anchor_j) (docs/method.md §5), zero for
-    joints after the pad's link; MuJoCo's sparse factor of M (``mj_factorM``/``mj_solveM``) gives
-    M^-1 J^T v without forming M. Same values as ``kinematics.from_mujoco`` + ``effective_mass_kg``.
+    ``mj_jacSite`` writes the 11 pad-point Jacobians into one preallocated (P, 3, nv) array, and
+    MuJoCo's sparse factor of M (``mj_factorM``/``mj_solveM``) gives M^-1 J^T u without forming M or
+    inverting it; the rest is a few whole-array numpy operations. The body part's dofs are decoupled
+    from the arm (docs/method.md §1) and have zero columns in the pads' Jacobians, so the full-nv
+    solve gives the arm's. Same values as ``kinematics.from_mujoco`` + ``effective_mass_kg``.
     """
 
     def __init__(self, m: mujoco.MjModel, meta: ModelMeta):
         self.m, self.meta = m, meta
         self.d = mujoco.MjData(m)
-        dof = np.asarray(meta.joint_dof_adr)
-        jnt = np.array([int(np.nonzero(m.jnt_dofadr == k)[0][0]) for k in dof])
-        assert all(m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in jnt), "arm joints must be hinges"
         # index arrays as slices where contiguous: a view instead of a fancy-index copy per call
-        self.qpos, self.jnt, self.dof = _slice(meta.joint_qpos_adr), _slice(jnt), _slice(dof)
-
-        def ancestors(b):
-            out = set()
-            while b > 0:
-                out.add(int(b))
-                b = int(m.body_parentid[b])
-            return out
-
-        site_body = m.site_bodyid[meta.pad_site_ids]
-        moves = [[int(m.jnt_bodyid[j]) in ancestors(b) for j in jnt] for b in site_body]
-        self.mask = np.asarray(moves, float).T[:, None, :]  # (6, 1, P): joint j moves pad p
-        self.pad_sites = np.asarray(meta.pad_site_ids)
-        self.E = _levi_civita()
+        self.qpos, self.dof = _slice(meta.joint_qpos_adr), _slice(meta.joint_dof_adr)
         P = meta.n_pads
-        self.w = np.zeros((P, m.nv))  # rows J_p^T v in MuJoCo's dof layout (body-part dofs stay 0)
+        self.jac = np.zeros((P, 3, m.nv))
+        self.jac_rows = [(self.jac[k], int(s)) for k, s in enumerate(meta.pad_site_ids)]  # views mj_jacSite fills
+        self.qvel = np.zeros(m.nv)  # arm joint velocities in MuJoCo's dof layout, the body part's 0
         self.x = np.zeros((P, m.nv))
 
     def update(self, q: np.ndarray, qd: np.ndarray):
-        """-> pad velocities (3, P) m/s, speeds (P,) m/s, and m_u (P,) kg along each pad's velocity
+        """-> pad velocities (P, 3) m/s, speeds (P,) m/s, and m_u (P,) kg along each pad's velocity
         (along (1, 1, 1) for a pad at rest, as ``policies.effective_mass``)."""
-        m, d = self.m, self.d
+        m, d, jac = self.m, self.d, self.jac
         d.qpos[self.qpos] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_crb(m, d)
         mujoco.mj_factorM(m, d)
-        skew = (d.xaxis[self.jnt] @ self.E).reshape(6, 3, 3)
-        r = (d.site_xpos[self.pad_sites].T - d.xanchor[self.jnt][:, :, None]) * self.mask  # (6, 3, P)
-        jac = skew @ r  # (6, 3, P): jac[j, :, p] = a_j x (p - anchor_j)
-        vel = (qd @ jac.reshape(6, -1)).reshape(3, -1)
-        sq = (vel * vel).sum(0)
+        for rows, site in self.jac_rows:
+            mujoco.mj_jacSite(m, d, rows, None, site)
+        self.qvel[self.dof] = qd
+        vel = jac @ self.qvel
+        sq = (vel * vel).sum(1)
         speed = np.sqrt(sq)
         u = vel
         if not sq.all():  # a pad at rest: the batch path's stand-in direction
-            u = np.where(sq > 0, vel, 1.0)
-            sq = (u * u).sum(0)
-        self.w[:, self.dof] = (jac * u).sum(1).T  # J_p^T u
-        mujoco.mj_solveM(m, d, self.x, self.w)
-        mass = sq / (self.x * self.w).sum(1)  # |u|^2 / (u^T J M^-1 J^T u); body-part dofs of w are 0
+            u = np.where(sq[:, None] > 0, vel, 1.0)
+            sq = (u * u).sum(1)
+        w = (jac * u[:, :, None]).sum(1)  # (P, nv) rows J_p^T u
+        mujoco.mj_solveM(m, d, self.x, w)
+        mass = sq / (self.x * w).sum(1)  # |u|^2 / (u^T J M^-1 J^T u)
         return vel, speed, mass
 
 
