@@ -4,7 +4,7 @@
 levels, force estimates and robot masses. In the default mode it runs MuJoCo C's kinematics,
 composite inertia and its factorised M, then a few whole-array numpy float64 operations for all
 pads at once (``PadKinematics``, ``levels_from_force``; docs/method.md §13): no per-pad Python and
-no jitted dispatch, 3.7x faster than a plain per-pad MuJoCo C + numpy loop in the same run
+no jitted dispatch, 4x faster than a plain per-pad MuJoCo C + numpy loop in the same run
 (``bench/serve_latency.py``). ``paper_compat`` (chain-truncated inertias, docs/method.md §5.6)
 takes the jitted batch functions. It fails safe: a malformed, non-finite or stale message gives
 every pad level 0 (docs/method.md §5.5).
