@@ -129,12 +129,14 @@ def main() -> None:
     if "a" not in skip:
         out["refill_mjx"] = refill_mjx(args.rows or (65_536 if gpu else 16), args.slots, args.chunk_ticks)
         print("refill mjx", out["refill_mjx"], flush=True)
+        write_section(args.out, info["platform"], out)  # each part as it ends: a time limit keeps what ran
     if "b" not in skip:
         from throughput import pipeline_mjx
 
         batch = out.get("refill_mjx", {}).get("slots") or (65_536 if gpu else 8)  # the refill's slot count
         out["lockstep_pipeline_mjx"] = pipeline_mjx(batch, 50 if gpu else 5, "jax")
         print("lock-step pipeline", out["lockstep_pipeline_mjx"], flush=True)
+        write_section(args.out, info["platform"], out)
     raws, cs = [], []
     c_rows = args.c_rows or (2048 if gpu else 256)
     for rep in range(max(1, args.reps)):  # c d c d ... c: every d between two raw runs

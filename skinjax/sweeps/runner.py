@@ -168,6 +168,12 @@ def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
     if not grid_path.exists():
         raise InputError("DIR", f"{str(out_dir)!r} holds no run (no grid.parquet)")
     done = sorted((out_dir / "chunks").glob("[0-9]*.parquet"))
+    if not done and (out_dir / "rollouts.parquet").exists():
+        done = [out_dir / "rollouts.parquet"]  # a finished run kept without its chunks (results/sweeps/)
+        g = pd.read_parquet(grid_path, columns=["chunk_size"]) if "chunk_size" in _schema(grid_path) else None
+        rows = pd.read_parquet(done[0])
+        n_chunks = -(-len(rows) // int(g["chunk_size"].iloc[0])) if g is not None else 1
+        return rows, n_chunks, n_chunks
     if not done:
         raise InputError("DIR", f"{str(out_dir)!r} has no finished chunk yet")
     try:
