@@ -36,6 +36,12 @@ STOP_OBSTACLE_LIFETIME_S = 1.0  # STOP runs: the body part stays at most this lo
 RELEASE_DELAY_S = 0.05  # the body part withdraws this long after its first contact ends
 CONTACT_THRESHOLD_N = 1.0  # contact force above which a substep counts as touching
 SPAWN_GAP_M = 0.002  # clearance between pad and body part when it appears
+# A quasi-static contact backs the body part by a fixed support: its free body gets this mass and
+# inertia. Its recoil under a 1 kN push held for 1 s is 50 um. MuJoCo reports the mass matrix as
+# singular from 1e8 kg on (beside the 0.05 kg plate).
+SUPPORT_MASS_KG = 1e7
+SUPPORT_INERTIA_KG_M2 = 1e5
+CONTACT_TYPE = "transient"
 
 # --- skin (§4)
 LEVEL_FRACTIONS = (0.05, 0.75, 0.95)  # level 0 sits 5 sigma above the default noise

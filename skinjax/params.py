@@ -13,7 +13,9 @@ from skinjax import defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS
 from skinjax.rollout.types import (
+    CONTACT_TYPES,
     REACTIONS,
+    ContactType,
     HumanParams,
     ReactionParams,
     RolloutParams,
@@ -32,7 +34,7 @@ DEFAULTS = dict(
     level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
     hand_level=D.BODY_PART_LEVELS[2], pressure_range_n=D.PRESSURE_RANGE_N, pressure_tau_s=D.PRESSURE_TAU_S,
     noise_std=D.NOISE_STD, trigger_progress=D.TRIGGER_PROGRESS, trigger_jitter=D.TRIGGER_JITTER,
-    obstacle_lifetime_s=float("nan"), seed=0, region="",
+    obstacle_lifetime_s=float("nan"), seed=0, region="", contact_type=D.CONTACT_TYPE,
 )
 SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
 
@@ -57,6 +59,13 @@ def _reaction_id(name: str) -> int:
     if key not in REACTIONS:
         raise InputError("reaction", f"unknown {name!r}; choose one of {', '.join(REACTIONS)}")
     return REACTIONS.index(key)
+
+
+def _contact_type_id(name: str) -> int:
+    key = str(name).lower()
+    if key not in CONTACT_TYPES:
+        raise InputError("contact_type", f"unknown {name!r}; choose one of {', '.join(CONTACT_TYPES)}")
+    return CONTACT_TYPES.index(key)
 
 
 def _numeric(df: pd.DataFrame, col: str) -> np.ndarray:
@@ -117,6 +126,8 @@ def _columns() -> dict[str, Column]:
         C("reaction", "", "what the robot does when a pad fires (§6)", choices=REACTIONS),
         C("scenario", "", "task phase and body part of the contact, or none (§3)", choices=SCENARIOS + ("none",)),
         C("region", "", "ISO/TS 15066 body region: sets k and the limits (§8); empty = none", choices=regions),
+        C("contact_type", "", "transient (a free body part) or quasi_static (backed by a fixed support: "
+          "clamping, judged against the quasi-static limit) (§3)", choices=CONTACT_TYPES),
         C("v_max_m_s", "m/s", "TCP speed of the task (§2)", positive=True, hi=D.V_MAX_LIMIT_M_S),
         C("human_mass_kg", "kg", "mass of the body part, m_H (§1)", positive=True, hi=D.HUMAN_MASS_LIMIT_KG),
         C("stiffness_n_m", "N/m", "tissue spring of the body part, k (§1)", positive=True, hi=D.STIFFNESS_LIMIT_N_M),
@@ -173,9 +184,13 @@ def apply_regions(df: pd.DataFrame) -> pd.DataFrame:
         if isinstance(name, str) and name:
             r = iso.body_region(name)
             sel = (df["region"] == name).to_numpy()
+            # a clamping row is judged, and its ISO policies plan, against the quasi-static limit (1x
+            # Annex A), as a risk assessment that found the clamping hazard would set them
+            qs = sel & (df["contact_type"].astype(str).str.lower() == "quasi_static").to_numpy()
+            lim = np.where(qs, r.quasi_static_force_n, r.transient_force_limit_n)[sel]
             df.loc[sel, "stiffness_n_m"] = r.stiffness_n_m
-            df.loc[sel, "region_force_limit_n"] = r.transient_force_limit_n
-            df.loc[sel, "force_limit_n"] = r.transient_force_limit_n
+            df.loc[sel, "region_force_limit_n"] = lim
+            df.loc[sel, "force_limit_n"] = lim
     return df
 
 
@@ -194,7 +209,10 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
     rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
     sc = _per_value(df["scenario"], parse_scenario).astype(np.int32).reshape(n, 2)
-    text_cols = ("policy", "reaction", "scenario", "region")
+    ct = _per_value(df["contact_type"], _contact_type_id).astype(np.int32)
+    if np.any((ct == ContactType.QUASI_STATIC) & (sc[:, 0] < 0)):
+        raise InputError("contact_type", "quasi_static needs a scenario with a body part to clamp (got 'none')")
+    text_cols = ("policy", "reaction", "scenario", "region", "contact_type")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     for c in num:
         if c != "obstacle_lifetime_s":
@@ -225,7 +243,7 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         human=HumanParams(phase=sc[:, 0], body_part=sc[:, 1], mass_kg=f(num["human_mass_kg"]),
                           stiffness_n_m=f(num["stiffness_n_m"]), pad_stiffness_n_m=f(num["pad_stiffness_n_m"]),
                           trigger_progress=f(trig), lifetime_s=f(life),
-                          force_limit_n=f(num["region_force_limit_n"])),
+                          force_limit_n=f(num["region_force_limit_n"]), contact_type=ct),
         skin=SkinParams(level_fractions=f(fr), pressure_range_n=f(num["pressure_range_n"]),
                         pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),
         reaction=ReactionParams(kind=rea),

@@ -42,13 +42,13 @@ def passive():
 
 
 def test_passive_peak_spring_force_matches_the_closed_form(passive):
-    """Measured 0.957-1.004 (the hand pads lowest: the 50 g plate and the wrist turning under the load)."""
+    """Measured 0.957-0.986 (the hand pads lowest: the 50 g plate and the wrist turning under the load)."""
     df = passive
     print("\n", df[["scenario", "contact_pad", "human_mass_kg", "stiffness_n_m", "speed_before_contact_m_s",
                     "effective_mass_before_contact_kg", "closed_n", "peak_spring_force_n", "ratio",
                     "sensor_ratio"]].round(3).to_string())
     assert df["contact"].all() and not df["reacted"].any() and not df["nonfinite"].any()
-    assert set(df["contact_pad"]) == {6, 10}
+    assert set(df["contact_pad"]) == {9, 10}  # the paper's pad rule (docs/method.md §3)
     np.testing.assert_allclose(df["ratio"], 1.0, atol=0.05)
 
 
@@ -69,3 +69,34 @@ def test_passive_arm_is_mujoco_only():
     with pytest.raises(InputError) as e:
         backends.run(P.to_params(P.grid()), rollout.SimConfig(passive_arm=True), backend="mjx")
     assert e.value.field == "passive_arm"
+
+
+# Quasi-static (clamping): the body part backed by a fixed support. A coasting arm stores its
+# kinetic energy in the spring: F = v sqrt(k_s m_R), the closed form above with m_H -> infinity.
+# Measured 0.964-0.989. Left out: the long clamps, where the coasting arm turns under the load
+# while the spring is loaded (+y:hand, Khatib mass 3.6 kg, ~45 ms: 0.934; -z:hand at 10 N/mm: 0.944).
+QS_CASES = [("-x:lower", 75e3), ("-x:lower", 150e3), ("-x:hand", 150e3), ("-x:hand", 25e3), ("-z:hand", 75e3)]
+
+
+@pytest.fixture(scope="module")
+def clamped():
+    df = pd.concat([P.grid(policy="uniform", scenario=s, pressure_range_n=1e7, stiffness_n_m=k,
+                           contact_type="quasi_static") for s, k in QS_CASES], ignore_index=True)
+    out = runner.run_frame(df, rollout.SimConfig(max_time_s=5.0, passive_arm=True), backend="mujoco")
+    k_s = series_stiffness(out["stiffness_n_m"].to_numpy(), out["pad_stiffness_n_m"].to_numpy())
+    closed = out["speed_before_contact_m_s"].to_numpy() * np.sqrt(k_s * out["effective_mass_before_contact_kg"])
+    return out.assign(closed_n=closed, ratio=out["peak_spring_force_n"] / closed)
+
+
+def test_quasi_static_peak_matches_the_clamping_closed_form(clamped):
+    print("\n", clamped[["scenario", "contact_pad", "stiffness_n_m", "speed_before_contact_m_s",
+                         "effective_mass_before_contact_kg", "closed_n", "peak_spring_force_n", "ratio"]]
+          .round(3).to_string())
+    assert clamped["contact"].all() and not clamped["nonfinite"].any()
+    np.testing.assert_allclose(clamped["ratio"], 1.0, atol=0.05)
+
+
+def test_a_support_makes_the_peak_higher_than_a_free_body_part(clamped):
+    free = runner.run_frame(clamped[list(P.DEFAULTS) + ["rep"]].assign(contact_type="transient"),
+                            rollout.SimConfig(max_time_s=5.0, passive_arm=True), backend="mujoco")
+    assert (clamped["peak_spring_force_n"].to_numpy() > free["peak_spring_force_n"].to_numpy()).all()

@@ -45,6 +45,17 @@ def test_regions_set_stiffness_and_limits():
     np.testing.assert_allclose(prm.policy.stiffness_n_m, [75e3, 40e3, 25e3])
 
 
+def test_a_clamping_row_takes_the_quasi_static_limit_and_a_support():
+    from skinjax.model import human_body
+
+    df = P.table(P.grid(region="lower_arm_wrist", contact_type=["transient", "quasi_static"]))
+    assert df.region_force_limit_n.tolist() == [320.0, 160.0]  # 2x and 1x the Annex A force
+    prm = P.to_params(df)
+    assert prm.human.contact_type.tolist() == [0, 1]
+    mass, inertia = human_body(prm.human.mass_kg, prm.human.contact_type == 1)
+    assert mass[0] == pytest.approx(prm.human.mass_kg[0]) and mass[1] >= 1e7 and inertia[1] >= 1e5
+
+
 def test_batched_policy_id_dispatch_equals_static_dispatch():
     rng = np.random.default_rng(1234)  # its own generator: the shared one's state depends on test order
     P_ = 11
@@ -70,6 +81,7 @@ def test_batched_policy_id_dispatch_equals_static_dispatch():
     (dict(v_max_m_s=3.5), "v_max_m_s"), (dict(noise_std=-0.1), "noise_std"), (dict(hand_level=3), "hand_level"),
     (dict(trigger_progress=1.5), "trigger_progress"), (dict(obstacle_lifetime_s=-1.0), "obstacle_lifetime_s"),
     (dict(seed=-1), "seed"), (dict(pressure_tau_s=0.0), "pressure_tau_s"),
+    (dict(contact_type="clamped"), "contact_type"), (dict(contact_type="quasi_static", scenario="none"), "contact_type"),
 ])
 def test_more_invalid_parameters(kw, field):
     from skinjax.errors import InputError

@@ -262,7 +262,7 @@ def _kin4():
 
 HP = HumanParams(phase=jnp.asarray(0), body_part=jnp.asarray(1), mass_kg=f32(5.6), stiffness_n_m=f32(75e3),
                  pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), lifetime_s=f32(np.inf),
-                 force_limit_n=f32(280.0))
+                 force_limit_n=f32(280.0), contact_type=jnp.asarray(0))
 
 
 def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0):
@@ -280,9 +280,11 @@ def test_spawn_ahead_of_the_chosen_pad_and_withdraw_after_release():
     hs = _human_tick(hs, 0.11, 0.50, mode=Mode.STOPPED)
     assert not bool(hs.spawned)  # never during a reaction
     hs = _human_tick(hs, 0.12, 0.51)
-    assert int(hs.cmd) == HumanCmd.SPAWN and int(hs.target_pad) == 2  # lower-arm pad facing +y
-    # ahead of pad 2 along its velocity (+x): clearance 0.072 m from its side
-    np.testing.assert_allclose(hs.pose[:3], np.array([6, 7, 8]) + [0.072, 0, 0], atol=1e-6)
+    # the lower-arm pad moving like the TCP (+y; the TCP at rest here: the task's direction), not
+    # pad 2 whose normal faces +y but which moves along +x
+    assert int(hs.cmd) == HumanCmd.SPAWN and int(hs.target_pad) == 1
+    # ahead of pad 1 along its velocity (+y): clearance 0.072 m from its side
+    np.testing.assert_allclose(hs.pose[:3], np.array([3, 4, 5]) + [0, 0.072, 0], atol=1e-6)
     hs = _human_tick(hs, 0.13, 0.6)
     assert int(hs.cmd) == HumanCmd.NONE
     hs = _human_tick(hs, 0.20, 0.7, ended=True, end_t=0.16)
@@ -291,6 +293,19 @@ def test_spawn_ahead_of_the_chosen_pad_and_withdraw_after_release():
     assert int(hs.cmd) == HumanCmd.PARK and bool(hs.removed)
     hs = _human_tick(hs, 0.22, 0.7, ended=True, end_t=0.16)
     assert int(hs.cmd) == HumanCmd.NONE  # parked once
+
+
+def test_target_pad_is_the_paper_rule_velocity_cosine_with_the_tcp_faster_on_a_tie():
+    kin = _kin4()
+    kin = dataclasses.replace(kin, qd=f32([1, 0, 0, 0, 0, 0]), tcp_jac=jnp.zeros((6, 6)).at[0, 0].set(1.0))  # TCP +x
+    part = jnp.asarray(1)
+    vel = f32([[0, 0, 0], [0.3, 0.3, 0], [0.2, 0, 0], [0, 0, 0]])
+    assert int(human.target_pad(kin, _Meta, part, vel, f32([0, 1, 0]))) == 2  # cosine 1 beats 0.71
+    vel = f32([[0, 0, 0], [0.5, 1e-4, 0], [0.2, 0, 0], [0, 0, 0]])
+    assert int(human.target_pad(kin, _Meta, part, vel, f32([0, 1, 0]))) == 1  # a near-tie: the faster pad
+    rest = f32(np.zeros((4, 3)))
+    assert int(human.target_pad(kin, _Meta, part, rest, f32([0, 1, 0]))) == 2  # part at rest: normal facing +y
+    assert int(human.target_pad(kin, _Meta, jnp.asarray(2), vel, f32([0, 1, 0]))) == 3  # only the part's pads
 
 
 def test_stop_lifetime_withdraws_the_body_part():

@@ -15,21 +15,26 @@ from skinjax import kinematics, rollout
 from skinjax._mjx import mjx as _mjx
 from skinjax.backends.common import apply_human, reduce_sensors
 from skinjax.backends.mujoco_c import Result
-from skinjax.model import START_POSE_RAD, ModelMeta, load_model, series_stiffness
+from skinjax.model import START_POSE_RAD, ModelMeta, human_body, load_model, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
+from skinjax.rollout.types import ContactType
 
 
 def batched_model(mx, meta: ModelMeta, params: RolloutParams):
-    """Model with per-rollout human mass and spring stiffness, plus its ``in_axes`` tree."""
+    """Model with the per-rollout body part (mass, inertia: its own or a support's) and spring, plus its
+    ``in_axes`` tree."""
     hp = params.human
     B = jnp.asarray(hp.mass_kg).shape[0]
+    mass, inertia = human_body(jnp.asarray(hp.mass_kg, jnp.float32), jnp.asarray(hp.contact_type) == ContactType.QUASI_STATIC, xp=jnp)
     body_mass = jnp.tile(jnp.asarray(mx.body_mass)[None], (B, 1)).at[:, meta.human_body_id].set(
-        jnp.asarray(hp.mass_kg, jnp.float32))
+        mass.astype(mx.body_mass.dtype))
+    body_inertia = jnp.tile(jnp.asarray(mx.body_inertia)[None], (B, 1, 1)).at[:, meta.human_body_id].set(
+        jnp.broadcast_to(inertia[:, None], (B, 3)).astype(mx.body_inertia.dtype))
     k = series_stiffness(jnp.asarray(hp.stiffness_n_m, jnp.float32), jnp.asarray(hp.pad_stiffness_n_m, jnp.float32))
     stiffness = jnp.tile(jnp.asarray(mx.jnt_stiffness)[None], (B, 1)).at[:, meta.spring_joint_id].set(k)
-    mxb = mx.tree_replace({"body_mass": body_mass, "jnt_stiffness": stiffness})
+    mxb = mx.tree_replace({"body_mass": body_mass, "body_inertia": body_inertia, "jnt_stiffness": stiffness})
     in_axes = jax.tree_util.tree_map(lambda _: None, mx)
-    in_axes = in_axes.tree_replace({"body_mass": 0, "jnt_stiffness": 0})
+    in_axes = in_axes.tree_replace({"body_mass": 0, "body_inertia": 0, "jnt_stiffness": 0})
     return mxb, in_axes
 
 

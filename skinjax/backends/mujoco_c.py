@@ -18,6 +18,7 @@ from skinjax import kinematics, rollout
 from skinjax.backends.common import apply_human, reduce_sensors
 from skinjax.model import START_POSE_RAD, load_model, set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
+from skinjax.rollout.types import ContactType
 
 
 @dataclasses.dataclass
@@ -145,7 +146,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             for s, i in zip(free, new_rows):  # one MjModel per slot
                 g.models[s].opt.disableflags = m.opt.disableflags  # the servos on again (passive_arm)
                 set_human(g.models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
-                          float(params.human.pad_stiffness_n_m[i]))
+                          float(params.human.pad_stiffness_n_m[i]), bool(params.human.contact_type[i] == ContactType.QUASI_STATIC))
             g.state[free] = s0
             for leaf, leaf0 in zip(jax.tree_util.tree_leaves(g.kin), jax.tree_util.tree_leaves(kin0)):
                 leaf[free] = leaf0

@@ -129,9 +129,23 @@ def load_model(mass_set: str = "paper") -> tuple[mujoco.MjModel, ModelMeta]:
     return m, make_meta(m, mass_set)
 
 
-def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m) -> None:
-    """Write the body-part mass and the series tissue + pad spring into ``m`` (in place)."""
-    m.body_mass[meta.human_body_id] = human_mass_kg
+def human_body(mass_kg, quasi_static, xp=np):
+    """Mass (kg) and inertia about each axis (kg m^2) of the body part's free body: its own in a
+    transient contact; a fixed support's in a quasi-static one (docs/method.md §3)."""
+    from skinjax import defaults as D
+    from skinjax.model.build import HUMAN_INERTIA_KG_M2
+
+    return (xp.where(quasi_static, D.SUPPORT_MASS_KG, mass_kg),
+            xp.where(quasi_static, D.SUPPORT_INERTIA_KG_M2, HUMAN_INERTIA_KG_M2))
+
+
+def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m,
+              quasi_static=False) -> None:
+    """Write the body part's mass and inertia (or its support's) and the series tissue + pad
+    spring into ``m`` (in place)."""
+    mass, inertia = human_body(human_mass_kg, quasi_static)
+    m.body_mass[meta.human_body_id] = mass
+    m.body_inertia[meta.human_body_id] = inertia
     m.jnt_stiffness[meta.spring_joint_id] = series_stiffness(stiffness_n_m, pad_stiffness_n_m)
 
 

@@ -82,6 +82,7 @@ PADS = (
 HUMAN_PARK_POS = (0.0, 0.0, -5.0)  # where the body part waits before and after its contact
 HUMAN_CONTACT_RADIUS_M = 0.04
 HUMAN_PLATE_MASS_KG = 0.05  # light plate between pad and tissue spring
+HUMAN_INERTIA_KG_M2 = 0.02  # of the body part's free body, about each axis
 TIMESTEP_S = 0.0005  # physics step; with defaults.SUBSTEPS and the solver <option> below: docs/method.md §12
 
 
@@ -223,7 +224,7 @@ def build_mjcf(mass_set: str = "paper") -> str:
 {link_xml(0)}</body>
 <body name="human" pos="{_vec(HUMAN_PARK_POS)}">
 <freejoint name="human_free"/>
-<inertial pos="0 0 0" mass="{D.HUMAN_MASS_KG}" diaginertia="0.02 0.02 0.02"/>
+<inertial pos="0 0 0" mass="{D.HUMAN_MASS_KG}" diaginertia="{HUMAN_INERTIA_KG_M2} {HUMAN_INERTIA_KG_M2} {HUMAN_INERTIA_KG_M2}"/>
 <body name="human_plate" pos="0 0 0">
 <joint name="human_spring" type="slide" axis="1 0 0" stiffness="{k_series:.6g}" range="-0.2 0.2" limited="false"/>
 <inertial pos="0 0 0" mass="{HUMAN_PLATE_MASS_KG}" diaginertia="2e-5 2e-5 2e-5"/>

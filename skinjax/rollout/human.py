@@ -39,10 +39,23 @@ def ahead_distance_m(u, axis, half_length_m, clearance_m):
     return jnp.where(ua * s_side <= h, s_side, s_cap)
 
 
-def target_pad(kin: Kinematics, meta: ModelMeta, body_part, direction):
-    """The pad of ``body_part`` whose outward normal is best aligned with the task's direction."""
+PAD_TIE_COS = 1e-3  # cosines this close count as equal: the faster pad is hit
+
+
+def target_pad(kin: Kinematics, meta: ModelMeta, body_part, pad_vel_m_s, direction):
+    """The pad of ``body_part`` the body part meets, as the paper chooses it: the one whose velocity
+    direction is most similar to the TCP's (cosine of the two velocities), a near-tie going to the
+    faster pad (docs/method.md §3). Pads at rest have no direction and are skipped; with the whole
+    part at rest, the pad whose outward normal best faces the task's ``direction``."""
     in_part = jnp.asarray(meta.pad_body_part) == body_part
-    return jnp.argmax(jnp.where(in_part, kin.pad_normal @ direction, -jnp.inf)).astype(jnp.int32)
+    tcp_vel = kin.tcp_jac[:3] @ kin.qd
+    speed = jnp.linalg.norm(pad_vel_m_s, axis=-1)
+    moving = in_part & (speed > D.UNDEFINED_SPEED_M_S)
+    cos = (pad_vel_m_s @ unit(tcp_vel, direction)) / jnp.maximum(speed, D.UNDEFINED_SPEED_M_S)
+    best = jnp.max(jnp.where(moving, cos, -jnp.inf))
+    by_velocity = jnp.argmax(jnp.where(moving & (cos >= best - PAD_TIE_COS), speed, -jnp.inf))
+    by_normal = jnp.argmax(jnp.where(in_part, kin.pad_normal @ direction, -jnp.inf))
+    return jnp.where(jnp.any(moving), by_velocity, by_normal).astype(jnp.int32)
 
 
 def spawn_pose(kin: Kinematics, meta: ModelMeta, pad_vel_m_s, pad):
@@ -77,7 +90,7 @@ def update(hs: HumanState, inp: Inputs, params: HumanParams, cfg: SimConfig, met
            ) -> tuple[HumanState, None]:
     want = ((params.phase >= 0) & (inp.phase == params.phase) & (inp.progress >= params.trigger_progress)
             & ~hs.spawned & (inp.mode == Mode.TASK) & ~inp.task_done)
-    pad = target_pad(inp.kin, meta, params.body_part, inp.direction)
+    pad = target_pad(inp.kin, meta, params.body_part, inp.pad_vel_m_s, inp.direction)
     spawned = hs.spawned | want
     spawn_t = jnp.where(want, inp.t_s, hs.spawn_t_s)
     withdraw = (spawned & ~hs.removed & ~want

@@ -32,6 +32,16 @@ class Reaction(enum.IntEnum):
 REACTIONS = tuple(r.name.lower() for r in Reaction)
 
 
+class ContactType(enum.IntEnum):
+    """How the body part meets the robot (docs/method.md §3)."""
+
+    TRANSIENT = 0  # a free body part: it recoils
+    QUASI_STATIC = 1  # backed by a fixed support: clamping (ISO/TS 15066), the paper's static obstacle
+
+
+CONTACT_TYPES = tuple(c.name.lower() for c in ContactType)
+
+
 class HumanCmd(enum.IntEnum):
     """What the physics backend does with the body part before the next tick."""
 
@@ -113,6 +123,7 @@ class HumanParams:
       trigger_progress: () fraction of the phase's length at which the body part appears.
       lifetime_s: () longest time the body part stays, s (inf: until its contact ends).
       force_limit_n: () the limit the measured peak force is judged against, N.
+      contact_type: () int ``ContactType``; QUASI_STATIC fixes the body part in space.
     """
 
     phase: jax.Array
@@ -123,6 +134,7 @@ class HumanParams:
     trigger_progress: jax.Array
     lifetime_s: jax.Array
     force_limit_n: jax.Array
+    contact_type: jax.Array
 
 
 @pytree_dataclass

@@ -53,7 +53,7 @@ MEASURES = {
 # repetitions are the disturbances a setting's numbers are averaged over.
 DESIGN = ("policy", "reaction", "v_max_m_s", "level0", "level1", "level2", "upper_arm_level", "lower_arm_level",
           "hand_level", "pressure_range_n", "pressure_tau_s", "noise_std", "force_limit_n")
-CONDITIONS = ("region", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "region_force_limit_n")
+CONDITIONS = ("region", "contact_type", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "region_force_limit_n")
 REGION_SET = ("human_mass_kg", "stiffness_n_m", "force_limit_n", "region_force_limit_n")  # set by the region
 
 

@@ -117,9 +117,12 @@ def _regions(df: pd.DataFrame) -> pd.DataFrame:
     for name in df["region"].unique():
         if name:
             r = iso.body_region(name)
-            if not r.transient_allowed:
-                raise InputError("region", f"{name!r} allows no transient contact (limit 0 N)")
-            df.loc[df["region"] == name, "human_mass_kg"] = r.mass_kg
+            sel = df["region"] == name
+            transient = sel & (df["contact_type"].astype(str).str.lower() != "quasi_static")
+            if not r.transient_allowed and transient.any():
+                raise InputError("region", f"{name!r} allows no transient contact (limit 0 N); "
+                                 "use contact_type = \"quasi_static\" there")
+            df.loc[sel, "human_mass_kg"] = r.mass_kg
     return df
 
 
