@@ -81,7 +81,8 @@ def test_batched_policy_id_dispatch_equals_static_dispatch():
     (dict(v_max_m_s=3.5), "v_max_m_s"), (dict(noise_std=-0.1), "noise_std"), (dict(hand_level=3), "hand_level"),
     (dict(trigger_progress=1.5), "trigger_progress"), (dict(obstacle_lifetime_s=-1.0), "obstacle_lifetime_s"),
     (dict(seed=-1), "seed"), (dict(pressure_tau_s=0.0), "pressure_tau_s"),
-    (dict(contact_type="clamped"), "contact_type"), (dict(contact_type="quasi_static", scenario="none"), "contact_type"),
+    (dict(contact_type="clamped"), "contact_type"),
+    (dict(contact_type="quasi_static", scenario="none"), "contact_type"),
 ])
 def test_more_invalid_parameters(kw, field):
     from skinjax.errors import InputError

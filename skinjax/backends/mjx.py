@@ -25,7 +25,8 @@ def batched_model(mx, meta: ModelMeta, params: RolloutParams):
     ``in_axes`` tree."""
     hp = params.human
     B = jnp.asarray(hp.mass_kg).shape[0]
-    mass, inertia = human_body(jnp.asarray(hp.mass_kg, jnp.float32), jnp.asarray(hp.contact_type) == ContactType.QUASI_STATIC, xp=jnp)
+    clamped = jnp.asarray(hp.contact_type) == ContactType.QUASI_STATIC
+    mass, inertia = human_body(jnp.asarray(hp.mass_kg, jnp.float32), clamped, xp=jnp)
     body_mass = jnp.tile(jnp.asarray(mx.body_mass)[None], (B, 1)).at[:, meta.human_body_id].set(
         mass.astype(mx.body_mass.dtype))
     body_inertia = jnp.tile(jnp.asarray(mx.body_inertia)[None], (B, 1, 1)).at[:, meta.human_body_id].set(

@@ -145,8 +145,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             g.row[free] = new_rows
             for s, i in zip(free, new_rows):  # one MjModel per slot
                 g.models[s].opt.disableflags = m.opt.disableflags  # the servos on again (passive_arm)
-                set_human(g.models[s], meta, float(params.human.mass_kg[i]), float(params.human.stiffness_n_m[i]),
-                          float(params.human.pad_stiffness_n_m[i]), bool(params.human.contact_type[i] == ContactType.QUASI_STATIC))
+                hp = params.human
+                set_human(g.models[s], meta, float(hp.mass_kg[i]), float(hp.stiffness_n_m[i]),
+                          float(hp.pad_stiffness_n_m[i]), bool(hp.contact_type[i] == ContactType.QUASI_STATIC))
             g.state[free] = s0
             for leaf, leaf0 in zip(jax.tree_util.tree_leaves(g.kin), jax.tree_util.tree_leaves(kin0)):
                 leaf[free] = leaf0
