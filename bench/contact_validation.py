@@ -11,7 +11,13 @@ spawned state: the 1-D closed form holds for a head-on (collinear) impact only.
 ``padding``: the pad's compliance on (default) vs off (a 1e6 N/m pad), servo on and passive, beside
 Svarny et al. 2022's measured ~40 % reduction.
 
-    python bench/contact_validation.py [--only validation|padding]   # about 2 + 3 min on 2 cores
+``quasi_static``: the same rows with the body part clamped against a fixed support; passive, its
+closed form is F = v sqrt(k_s m_R); servoed, the STOP at the default thresholds sets the travel.
+
+The servo's effect (servo over passive peak spring force vs the Khatib mass) is drawn in
+``results/bench/servo_effect.png``.
+
+    python bench/contact_validation.py [--only validation|padding|quasi_static]   # about 8 min on 2 cores
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ import pandas as pd
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import RESULTS, device_info, write_section
 
-from skinjax import backends, iso, params as P, rollout
+from skinjax import backends, defaults as D, iso, params as P, rollout
 from skinjax.backends import mujoco_c
 from skinjax.model import load_model, series_stiffness, set_human
 
@@ -70,7 +76,7 @@ def run_with_geometry(df: pd.DataFrame, cfg: rollout.SimConfig) -> pd.DataFrame:
         if i not in spawned or r.contact_pad < 0:
             cosines.append(np.nan)
             continue
-        set_human(m, meta, r.human_mass_kg, r.stiffness_n_m, r.pad_stiffness_n_m)
+        set_human(m, meta, r.human_mass_kg, r.stiffness_n_m, r.pad_stiffness_n_m, r.contact_type == "quasi_static")
         d = mujoco.MjData(m)
         d.qpos[:], d.qvel[:] = spawned[i]
         cos = np.nan
@@ -135,8 +141,6 @@ SPEEDS_M_S = (0.25, 0.5, 1.0)
 def padding_section() -> dict:
     """Padded (default pad_stiffness_n_m) over unpadded (a 1e6 N/m pad) peak force, same rows
     otherwise, servo on and passive, over the 9 scenarios and three task speeds (m_H 5.6 kg, k 75 N/mm)."""
-    from skinjax import defaults as D
-
     grid = P.grid(policy="uniform", scenario=list(P.SCENARIOS), pressure_range_n=1e7, v_max_m_s=list(SPEEDS_M_S),
                   pad_stiffness_n_m=[D.PAD_STIFFNESS_N_M, STIFF_PAD_N_M])
     keys = ["scenario", "v_max_m_s"]
@@ -162,11 +166,64 @@ def padding_section() -> dict:
     return out
 
 
+def quasi_static_section() -> dict:
+    out = {}
+    for name, passive in (("passive", True), ("servo", False)):
+        g = validation_grid().assign(contact_type="quasi_static")
+        if not passive:  # the skin as configured by default: the STOP ends the clamp
+            g = g.assign(pressure_range_n=D.PRESSURE_RANGE_N)
+        t = run_with_geometry(g, rollout.SimConfig(passive_arm=passive, **CFG))
+        k_s = series_stiffness(t["stiffness_n_m"].to_numpy(), t["pad_stiffness_n_m"].to_numpy())
+        t["closed_form_n"] = t["speed_before_contact_m_s"] * np.sqrt(k_s * t["effective_mass_before_contact_kg"])
+        t["spring_over_closed"] = t.peak_spring_force_n / t.closed_form_n
+        head_on = t[t.cos_normal_velocity >= COLLINEAR_COS]
+        cols = ["scenario", "contact_pad", "stiffness_n_m", "speed_before_contact_m_s",
+                "effective_mass_before_contact_kg", "cos_normal_velocity", "reacted", "closed_form_n",
+                "peak_spring_force_n", "spring_over_closed"]
+        out[name] = {"spring_over_closed_all": stats(t, "spring_over_closed"),
+                     "spring_over_closed_head_on": stats(head_on, "spring_over_closed"),
+                     "reacted_share": float(t.reacted.mean()), "rows": t[cols].round(5).to_dict(orient="records")}
+        print(f"\nquasi-static, {name}:\n", t[cols].round(3).to_string())
+    return out
+
+
+def servo_figure(payload: dict) -> None:
+    """Servo over passive peak spring force per row, against the Khatib mass at the contact."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for key, label, marker in (("validation", "transient (free body part)", "o"),
+                               ("quasi_static", "quasi-static (clamped)", "s")):
+        sec = payload if key == "validation" else payload.get("quasi_static", {})
+        if "servo" not in sec or "passive" not in sec:
+            continue
+        if key == "quasi_static":  # servo rows there react (STOP): compare only the passive closed form
+            rows = pd.DataFrame(sec["servo"]["rows"])
+            ax.scatter(rows.effective_mass_before_contact_kg, rows.spring_over_closed, marker=marker, s=18,
+                       label=f"{label}, servo with STOP / closed form", alpha=0.7)
+            continue
+        s, p = pd.DataFrame(sec["servo"]["rows"]), pd.DataFrame(sec["passive"]["rows"])
+        ax.scatter(s.effective_mass_before_contact_kg, s.peak_spring_force_n / p.peak_spring_force_n,
+                   marker=marker, s=18, label=f"{label}, servo / passive", alpha=0.7)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("Khatib mass along the pad's velocity before contact, m_R (kg)")
+    ax.set_ylabel("peak tissue-spring force ratio")
+    ax.set_title("What the velocity servo adds over the passive two-mass impact")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "servo_effect.png", dpi=120)
+    plt.close(fig)
+
+
 def main() -> None:
     import argparse
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", choices=("validation", "padding"), help="run one section, keep the other")
+    ap.add_argument("--only", choices=("validation", "padding", "quasi_static"), help="run one section, keep the rest")
     a = ap.parse_args()
     import json
 
@@ -176,6 +233,9 @@ def main() -> None:
         payload.update(validation_section())
     if a.only in (None, "padding"):
         payload["padding"] = padding_section()
+    if a.only in (None, "quasi_static"):
+        payload["quasi_static"] = quasi_static_section()
+    servo_figure(payload)
     print(write_section(OUT, "cpu", payload))
 
 

@@ -9,6 +9,7 @@ HUMAN_MASS_KG = 5.6
 STIFFNESS_N_M = 75_000.0  # tissue spring of the body part
 PAD_STIFFNESS_N_M = 25_000.0  # the pad's own compliance, in series with the tissue
 FORCE_LIMIT_N = 280.0  # hand, transient (2 x 140 N quasi-static)
+QUASI_STATIC_FORCE_LIMIT_N = 140.0  # hand, quasi-static: what a clamping contact is judged against
 # Largest values a parameter row may ask for: a heavier body part than a whole person, or a spring
 # so stiff that a 0.5 ms physics step no longer resolves the contact, is an input error.
 HUMAN_MASS_LIMIT_KG = 500.0

@@ -1,9 +1,10 @@
 """MJX (float32) and MuJoCo C (float64) run the same rollouts and must agree.
 
-On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs two rollouts to the end
-of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring);
-``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios
-x 2 reactions x 2 policies, in the default and the paper-compatible mode.
+On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs three rollouts to the end
+of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring; +y:hand
+clamped against a support, quasi-static, with STOP); ``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs
+all 9 scenarios x 2 reactions x 2 policies x both contact types, in the default and the
+paper-compatible mode.
 
 Tolerances: on an H100 the peak forces agreed to 0.03 % and every time to the tick
 (``results/bench/agreement_h100.log``), so forces are held to 0.2 % and times to one tick.
@@ -27,11 +28,14 @@ SHOW = ["policy", "reaction", "scenario", "reacted", "total_time_s", "reaction_t
 
 def _grid():
     if FULL:
-        return P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=list(P.SCENARIOS))
+        return P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=list(P.SCENARIOS),
+                      contact_type=["transient", "quasi_static"])
     # two scenarios, both reactions, and a per-rollout body mass and spring (MJX's in_axes model tree)
     return pd.concat([P.grid(policy="uniform", reaction="stop", scenario="-x:hand"),
                       P.grid(policy="uniform", reaction="avoid", scenario="-x:lower", human_mass_kg=2.0,
-                             stiffness_n_m=40e3)], ignore_index=True)
+                             stiffness_n_m=40e3),
+                      P.grid(policy="uniform", reaction="stop", scenario="+y:hand", contact_type="quasi_static")],
+                     ignore_index=True)
 
 
 @pytest.fixture(scope="session", params=[False, True] if FULL else [False], ids=["default", "paper_compat"][:1 + FULL])

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-from skinjax import params as P
+from skinjax import defaults as D, params as P
 from skinjax.errors import InputError
 from skinjax.policies import POLICIES
 from skinjax.rollout import REACTIONS, SimConfig
@@ -21,9 +21,20 @@ DEFAULT_REPS = 10  # as in the paper
 MUJOCO_CHUNK = 144  # rollouts per resumable chunk on the CPU; MJX runs the whole grid as one batch
 
 
-def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES)) -> pd.DataFrame:
-    """One row per rollout: every policy x reaction x scenario x repetition."""
-    return P.grid(policy=list(policies), reaction=list(REACTIONS), scenario=list(scenarios), rep=list(range(reps)))
+def contact_types(paper_compat: bool) -> tuple[str, ...]:
+    """The paper's static obstacle is a quasi-static contact; the default run reports both types,
+    the free body part (transient) first (docs/method.md §3)."""
+    return ("quasi_static",) if paper_compat else ("transient", "quasi_static")
+
+
+def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES),
+                    contact_types: Sequence[str] = ("transient",)) -> pd.DataFrame:
+    """One row per rollout: every contact type x policy x reaction x scenario x repetition."""
+    df = P.grid(contact_type=list(contact_types), policy=list(policies), reaction=list(REACTIONS),
+                scenario=list(scenarios), rep=list(range(reps)))
+    # clamping is judged against the hand's quasi-static limit; the policies keep the paper's F_lim
+    df.loc[df["contact_type"] == "quasi_static", "region_force_limit_n"] = D.QUASI_STATIC_FORCE_LIMIT_N
+    return df
 
 
 def run_experiment(grid: pd.DataFrame, out: pathlib.Path, cfg: SimConfig, backend: str,
@@ -91,18 +102,26 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
         raise InputError("--backend", f"unknown {backend_used!r}; choose one of {', '.join(backends.BACKENDS)}")
     cfg = SimConfig(paper_compat=paper_compat)
     t0 = time.time()
-    res = run_experiment(experiment_grid(reps, scens, pols), out_dir, cfg, backend_used, chunk_size)
+    types = contact_types(paper_compat)
+    res = run_experiment(experiment_grid(reps, scens, pols, types), out_dir, cfg, backend_used, chunk_size)
     good = runner.finite_rows(res)
-    tabs = tables.all_tables(good)
+    by_type = {t: good[good["contact_type"] == t] for t in types}
+    tabs = tables.all_tables(by_type[types[0]])  # the paper's tables and figures: the first type
+    others = {t: tables.all_tables(by_type[t]) for t in types[1:]}
     for name, t in tabs.items():
         runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
+    for typ, tt in others.items():
+        for name, t in tt.items():
+            runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}_{typ}.csv")
     meta = {"command": _command(reps, paper_compat, backend, scenarios, policies, out_dir if out else None),
-            "backend": backend_used, "paper_compat": paper_compat, "reps": reps,
-            "n_nonfinite": int(res.nonfinite.sum()), "wall_s": time.time() - t0,
-            "reaction_force_correlation": tables.reaction_force_correlation(good)}
+            "backend": backend_used, "paper_compat": paper_compat, "reps": reps, "contact_types": types,
+            "n_rollouts": len(res), "n_nonfinite": int(res.nonfinite.sum()), "wall_s": time.time() - t0,
+            "reaction_force_correlation": tables.reaction_force_correlation(by_type[types[0]]),
+            "others": {t: {"tables": others[t], "reaction_force_correlation":
+                           tables.reaction_force_correlation(by_type[t])} for t in others}}
     if figures:
         figs.write_figures(out_dir, tabs, threshold_traces(cfg, pols))
-    report.write_report(out_dir, good, tabs, meta)
+    report.write_report(out_dir, by_type[types[0]], tabs, meta)
     print(tabs["total_time"].round(2).to_string(index=False))
     print(f"wrote {out_dir}/report.md ({len(res)} rollouts, {time.time() - t0:.0f} s)")
     return tabs

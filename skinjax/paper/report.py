@@ -13,6 +13,11 @@ import pandas as pd
 from skinjax.paper import reference as ref
 from skinjax.sweeps.runner import atomic_write_text
 
+CONTACT_TYPE_TEXT = {
+    "transient": "a free body part that recoils",
+    "quasi_static": "backed by a fixed support: clamping, the paper's static obstacle",
+}
+
 
 def differences() -> str:
     """The "Why our numbers differ from the paper's" section."""
@@ -36,12 +41,16 @@ def markdown_table(df: pd.DataFrame, digits: int = 2) -> str:
 def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataFrame], meta: dict) -> str:
     """Write ``out/report.md`` from the finite rows ``df``, the tables and the run's ``meta``; returns the text."""
     corr = meta["reaction_force_correlation"]
+    types = tuple(meta.get("contact_types", ("transient",)))
     parts = [
         "# skinjax reproduction of Rustler, Misar & Hoffmann (Humanoids 2024)\n",
         (f"Command: `{meta['command']}`  \nBackend: {meta['backend']}, "
          f"paper-compatible quirks: {meta['paper_compat']}, "
-         f"{len(df)} rollouts ({meta['reps']} repetitions), {meta['n_nonfinite']} flagged non-finite and excluded, "
-         f"wall time {meta['wall_s']:.0f} s.\n"),
+         f"{meta.get('n_rollouts', len(df))} rollouts ({meta['reps']} repetitions), "
+         f"{meta['n_nonfinite']} flagged non-finite and excluded, wall time {meta['wall_s']:.0f} s.\n"),
+        (f"Contact type of the tables below: **{types[0]}** ({CONTACT_TYPE_TEXT[types[0]]}). "
+         + "".join(f"The {t} contacts follow in their own section. " for t in types[1:])
+         + "See docs/method.md §3.\n"),
         "## Mean total time (s, +5 s per detection) — paper Table II\n", markdown_table(tables["total_time"]),
         "## Contacts the robot reacted to (%) — paper Table III\n", markdown_table(tables["reacted"], 1),
         "## Threshold level of the hit pad at impact (%) — paper Table IV\n", markdown_table(tables["levels"], 1),
@@ -55,8 +64,20 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
         "## Measured peak force (through the tissue spring, what a measuring device reads) vs the ISO/TS 15066 "
         "estimates (N)\n",
         markdown_table(tables["measured_force"], 1),
-        differences(),
     ]
+    for typ, other in meta.get("others", {}).items():
+        t = other["tables"]
+        parts += [
+            f"## {typ}: the same experiment with the body part {CONTACT_TYPE_TEXT[typ]}\n",
+            "### Mean total time (s) — Table II\n", markdown_table(t["total_time"]),
+            "### Contacts the robot reacted to (%) — Table III\n", markdown_table(t["reacted"], 1),
+            "### Threshold level of the hit pad at impact (%) — Table IV\n", markdown_table(t["levels"], 1),
+            "### Reaction time (s) — Fig. 4\n", markdown_table(t["reaction_time"], 3),
+            (f"Correlation of reaction time with the estimated force: r = {other['reaction_force_correlation']:.2f} "
+             f"(paper: {ref.REACTION_TIME_FORCE_CORRELATION}).\n"),
+            "### Measured peak force vs the ISO/TS 15066 estimates (N)\n", markdown_table(t["measured_force"], 1),
+        ]
+    parts.append(differences())
     text = "\n".join(parts)
     atomic_write_text(text, out / "report.md")
     return text
