@@ -182,6 +182,8 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--pad-stiffness", type=float, default=D.PAD_STIFFNESS_N_M, help="pad, N/m")
     sp.add_argument("--force-limit", type=float, default=D.FORCE_LIMIT_N, help="policy force limit, N")
     sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
+    sp.add_argument("--contact-type", default=D.CONTACT_TYPE,
+                    help="transient (a free body part) | quasi_static (clamped against a fixed support)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-time", type=float, default=D.MAX_TIME_S, help="s of simulated time per rollout")
     sp.add_argument("--paper-compat", action="store_true")

@@ -30,7 +30,8 @@ def main(args) -> int:
         runner.check_writable(out.parent if str(out.parent) else pathlib.Path("."))
     df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, pad_stiffness_n_m=args.pad_stiffness,
-                force_limit_n=args.force_limit, region=args.region, seed=args.seed, rep=list(range(args.reps)))
+                force_limit_n=args.force_limit, region=args.region, contact_type=args.contact_type, seed=args.seed,
+                rep=list(range(args.reps)))
     P.to_params(df)
     cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat)
     res = runner.run_frame(df, cfg, backend=args.backend)

@@ -140,6 +140,8 @@ def test_dash_values_are_values():
     (["--scenario", "-x:hand", "--human-mass", "nan"], "human_mass_kg"),
     (["--scenario", "-x:hand", "--backend", "gpu"], "backend"),
     (["--scenario", "-x:hand", "--reps", "0"], "--reps"),
+    (["--scenario", "-x:hand", "--contact-type", "clamped"], "contact_type"),
+    (["--scenario", "none", "--contact-type", "quasi_static"], "contact_type"),  # nothing to clamp
 ])
 def test_simulate_bad_input_one_line(capsys, args, field):
     rc, _, err = run_cli(capsys, "simulate", "--policy", "uniform", "--reaction", "stop", *args)
