@@ -62,6 +62,23 @@ reaction = "avoid"
     assert not df.duplicated().any()
 
 
+def test_contact_type_axis_and_a_region_that_allows_only_clamping():
+    sp = S.parse("""
+[axes]
+contact_type = "all"
+region = ["hand_fingers"]
+""")
+    df = sp.frame.set_index("contact_type")
+    hand = iso.body_region("hand_fingers")
+    assert df.loc["transient", "region_force_limit_n"] == hand.transient_force_limit_n
+    assert df.loc["quasi_static", "region_force_limit_n"] == hand.quasi_static_force_n
+    face = S.parse('[axes]\nregion = ["face"]\n[fixed]\ncontact_type = "quasi_static"\n').frame
+    assert face.region_force_limit_n.tolist() == [iso.body_region("face").quasi_static_force_n]
+    with pytest.raises(InputError) as e:  # a transient contact with the face is never allowed
+        S.parse('[axes]\nregion = ["face"]\n')
+    assert e.value.field == "region"
+
+
 @pytest.mark.parametrize("method", ["sobol", "lhs"])
 def test_sampled_spec_is_seeded_and_crossed_with_the_lists(method):
     text = f"""
