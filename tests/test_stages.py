@@ -397,7 +397,9 @@ def test_metrics_definitions():
 def test_reacted_needs_a_detection_after_the_contact():
     r = _results(det_t=0.5)  # detected before the contact began (a false detection)
     assert not r["reacted"] and np.isnan(r["reaction_time_s"])
-    assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + 2 * D.DETECTION_PENALTY_S)
+    # one penalty per run with any detection, however many (the paper's rule)
+    assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + D.DETECTION_PENALTY_S)
+    assert _results(n_det=0, detected=False, det_t=np.nan)["total_time_s"] == pytest.approx(5.0)
     assert not _results(had_contact=False)["reacted"]
     assert not _results(spring=280.0)["exceeded_limit"]
 

@@ -39,7 +39,7 @@ def total_time(out: pathlib.Path, tt: pd.DataFrame, policies: list[str]) -> None
     ax.set_xticks(x, policies, fontsize=8)
     ax.set_ylabel("total time (s)")
     ax.legend(fontsize=8)
-    ax.set_title("Mean total time ± 1 SD (+5 s per detection)")
+    ax.set_title("Mean total time ± 1 SD (+5 s per run with a detection)")
     _save(fig, out / "total_time.png")
 
 

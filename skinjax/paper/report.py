@@ -42,7 +42,8 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
          f"paper-compatible quirks: {meta['paper_compat']}, "
          f"{len(df)} rollouts ({meta['reps']} repetitions), {meta['n_nonfinite']} flagged non-finite and excluded, "
          f"wall time {meta['wall_s']:.0f} s.\n"),
-        "## Mean total time (s, +5 s per detection) — paper Table II\n", markdown_table(tables["total_time"]),
+        "## Mean total time (s, +5 s per run with a detection) — paper Table II\n",
+        markdown_table(tables["total_time"]),
         "## Contacts the robot reacted to (%) — paper Table III\n", markdown_table(tables["reacted"], 1),
         "## Threshold level of the hit pad at impact (%) — paper Table IV\n", markdown_table(tables["levels"], 1),
         "## Reaction time (s) — paper Fig. 4\n", markdown_table(tables["reaction_time"], 3),

@@ -48,7 +48,7 @@ def _side_by_side(long: pd.DataFrame, key: str, index: list[str]) -> pd.DataFram
 
 
 def total_time_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Table II: mean total time (+5 s per detection)."""
+    """Table II: mean total time (+5 s per run with a detection)."""
     out = (df.groupby(["policy", "reaction"])["total_time_s"].agg(mean_s=_mean, sd_s=_sd, n="size").reset_index()
            .merge(ref.TOTAL_TIME, on=["policy", "reaction"], how="left"))
     out["diff_s"] = out["mean_s"] - out["paper_mean_s"]

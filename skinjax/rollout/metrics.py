@@ -137,7 +137,8 @@ def results(state, params: RolloutParams) -> dict[str, np.ndarray]:
     contact = g(rec.had_contact)
     reacted = contact & g(rec.detected) & (g(rec.detection_t_s) >= g(rec.contact_t_s) - 1e-6)
     out = {
-        "total_time_s": task_time + D.DETECTION_PENALTY_S * n_det,
+        # the paper adds the penalty once "to each run when the robot detects a collision" (§7)
+        "total_time_s": task_time + D.DETECTION_PENALTY_S * (n_det > 0),
         "task_time_s": task_time,
         "n_detections": n_det,
         "reacted": reacted,
