@@ -28,6 +28,7 @@ POLICY_RATE_HZ = 25.0
 MAX_JOINT_ACCEL_RAD_S2 = 10.0  # command rate limit, as a UR velocity interface applies
 RETURN_TOLERANCE_RAD = 0.05  # AVOID is back at the impact configuration
 RETURN_TIMEOUT_S = 2.0
+PAPER_STOP_HOLD_S = 1.0  # paper-compat STOP: stopped this long after a detection (paper §V-B, docs/method.md §6)
 
 # --- disturbance (§3)
 TRIGGER_PROGRESS = 0.5  # fraction of the phase's length at which the body part appears

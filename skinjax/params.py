@@ -12,6 +12,7 @@ import pandas as pd
 from skinjax import defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS
+from skinjax.rollout.task import TASK_SEGMENTS
 from skinjax.rollout.types import (
     REACTIONS,
     HumanParams,
@@ -32,7 +33,7 @@ DEFAULTS = dict(
     level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
     hand_level=D.BODY_PART_LEVELS[2], pressure_range_n=D.PRESSURE_RANGE_N, pressure_tau_s=D.PRESSURE_TAU_S,
     noise_std=D.NOISE_STD, trigger_progress=D.TRIGGER_PROGRESS, trigger_jitter=D.TRIGGER_JITTER,
-    obstacle_lifetime_s=float("nan"), seed=0, region="",
+    obstacle_lifetime_s=float("nan"), trigger_delay_s=float("nan"), seed=0, region="",
 )
 SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
 
@@ -136,6 +137,8 @@ def _columns() -> dict[str, Column]:
         C("noise_std", "", "pad noise, fraction of the range (§4)", nonneg=True, hi=1.0),
         C("trigger_progress", "", "fraction of the phase where the body part appears (§3)", lo=0.0, hi=1.0),
         C("trigger_jitter", "", "seeded +- jitter of that fraction (§3)", lo=0.0, hi=0.5),
+        C("trigger_delay_s", "s", "paper-compat: the body part appears this long after its phase began; NaN ="
+          " trigger_progress x the phase's length / v_max_m_s (§3)", nonneg=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP, forever for AVOID (§3)",
           positive=True, finite=False),
         C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
@@ -197,8 +200,11 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     text_cols = ("policy", "reaction", "scenario", "region")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     for c in num:
-        if c != "obstacle_lifetime_s":
+        if c not in ("obstacle_lifetime_s", "trigger_delay_s"):
             COLUMNS[c].check(num[c])
+    delay = num["trigger_delay_s"]
+    if np.any(delay[~np.isnan(delay)] < 0) or np.any(np.isinf(delay)):
+        raise InputError("trigger_delay_s", "must be finite and >= 0 (or NaN for the default)")
     fr = np.stack([num["level0"], num["level1"], num["level2"]], axis=1)
     if np.any(np.diff(fr, axis=1) <= 0):
         raise InputError("level_fractions", "threshold fractions must increase: level0 < level1 < level2")
@@ -215,6 +221,10 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     pairs, inv = np.unique(np.stack([seed, num["rep"]], axis=1).astype(np.int64), axis=0, return_inverse=True)
     jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in pairs])[inv.reshape(-1)]
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
+    # the authors' delays (their data/configs) are unpublished: by default the time the phase's
+    # trigger_progress point is reached at the task speed, unjittered (docs/method.md §3)
+    seg_m = np.abs(np.array([seg[1] for seg in TASK_SEGMENTS]))[np.clip(sc[:, 0], 0, len(TASK_SEGMENTS) - 1)]
+    delay = np.where(np.isnan(delay), num["trigger_progress"] * seg_m / num["v_max_m_s"], delay)
     f = lambda x: np.asarray(x, np.float32)
     seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)
     return RolloutParams(
@@ -224,7 +234,7 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         task=TaskParams(v_max_m_s=f(num["v_max_m_s"])),
         human=HumanParams(phase=sc[:, 0], body_part=sc[:, 1], mass_kg=f(num["human_mass_kg"]),
                           stiffness_n_m=f(num["stiffness_n_m"]), pad_stiffness_n_m=f(num["pad_stiffness_n_m"]),
-                          trigger_progress=f(trig), lifetime_s=f(life),
+                          trigger_progress=f(trig), trigger_delay_s=f(delay), lifetime_s=f(life),
                           force_limit_n=f(num["region_force_limit_n"])),
         skin=SkinParams(level_fractions=f(fr), pressure_range_n=f(num["pressure_range_n"]),
                         pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),

@@ -162,3 +162,17 @@ def test_a_stalled_task_ends_the_rollout_as_timed_out():
     assert int(s.tick) == round(controller.STALL_TIME_S / cfg.dt_s)  # frozen since it stalled
     assert float(s.total_time_s) == pytest.approx(cfg.max_time_s)
     np.testing.assert_allclose(s.qd_cmd, 0.0)
+
+
+def test_paper_compat_timing_on_the_c_backend():
+    """Paper-compat: the body part appears trigger_delay_s after its phase began (+y: 0.5 x 0.6 m /
+    0.5 m/s = 0.6 s), STOP holds 1 s from the detection, and the run gets one 5 s penalty."""
+    prm = P.to_params(P.grid(scenario="+y:hand", policy="uniform", reaction="stop"))
+    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=8.0), trace=True)
+    m = rollout.results(res.state, prm)
+    mode, t = res.traces["mode"][0], res.traces["t_s"][0]
+    assert m["contact"][0] and m["n_detections"][0] == 1
+    assert 0.6 <= float(res.state.contact_t_s[0]) < 0.62  # it appears 2 mm ahead of the pad
+    assert (mode == rollout.Mode.STOPPED).sum() == 100  # 1 s at 100 Hz
+    assert t[np.argmax(mode == rollout.Mode.STOPPED)] == pytest.approx(float(res.state.detection_t_s[0]))
+    assert m["total_time_s"][0] == pytest.approx(m["task_time_s"][0] + 5.0)

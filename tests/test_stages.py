@@ -58,6 +58,18 @@ def test_stop_holds_while_firing_and_resumes():
     assert float(rs.speed_m_s) == pytest.approx(0.5)
 
 
+def test_paper_compat_stop_holds_one_second_after_the_detection():
+    pc = SimConfig(paper_compat=True)
+    n_hold = round(D.PAPER_STOP_HOLD_S / CFG.dt_s)  # 100 ticks
+    fire = [True] * 5 + [False] * n_hold
+    _, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire), pc)
+    assert modes[:n_hold] == [Mode.STOPPED] * n_hold and modes[n_hold:] == [Mode.TASK] * 5
+    # firing longer than the hold: it resumes when the firing ends, as in the default mode
+    fire = [True] * (n_hold + 20) + [False] * 3
+    _, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire), pc)
+    assert modes[-4:] == [Mode.STOPPED] + [Mode.TASK] * 3
+
+
 def test_avoid_moves_away_returns_then_resumes():
     away = np.full(6, 0.2)
     fire = [True] * 4 + [False] * 6
@@ -261,16 +273,27 @@ def _kin4():
 
 
 HP = HumanParams(phase=jnp.asarray(0), body_part=jnp.asarray(1), mass_kg=f32(5.6), stiffness_n_m=f32(75e3),
-                 pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), lifetime_s=f32(np.inf),
+                 pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), trigger_delay_s=f32(0.3),
+                 lifetime_s=f32(np.inf),
                  force_limit_n=f32(280.0))
 
 
-def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0):
+def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0, phase_t=0.0, cfg=CFG):
     kin = _kin4()
     vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
     inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
-                       jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t))
-    return human.update(hs, inp, hp, CFG, _Meta)[0]
+                       jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t), f32(phase_t))
+    return human.update(hs, inp, hp, cfg, _Meta)[0]
+
+
+def test_paper_compat_spawns_a_fixed_time_after_the_phase_began():
+    pc = SimConfig(paper_compat=True)
+    # progress is ignored; the phase's clock decides (trigger_delay_s = 0.3 s)
+    assert not bool(_human_tick(human.init(), 1.0, 0.9, phase_t=0.29, cfg=pc).spawned)
+    assert bool(_human_tick(human.init(), 1.0, 0.1, phase_t=0.30, cfg=pc).spawned)
+    assert not bool(_human_tick(human.init(), 1.0, 0.9, phase_t=0.31, phase=1, cfg=pc).spawned)  # other phase
+    # and the default mode ignores the clock
+    assert not bool(_human_tick(human.init(), 1.0, 0.1, phase_t=5.0).spawned)
 
 
 def test_spawn_ahead_of_the_chosen_pad_and_withdraw_after_release():
@@ -320,6 +343,21 @@ def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
     assert int(ts3.phase) == 1
     np.testing.assert_allclose(ts3.target_m, [0.01, 0.595, -0.35], atol=1e-6)  # from where phase 0 ended
     assert not bool(ev.done)
+
+
+def test_paper_compat_targets_are_absolute_and_have_no_cross_track_term():
+    pc = SimConfig(paper_compat=True)
+    tp = TaskParams(v_max_m_s=f32(0.5))
+    ts = task.init(np.zeros(3))
+    ts1, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, pc)
+    assert int(ts1.phase) == 1 and float(ev.phase_time_s) == 0.0
+    np.testing.assert_allclose(ts1.target_m, [0, 0.6, -0.35], atol=1e-6)  # the start pose's end point + offset
+    # 1 cm off the line: the command stays along -z only (the default mode would pull it back)
+    ts2, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.STOPPED)), tp, pc)
+    np.testing.assert_allclose(ev.v_task_m_s, [0, 0, -0.5], atol=1e-6)
+    assert float(ev.phase_time_s) == pytest.approx(CFG.dt_s)  # the phase's clock runs during reactions too
+    _, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.TASK)), tp, CFG)
+    np.testing.assert_allclose(ev.v_task_m_s, [-0.05, 0, -0.5], atol=1e-6)
 
 
 def test_task_stall_guard():

@@ -64,6 +64,7 @@ class Inputs(NamedTuple):
     task_done: jax.Array  # () bool
     contact_ended: jax.Array  # () bool, the first contact is over
     contact_end_t_s: jax.Array  # () when it ended
+    phase_time_s: jax.Array  # () time since that phase began
 
 
 def init() -> HumanState:
@@ -75,7 +76,10 @@ def init() -> HumanState:
 
 def update(hs: HumanState, inp: Inputs, params: HumanParams, cfg: SimConfig, meta: ModelMeta
            ) -> tuple[HumanState, None]:
-    want = ((params.phase >= 0) & (inp.phase == params.phase) & (inp.progress >= params.trigger_progress)
+    # paper-compat: a fixed time after the phase began, as the authors' tester.py (docs/method.md §3)
+    due = (inp.phase_time_s >= params.trigger_delay_s - 1e-6) if cfg.paper_compat else (
+        inp.progress >= params.trigger_progress)
+    want = ((params.phase >= 0) & (inp.phase == params.phase) & due
             & ~hs.spawned & (inp.mode == Mode.TASK) & ~inp.task_done)
     pad = target_pad(inp.kin, meta, params.body_part, inp.direction)
     spawned = hs.spawned | want

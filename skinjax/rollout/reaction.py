@@ -34,14 +34,15 @@ def init(q) -> ReactionState:
     z = lambda: jnp.asarray(0.0, jnp.float32)
     return ReactionState(mode=jnp.asarray(Mode.TASK, jnp.int32), u_avoid=jnp.zeros(3, jnp.float32),
                          speed_m_s=jnp.asarray(jnp.nan, jnp.float32), q_impact=jnp.asarray(q, jnp.float32),
-                         p_impact=jnp.zeros(3, jnp.float32), away_time_s=z(), return_time_s=z())
+                         p_impact=jnp.zeros(3, jnp.float32), away_time_s=z(), return_time_s=z(), stop_time_s=z())
 
 
-def next_mode(mode, fire, kind, return_over):
-    """Firing starts the reaction; STOP resumes when firing ends; AVOID turns back, then returns."""
+def next_mode(mode, fire, kind, return_over, stop_over=True):
+    """Firing starts the reaction; STOP resumes when firing ends (and ``stop_over``); AVOID turns
+    back, then returns."""
     react = jnp.where(kind == Reaction.STOP, Mode.STOPPED, Mode.AVOID_AWAY)
     return jnp.where(fire, react,
-           jnp.where(mode == Mode.STOPPED, Mode.TASK,
+           jnp.where(mode == Mode.STOPPED, jnp.where(stop_over, Mode.TASK, Mode.STOPPED),
            jnp.where(mode == Mode.AVOID_AWAY, Mode.AVOID_RETURN,
            jnp.where((mode == Mode.AVOID_RETURN) & return_over, Mode.TASK, mode)))).astype(jnp.int32)
 
@@ -54,7 +55,10 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfi
     # a return along +u would only drive it further away until the timeout (out to full reach).
     back = jnp.dot(inp.hit_pos_m - rs.p_impact, rs.u_avoid) >= 0.0
     timeout = rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5)
-    mode = next_mode(rs.mode, inp.fire, params.kind, returned | back | timeout)
+    # paper-compat: "the robot stopped for 1 s" after a detection (docs/method.md §6)
+    stop_time = jnp.where(inp.rising, 0.0, rs.stop_time_s + dt)
+    stop_over = (stop_time >= D.PAPER_STOP_HOLD_S - 0.5 * dt) if cfg.paper_compat else True
+    mode = next_mode(rs.mode, inp.fire, params.kind, returned | back | timeout, stop_over)
     # A detection the body part cannot have caused (not touched yet, or already withdrawn: a noise
     # sample) has no impact direction: u = 0 makes AVOID hold still there, like STOP, instead of
     # replaying an earlier contact's motion from wherever the arm is now.
@@ -69,6 +73,7 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfi
         away_time_s=jnp.where(inp.rising, 0.0, rs.away_time_s + jnp.where(rs.mode == Mode.AVOID_AWAY, dt, 0.0)),
         return_time_s=jnp.where(mode == Mode.AVOID_RETURN,
                                 rs.return_time_s + jnp.where(rs.mode == Mode.AVOID_RETURN, dt, 0.0), 0.0),
+        stop_time_s=stop_time,
     ), None
 
 

@@ -55,7 +55,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
     hum, _ = human.update(
         s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
-                              con.ended, con.end_t_s), p.human, cfg, meta)
+                              con.ended, con.end_t_s, tev.phase_time_s), p.human, cfg, meta)
 
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
     timed_out = ((s.tick + 1 >= cfg.n_ticks) | tev.stalled) & ~tev.done

@@ -37,11 +37,12 @@ def phase_speed_m_s(remaining_m, v_max_m_s):
     return jnp.maximum(v_max_m_s * jnp.minimum(DECEL_GAIN_1_M * remaining_m, 1.0), MIN_COMMAND_SPEED_M_S)
 
 
-def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s):
+def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s, cross_track_gain_1_s=CROSS_TRACK_GAIN_1_S):
     """Cartesian TCP velocity (3,) of the task, the remaining distance (m) and the phase axis (3,).
 
     The command is along the phase axis; a proportional cross-track term keeps the TCP on the
-    phase's line (through its target along its axis) after reactions have pushed it off.
+    phase's line (through its target along its axis) after reactions have pushed it off. The
+    authors' task has none (gain 0 in paper-compat, docs/method.md §2).
     """
     seg = jnp.asarray(TASK_SEGMENTS, jnp.float32)
     k = jnp.clip(phase, 0, N_PHASES - 1)
@@ -52,7 +53,7 @@ def task_velocity(tcp_pos_m, phase, target_m, v_max_m_s):
     remaining = jnp.dot(to_target, direction)
     speed = phase_speed_m_s(remaining, v_max_m_s)
     off_line = to_target - direction * remaining
-    return speed * direction + CROSS_TRACK_GAIN_1_S * off_line, remaining, direction
+    return speed * direction + cross_track_gain_1_s * off_line, remaining, direction
 
 
 class Inputs(NamedTuple):
@@ -65,6 +66,7 @@ class Events(NamedTuple):
     v_task_m_s: jax.Array  # (3,) TCP velocity the task asks for
     direction: jax.Array  # (3,) unit axis of the current phase
     progress: jax.Array  # () fraction of the current phase covered
+    phase_time_s: jax.Array  # () time since the current phase began
     stalled: jax.Array  # () bool, no progress for STALL_TIME_S while doing the task
 
 
@@ -72,17 +74,23 @@ def init(tcp_pos_m) -> TaskState:
     tcp = jnp.asarray(tcp_pos_m, jnp.float32)
     seg0 = abs(TASK_SEGMENTS[0][1])
     return TaskState(phase=jnp.asarray(0, jnp.int32), target_m=segment_target(tcp, 0),
-                     anchor_m=jnp.asarray(seg0, jnp.float32), stall_s=jnp.asarray(0.0, jnp.float32))
+                     anchor_m=jnp.asarray(seg0, jnp.float32), stall_s=jnp.asarray(0.0, jnp.float32),
+                     phase_time_s=jnp.asarray(0.0, jnp.float32))
 
 
 def update(ts: TaskState, inp: Inputs, params: TaskParams, cfg: SimConfig) -> tuple[TaskState, Events]:
     """Advance to the next phase when the current one has ended (only while doing the task);
-    flag a stall when the task has made no progress for a while (``STALL_TIME_S``)."""
-    _, remaining, _ = task_velocity(inp.tcp_pos_m, ts.phase, ts.target_m, params.v_max_m_s)
+    flag a stall when the task has made no progress for a while (``STALL_TIME_S``).
+
+    Paper-compat (docs/method.md §2): each target is the previous target plus the phase's offset,
+    so all are absolute from the start pose as in the authors' main.py, and no cross-track term."""
+    gain = 0.0 if cfg.paper_compat else CROSS_TRACK_GAIN_1_S
+    _, remaining, _ = task_velocity(inp.tcp_pos_m, ts.phase, ts.target_m, params.v_max_m_s, gain)
     advance = (inp.mode == Mode.TASK) & (remaining < PHASE_END_M)
     phase = ts.phase + advance.astype(jnp.int32)
-    target = jnp.where(advance, segment_target(inp.tcp_pos_m, phase), ts.target_m)
-    v_task, remaining, direction = task_velocity(inp.tcp_pos_m, phase, target, params.v_max_m_s)
+    origin = ts.target_m if cfg.paper_compat else inp.tcp_pos_m
+    target = jnp.where(advance, segment_target(origin, phase), ts.target_m)
+    v_task, remaining, direction = task_velocity(inp.tcp_pos_m, phase, target, params.v_max_m_s, gain)
     seg_len = jnp.abs(jnp.asarray([s[1] for s in TASK_SEGMENTS], jnp.float32))[jnp.clip(phase, 0, N_PHASES - 1)]
     done = phase >= N_PHASES
     # progress is measured from where the task (re)started: a new phase, the end of a reaction, or
@@ -90,6 +98,7 @@ def update(ts: TaskState, inp: Inputs, params: TaskParams, cfg: SimConfig) -> tu
     restart = (inp.mode != Mode.TASK) | advance | (remaining < ts.anchor_m - STALL_PROGRESS_M)
     anchor = jnp.where(restart, remaining, ts.anchor_m)
     stall_s = jnp.where(restart, 0.0, ts.stall_s + jnp.float32(cfg.dt_s))
+    phase_time = jnp.where(advance, 0.0, ts.phase_time_s + jnp.float32(cfg.dt_s))
     events = Events(done=done, v_task_m_s=v_task, direction=direction, progress=1.0 - remaining / seg_len,
-                    stalled=(stall_s >= STALL_TIME_S - 0.5 * cfg.dt_s) & ~done)
-    return TaskState(phase=phase, target_m=target, anchor_m=anchor, stall_s=stall_s), events
+                    phase_time_s=phase_time, stalled=(stall_s >= STALL_TIME_S - 0.5 * cfg.dt_s) & ~done)
+    return TaskState(phase=phase, target_m=target, anchor_m=anchor, stall_s=stall_s, phase_time_s=phase_time), events

@@ -111,6 +111,7 @@ class HumanParams:
       stiffness_n_m: () tissue spring, N/m.
       pad_stiffness_n_m: () the pad's compliance in series with the tissue, N/m.
       trigger_progress: () fraction of the phase's length at which the body part appears.
+      trigger_delay_s: () paper-compat instead: time after the phase began at which it appears, s.
       lifetime_s: () longest time the body part stays, s (inf: until its contact ends).
       force_limit_n: () the limit the measured peak force is judged against, N.
     """
@@ -121,6 +122,7 @@ class HumanParams:
     stiffness_n_m: jax.Array
     pad_stiffness_n_m: jax.Array
     trigger_progress: jax.Array
+    trigger_delay_s: jax.Array
     lifetime_s: jax.Array
     force_limit_n: jax.Array
 
@@ -197,12 +199,14 @@ class TaskState:
     target_m: (3,) where the current phase ends, world frame, m.
     anchor_m: () remaining distance when the task last (re)started or gained 1 cm, m.
     stall_s: () time doing the task since then, s.
+    phase_time_s: () time since the current phase began (reactions included), s.
     """
 
     phase: jax.Array
     target_m: jax.Array
     anchor_m: jax.Array
     stall_s: jax.Array
+    phase_time_s: jax.Array
 
 
 @pytree_dataclass
@@ -266,6 +270,7 @@ class ReactionState:
     p_impact: (3,) the contact pad's point at impact (or at a detection without contact), m.
     away_time_s: () time spent moving away in the current AVOID, s.
     return_time_s: () time spent returning in the current AVOID, s.
+    stop_time_s: () time since the latest detection began, s (paper-compat STOP holds ``PAPER_STOP_HOLD_S``).
     """
 
     mode: jax.Array
@@ -275,6 +280,7 @@ class ReactionState:
     p_impact: jax.Array
     away_time_s: jax.Array
     return_time_s: jax.Array
+    stop_time_s: jax.Array
 
 
 @pytree_dataclass
