@@ -32,7 +32,7 @@ class Kinematics:
     pad_frame_pos: jax.Array  # (P, 3) URDF pad-frame origins (paper quirk e)
     pad_frame_jacp: jax.Array  # (P, 3, 6)
     mass_matrix: jax.Array  # (6, 6) kg m^2
-    body_jacp: jax.Array  # (B, 3, 6) COM Jacobians of the chain bodies
+    body_jacp: jax.Array  # (B, 3, 6) Jacobians of the chain bodies' ``meta.chain_com_local_m`` points
     body_jacr: jax.Array  # (B, 3, 6)
     body_inertia: jax.Array  # (B, 3, 3) world-frame inertia about the COM
 
@@ -95,7 +95,7 @@ def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: 
         mujoco.mj_jacSite(m, d, jp, None, sid)
         out.pad_frame_jacp[i, k] = jp[:, dof]
     for k, b in enumerate(meta.chain_body_ids):
-        mujoco.mj_jacBodyCom(m, d, jp, jr, b)
+        mujoco.mj_jac(m, d, jp, jr, d.xpos[b] + d.xmat[b].reshape(3, 3) @ meta.chain_com_local_m[k], b)
         out.body_jacp[i, k] = jp[:, dof]
         out.body_jacr[i, k] = jr[:, dof]
         r = d.ximat[b].reshape(3, 3)
@@ -131,7 +131,8 @@ def from_mjx(m, d, meta: ModelMeta) -> Kinematics:
     pads = jax.vmap(lambda s: jac_at(d.site_xpos[s], site_body[s])[0])(pad_sites)
     frames = jax.vmap(lambda s: jac_at(d.site_xpos[s], site_body[s])[0])(frame_sites)
     bodies = jnp.asarray(meta.chain_body_ids)
-    bjp, bjr = jax.vmap(lambda b: jac_at(d.xipos[b], b))(bodies)
+    com = d.xpos[bodies] + jnp.einsum("bij,bj->bi", d.xmat[bodies], jnp.asarray(meta.chain_com_local_m, d.xpos.dtype))
+    bjp, bjr = jax.vmap(jac_at)(com, bodies)
     ximat = d.ximat[bodies]
     binert = ximat @ (jnp.asarray(m.body_inertia)[bodies][:, :, None] * jnp.swapaxes(ximat, -1, -2))
     full = mjx.full_m(m, d)
@@ -214,6 +215,8 @@ class ArmChain:
                            for c, ids in self.site_ids.items()}
         self.body_ipos = np.stack([self.body_ipos[b] for b in mass_bodies])
         self.body_iR = np.stack([self.body_iR[b] for b in mass_bodies])
+        self.chain_com_local = np.asarray(meta.chain_com_local_m, float)[..., None]
+        self.chain_mask = np.stack([arm[int(b)] for b in chain]).astype(float)
         self.pad_normal_local = np.asarray(meta.pad_normal_local, float)[..., None]
         self.pad_axis_local = np.asarray(meta.pad_axis_local, float)[..., None]
 
@@ -282,7 +285,9 @@ class ArmChain:
         out.pad_frame_pos[rows] = sites[:, 1 + P:]
         out.pad_frame_jacp[rows] = jp[:, nb + 1 + P:]
         ci = self.chain_idx
-        out.body_jacp[rows] = jp[:, ci]
+        cb = self.mass_bodies[ci]
+        com = bx(cb) + (bR(cb) @ self.chain_com_local)[..., 0]
+        out.body_jacp[rows] = self.jac(com, self.chain_mask, axes, anchors)[0]
         out.body_jacr[rows] = jr[:, ci]
         out.body_inertia[rows] = inertia[:, ci]
 

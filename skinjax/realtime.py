@@ -21,12 +21,12 @@ import numpy as np
 
 from skinjax import defaults as D, kinematics, policies
 from skinjax.errors import InputError
-from skinjax.model import BODY_PARTS, ModelMeta, load_model
+from skinjax.model import BODY_PARTS, ModelMeta, load_model, robot_for
 
 
 @functools.lru_cache(maxsize=16)
 def _compiled(mass_set: str, paper_compat: bool, pid: int):
-    m, meta = load_model(mass_set)
+    m, meta = load_model(mass_set, robot_for(paper_compat))
 
     @jax.jit
     def full_step(kin, pp, stale):

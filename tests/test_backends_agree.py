@@ -57,8 +57,8 @@ def test_same_reactions_times_and_forces(both_backends):
     np.testing.assert_allclose(x["avoid_distance_m"], c["avoid_distance_m"], rtol=2e-3, atol=1e-4)
 
 
-@pytest.mark.parametrize("mass_set", ["paper", "ur"])
-def test_batched_arm_kinematics_equal_mujoco_c(mass_set):
+@pytest.mark.parametrize("mass_set,robot", [("paper", "nominal"), ("ur", "nominal"), ("paper", "authors")])
+def test_batched_arm_kinematics_equal_mujoco_c(mass_set, robot):
     """``kinematics.ArmChain`` (the MuJoCo C backend's batched float64 kinematics) against MuJoCo C's
     own functions row by row, over random arm poses, every ``Kinematics`` field."""
     import dataclasses
@@ -68,7 +68,7 @@ def test_batched_arm_kinematics_equal_mujoco_c(mass_set):
     from skinjax import kinematics
     from skinjax.model import START_POSE_RAD, load_model
 
-    m, meta = load_model(mass_set)
+    m, meta = load_model(mass_set, robot)
     d = mujoco.MjData(m)
     rng = np.random.default_rng(0)
     S = 16

@@ -15,7 +15,7 @@ from skinjax import kinematics, rollout
 from skinjax._mjx import mjx as _mjx
 from skinjax.backends.common import apply_human, reduce_sensors
 from skinjax.backends.mujoco_c import Result
-from skinjax.model import START_POSE_RAD, ModelMeta, load_model, series_stiffness
+from skinjax.model import START_POSE_RAD, ModelMeta, load_model, robot_for, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
 
 
@@ -54,7 +54,7 @@ def _select(mask, new, old):
 def _stages(cfg: SimConfig, impl: str):
     """The per-rollout functions both schedules share: one control tick and the initial state."""
     mjx = _mjx()
-    m, meta = load_model(cfg.mass_set)
+    m, meta = load_model(cfg.mass_set, robot_for(cfg.paper_compat))
     mx = mjx.put_model(m, impl=impl)
 
     def tick_one(mxi, d, cs, p):

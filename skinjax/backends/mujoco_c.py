@@ -16,7 +16,7 @@ import numpy as np
 
 from skinjax import kinematics, rollout
 from skinjax.backends.common import apply_human, reduce_sensors
-from skinjax.model import START_POSE_RAD, load_model, set_human
+from skinjax.model import START_POSE_RAD, load_model, robot_for, set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 
 
@@ -57,7 +57,7 @@ def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
 
 @functools.lru_cache(maxsize=8)
 def _compiled(cfg: SimConfig):
-    m, meta = load_model(cfg.mass_set)
+    m, meta = load_model(cfg.mass_set, robot_for(cfg.paper_compat))
     chain = kinematics.ArmChain(m, meta)
     step = jax.jit(jax.vmap(functools.partial(rollout.step, cfg=cfg, meta=meta)))
     init = jax.jit(jax.vmap(functools.partial(rollout.init, n_pads=meta.n_pads)))

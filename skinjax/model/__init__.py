@@ -40,6 +40,9 @@ class ModelMeta:
     tcp_site_id: int
     chain_body_ids: np.ndarray  # (7,)
     chain_body_mass_kg: np.ndarray  # (7,)
+    # (7, 3) where the paper-compat policies put each chain body's centre of mass, body frame: the
+    # true COM, except on the authors' robot, where their KDL parser rotates it (build.kdl_com_local_m)
+    chain_com_local_m: np.ndarray
     base_mass_kg: float
     human_body_id: int
     human_plate_body_id: int
@@ -51,6 +54,7 @@ class ModelMeta:
     spring_sensor_adr: int
     human_touch_sensor_adr: int
     mass_set: str
+    robot: str = "nominal"  # build.ROBOTS: "authors" is their URDF (paper-compat)
 
     @property
     def link_masses_kg(self) -> dict[str, float]:
@@ -61,7 +65,12 @@ def _sensor_adr(m: mujoco.MjModel, name: str) -> int:
     return int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)])
 
 
-def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
+def robot_for(paper_compat: bool) -> str:
+    """The robot model a mode simulates: the authors' URDF in paper-compat (docs/method.md §14)."""
+    return "authors" if paper_compat else "nominal"
+
+
+def make_meta(m: mujoco.MjModel, mass_set: str = "paper", robot: str = "nominal") -> ModelMeta:
     sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
     bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
     jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
@@ -101,6 +110,8 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
         tcp_site_id=sid("tcp"),
         chain_body_ids=chain_ids,
         chain_body_mass_kg=m.body_mass[chain_ids].copy(),
+        chain_com_local_m=(np.stack([build.kdl_com_local_m(n) for n in CHAIN_BODIES]) if robot == "authors"
+                           else m.body_ipos[chain_ids].copy()),
         base_mass_kg=float(m.body_mass[bid("base_link_inertia")]),
         human_body_id=bid("human"),
         human_plate_body_id=bid("human_plate"),
@@ -112,21 +123,24 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper") -> ModelMeta:
         spring_sensor_adr=_sensor_adr(m, "human_spring"),
         human_touch_sensor_adr=_sensor_adr(m, "human_touch"),
         mass_set=mass_set,
+        robot=robot,
     )
 
 
 @functools.lru_cache(maxsize=4)
-def _compiled_xml(mass_set: str) -> str:
-    return build.build_mjcf(mass_set)
+def _compiled_xml(mass_set: str, robot: str) -> str:
+    return build.build_mjcf(mass_set, robot)
 
 
-def load_model(mass_set: str = "paper") -> tuple[mujoco.MjModel, ModelMeta]:
-    """Compile the MJCF; ``mass_set`` is ``"paper"`` (authors' URDF, default) or ``"ur"``."""
+def load_model(mass_set: str = "paper", robot: str = "nominal") -> tuple[mujoco.MjModel, ModelMeta]:
+    """Compile the MJCF; ``mass_set`` is ``"paper"`` (authors' URDF masses, default) or ``"ur"``;
+    ``robot`` is ``"nominal"`` or ``"authors"`` (their URDF verbatim, the paper-compat model)."""
     if mass_set not in MASS_SETS_KG:
         raise InputError("mass_set", f"unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
-    xml = MJCF_PATH.read_text() if mass_set == "paper" else _compiled_xml(mass_set)
+    nominal = mass_set == "paper" and robot == "nominal"
+    xml = MJCF_PATH.read_text() if nominal else _compiled_xml(mass_set, robot)
     m = mujoco.MjModel.from_xml_string(xml)
-    return m, make_meta(m, mass_set)
+    return m, make_meta(m, mass_set, robot)
 
 
 def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m) -> None:

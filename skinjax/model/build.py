@@ -41,6 +41,71 @@ BASE_MASS_KG = 4.0  # fixed base; counted only by the paper-compatible "moving m
 
 BODY_PARTS = ("upper_arm", "lower_arm", "hand")
 
+# --- the authors' robot (paper-compat, docs/method.md §14): their URDF verbatim,
+# ctu-vras/adaptive-skin src/ur10e_simulator/bullet_ros/urdf/ur10e.urdf (the robot_description of
+# their simulation.launch). Joint origins (xyz m, rpy rad) of their calibrated UR10e:
+ROBOTS = ("nominal", "authors")
+AUTHORS_JOINTS = {
+    "shoulder_link": ("shoulder_pan", (0.0, 0.0, 0.1809877580908094), (0.0, 0.0, -1.90097651550647e-07)),
+    "upper_arm_link": ("shoulder_lift", (0.0001654711577649769, 0.0, 0.0),
+                       (1.570460766672098, 0.0, -3.944537106944846e-06)),
+    "forearm_link": ("elbow", (-0.6123211101113366, 0.0, 0.0),
+                     (3.1398871213204, -3.14132430956149, -3.141592613259764)),
+    "wrist_1_link": ("wrist_1", (-0.5711103346125506, 0.0006004070349949782, 0.1746033163278061),
+                     (3.138153975097802, 3.141169145914082, -3.141586795892695)),
+    "wrist_2_link": ("wrist_2", (0.0001127593189565299, -0.1197786351506083, -1.792208295275806e-05),
+                     (1.570945953502502, 0.0, -2.84695771717025e-06)),
+    "wrist_3_link": ("wrist_3", (7.250097681839555e-05, 0.115643181850237, -0.0001160681323719041),
+                     (1.569792652461999, 3.141592653589793, 3.141592621107618)),
+}
+# link inertials: mass kg, COM xyz m, inertial rpy rad, principal moments (ixx, iyy, izz) kg m^2
+_W = (1.96, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.005108247956699999, 0.005108247956699999, 0.005512499999999999))
+AUTHORS_INERTIALS = {
+    "shoulder_link": (7.778, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                      (0.03147431257693659, 0.03147431257693659, 0.021875624999999996)),
+    "upper_arm_link": (12.93, (-0.306, 0.0, 0.175), (0.0, 1.5707963267948966, 0.0),
+                       (0.42175380379841093, 0.42175380379841093, 0.03636562499999999)),
+    "forearm_link": (3.87, (-0.285775, 0.0, 0.0393), (0.0, 1.5707963267948966, 0.0),
+                     (0.11079302548902206, 0.11079302548902206, 0.010884375)),
+    "wrist_1_link": _W,
+    "wrist_2_link": _W,
+    "wrist_3_link": (0.202, (0.0, 0.0, -0.025), (0.0, 0.0, 0.0),
+                     (0.00014434577559500002, 0.00014434577559500002, 0.00020452500000000002)),
+}
+AUTHORS_BASE_INERTIA = (0.0061063308908, 0.0061063308908, 0.01125)  # base_link_inertia, 4.0 kg
+AUTHORS_VELOCITY_LIMIT_RAD_S = (2.2863813201125716, 2.2863813201125716) + (3.3335788713091694,) * 4
+# onrobot_rg6_base_link: rg6_ur10_joint rpy from the flange; 0.7 kg, COM at its origin (the flange),
+# full inertia (ixx, iyy, izz, ixy, ixz, iyz). The finger links hang off it on their own joints
+# (outside every pad's KDL chain); here they are welded at finger_joint = 0.
+AUTHORS_RG6_RPY = (0.0, 1.57, 0.0)
+AUTHORS_RG6_MASS_KG = 0.7
+AUTHORS_FINGER_MASS_KG = 0.05
+AUTHORS_RG6_INERTIA = (0.001, 0.001, 0.001, 1e-06, 1e-06, 1e-06)  # the fingers' too
+# (name, parent, xyz, rpy) in the URDF
+AUTHORS_FINGERS = (
+    ("left_outer_knuckle", "rg6", (0.0, -0.024112, 0.136813), (0.0, 0.0, 0.0)),
+    ("left_inner_knuckle", "rg6", (0.0, -0.01272, 0.1595), (0.0, 0.0, 0.0)),
+    ("left_inner_finger", "left_outer_knuckle", (0.0, -0.047334999999999995, 0.064495), (0.0, 0.0, 0.0)),
+    ("right_outer_knuckle", "rg6", (0.0, 0.024112, 0.136813), (0.0, 0.0, 3.141592653589793)),
+    ("right_inner_knuckle", "rg6", (0.0, 0.01272, 0.1595), (0.0, 0.0, -3.141592653589793)),
+    ("right_inner_finger", "right_outer_knuckle", (0.0, -0.047334999999999995, 0.064495), (0.0, 0.0, 0.0)),
+)
+
+
+def velocity_limits_rad_s(robot: str = "nominal") -> tuple[float, ...]:
+    return AUTHORS_VELOCITY_LIMIT_RAD_S if robot == "authors" else VELOCITY_LIMIT_RAD_S
+
+
+def kdl_com_local_m(link: str) -> np.ndarray:
+    """Centre of mass of an authors' link as their Python URDF->KDL parser places it (quirk f):
+    rotated with the inertia by the inertial rpy (kdl_parser_py ``_toKdlInertia``:
+    ``origin.M * RigidBodyInertia(m, origin.p, I)``), so upper_arm's (-0.306, 0, 0.175) becomes
+    (0.175, 0, 0.306). In the link frame, m."""
+    if link not in AUTHORS_INERTIALS:  # the RG6: COM at its origin, on the flange
+        return np.zeros(3)
+    _, com, rpy, _ = AUTHORS_INERTIALS[link]
+    return rpy_matrix(rpy) @ np.asarray(com, float)
+
 
 @dataclasses.dataclass(frozen=True)
 class PadSpec:
@@ -104,8 +169,42 @@ def _mat_to_quat(r: np.ndarray) -> np.ndarray:
     return np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
 
 
+def _frame_site(i: int, pos, rot, fmt) -> str:
+    return f'<site name="pad{i}_frame" pos="{fmt(pos)}" quat="{fmt(_mat_to_quat(rot))}" size="0.005" group="4"/>'
+
+
+def _rpy_quat(rpy) -> np.ndarray:
+    return _mat_to_quat(rpy_matrix(rpy))
+
+
 def _vec(v) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
+
+
+def _vec_exact(v) -> str:
+    """Full precision: the authors' values verbatim."""
+    return " ".join(repr(float(x)) for x in v)
+
+
+def _sym6(r: np.ndarray, full) -> str:
+    """fullinertia (ixx iyy izz ixy ixz iyz) of a URDF inertia given in a frame rotated by r."""
+    ixx, iyy, izz, ixy, ixz, iyz = full
+    i = r @ np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]) @ r.T
+    return _vec_exact((i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]))
+
+
+# the authors' RG6 base in the wrist_3_link frame: wrist_3 -> flange (their wrist_3_flange) -> rg6_ur10_joint.
+# Its z axis is the tool axis within 0.8 mrad (their 1.57 for pi/2); its x axis is 90 deg from tool0's.
+AUTHORS_RG6_R = rpy_matrix((0.0, -np.pi / 2, -np.pi / 2)) @ rpy_matrix(AUTHORS_RG6_RPY)
+
+
+def pad_frame_in_link_frame(pad: PadSpec, robot: str = "nominal") -> tuple[np.ndarray, np.ndarray]:
+    """(position, rotation) of a pad's URDF frame in its MJCF body frame; the authors' hand pad
+    hangs off their RG6 base frame."""
+    if robot == "authors" and pad.parent == "rg6_base":
+        return AUTHORS_RG6_R @ np.array(pad.frame_xyz, float), AUTHORS_RG6_R @ rpy_matrix(pad.frame_rpy)
+    _, fxyz, frot, _, _ = pad_in_link_frame(pad)
+    return fxyz, frot
 
 
 def pad_in_link_frame(pad: PadSpec) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -126,10 +225,16 @@ def _cylinder_inertia(mass: float, radius: float, length: float, axis: int) -> n
     return d
 
 
-def build_mjcf(mass_set: str = "paper") -> str:
-    """Return the MJCF text of the robot, its skin and the human body part."""
+def build_mjcf(mass_set: str = "paper", robot: str = "nominal") -> str:
+    """Return the MJCF text of the robot, its skin and the human body part. ``robot="authors"``:
+    the authors' URDF verbatim (paper-compat; their masses, so ``mass_set`` must be "paper")."""
     if mass_set not in MASS_SETS_KG:
         raise InputError("mass_set", f"unknown {mass_set!r}; choose one of {sorted(MASS_SETS_KG)}")
+    if robot not in ROBOTS:
+        raise InputError("robot", f"unknown {robot!r}; choose one of {', '.join(ROBOTS)}")
+    if robot == "authors" and mass_set != "paper":
+        raise InputError("mass_set", "paper-compat uses the authors' URDF masses: mass_set must be 'paper'")
+    authors = robot == "authors"
     m = MASS_SETS_KG[mass_set]
     # Link inertials: UR-style cylinder approximations (COM in link frame).
     inertials = {
@@ -167,30 +272,57 @@ def build_mjcf(mass_set: str = "paper") -> str:
             f'<site name="pad{i}" pos="{_vec(center)}" quat="{_vec(_mat_to_quat(frot))}" size="0.01"/>\n'
             f'<site name="pad{i}_touch" type="capsule" fromto="{_vec(center - a)} {_vec(center + a)}"'
             f' size="{PAD_RADIUS_M + 0.004}" group="4" rgba="0 0 0 0"/>\n'
-            f'<site name="pad{i}_frame" pos="{_vec(fxyz)}" quat="{_vec(_mat_to_quat(frot))}" size="0.005" group="4"/>'
+            + _frame_site(i, *pad_frame_in_link_frame(pad, robot), _vec_exact if authors else _vec)
         )
     tool = TOOL0_R
     gripper_com = tool @ np.array([0, 0, 0.08])
+    if authors:
+        rg6_r = AUTHORS_RG6_R
+
+        def finger_xml(parent):
+            out = ""
+            for name, par, xyz, rpy in AUTHORS_FINGERS:
+                if par == parent:
+                    out += (f'<body name="{name}" pos="{_vec_exact(xyz)}" euler="{_vec_exact(rpy)}">\n'
+                            f'<inertial pos="0 0 0" mass="{AUTHORS_FINGER_MASS_KG}"'
+                            f' fullinertia="{_sym6(np.eye(3), AUTHORS_RG6_INERTIA)}"/>\n'
+                            + finger_xml(name) + '</body>\n')
+            return out
+        rg6 = (f'<body name="rg6" pos="0 0 0" quat="{_vec_exact(_mat_to_quat(rg6_r))}">\n'
+               f'<inertial pos="0 0 0" mass="{AUTHORS_RG6_MASS_KG}"'
+               f' fullinertia="{_sym6(np.eye(3), AUTHORS_RG6_INERTIA)}"/>\n'
+               + finger_xml("rg6") + '</body>\n')
+    else:
+        rg6 = (f'<body name="rg6" pos="0 0 0">\n'
+               f'<inertial pos="{_vec(gripper_com)}" mass="{GRIPPER_MASS_KG}" diaginertia="0.004 0.004 0.002"/>\n'
+               f'<geom type="box" pos="{_vec(tool @ np.array([0, 0, 0.08]))}" size="0.04 0.04 0.07" {vis}/>\n'
+               f'</body>\n')
     extra = {
         "wrist_3_link": (
-            f'<body name="rg6" pos="0 0 0">\n'
-            f'<inertial pos="{_vec(gripper_com)}" mass="{GRIPPER_MASS_KG}" diaginertia="0.004 0.004 0.002"/>\n'
-            f'<geom type="box" pos="{_vec(tool @ np.array([0, 0, 0.08]))}" size="0.04 0.04 0.07" {vis}/>\n'
-            f'</body>\n'
-            f'<site name="tcp" pos="{_vec(tool @ np.array([0, 0, TCP_OFFSET_M]))}" size="0.01"/>\n'
-            f'<site name="tool0" pos="0 0 0" quat="{_vec(_mat_to_quat(tool))}" size="0.005"/>'
+            rg6
+            + (f'<site name="tcp" pos="{_vec_exact(AUTHORS_RG6_R @ np.array([0, 0, TCP_OFFSET_M]))}" size="0.01"/>\n'
+               if authors else f'<site name="tcp" pos="{_vec(tool @ np.array([0, 0, TCP_OFFSET_M]))}" size="0.01"/>\n')
+            + f'<site name="tool0" pos="0 0 0" quat="{_vec(_mat_to_quat(tool))}" size="0.005"/>'
         )
     }
 
+    def inertial_xml(idx: int, name: str) -> str:
+        if not authors:
+            com, inertia = inertials[name]
+            return f'<inertial pos="{_vec(com)}" mass="{m[idx]}" diaginertia="{_vec(inertia)}"/>\n'
+        mass, com, rpy, diag = AUTHORS_INERTIALS[name]
+        return (f'<inertial pos="{_vec_exact(com)}" quat="{_vec_exact(_rpy_quat(rpy))}" mass="{mass!r}"'
+                f' diaginertia="{_vec_exact(diag)}"/>\n')
+
     def link_xml(idx: int) -> str:
         name = LINK_NAMES[idx]
-        jname, pos, rpy = joints[name]
-        com, inertia = inertials[name]
+        jname, pos, rpy = AUTHORS_JOINTS[name] if authors else joints[name]
+        fmt = _vec_exact if authors else _vec
         inner = link_xml(idx + 1) if idx + 1 < len(LINK_NAMES) else ""
         rng = 2 * np.pi if idx != 2 else np.pi
         return (
-            f'<body name="{name}" pos="{_vec(pos)}" euler="{_vec(rpy)}">\n'
-            f'<inertial pos="{_vec(com)}" mass="{m[idx]}" diaginertia="{_vec(inertia)}"/>\n'
+            f'<body name="{name}" pos="{fmt(pos)}" euler="{fmt(rpy)}">\n'
+            + inertial_xml(idx, name) +
             f'<joint name="{jname}" axis="0 0 1" range="{-rng:.6g} {rng:.6g}"/>\n'
             f'<site name="{name}_origin" pos="0 0 0" size="0.005" group="4"/>\n'
             + visuals[name] + "\n"
@@ -202,13 +334,13 @@ def build_mjcf(mass_set: str = "paper") -> str:
 
     actuators = "\n".join(
         f'<velocity name="{j}" joint="{j}" kv="{kv}" ctrlrange="{-v} {v}" forcerange="{-e} {e}"/>'
-        for j, kv, v, e in zip(JOINT_NAMES, SERVO_KV, VELOCITY_LIMIT_RAD_S, EFFORT_LIMIT_NM)
+        for j, kv, v, e in zip(JOINT_NAMES, SERVO_KV, velocity_limits_rad_s(robot), EFFORT_LIMIT_NM)
     )
     touch = "\n".join(f'<touch name="pad{i}_touch" site="pad{i}_touch"/>' for i in range(len(PADS)))
     k_series = 1.0 / (1.0 / D.STIFFNESS_N_M + 1.0 / D.PAD_STIFFNESS_N_M)
     # integrator and solver: the convergence study of docs/method.md §12 (bench/convergence.py)
     return f"""<mujoco model="ur10e_airskin">
-<!-- generated by skinjax/model/build.py (mass set: {mass_set}); do not edit by hand -->
+<!-- generated by skinjax/model/build.py (mass set: {mass_set}{"; the authors' URDF" if authors else ""}); do not edit by hand -->
 <compiler angle="radian" eulerseq="XYZ" autolimits="true"/>
 <option timestep="{TIMESTEP_S}" gravity="0 0 0" integrator="implicitfast" solver="Newton" iterations="4" ls_iterations="8">
 <flag eulerdamp="disable"/>
@@ -218,7 +350,7 @@ def build_mjcf(mass_set: str = "paper") -> str:
 </default>
 <worldbody>
 <body name="base_link_inertia" pos="0 0 0" euler="0 0 3.14159265358979">
-<inertial pos="0 0 0" mass="{BASE_MASS_KG}" diaginertia="0.0061 0.0061 0.011"/>
+<inertial pos="0 0 0" mass="{BASE_MASS_KG}" diaginertia="{_vec_exact(AUTHORS_BASE_INERTIA) if authors else "0.0061 0.0061 0.011"}"/>
 <geom type="cylinder" fromto="0 0 0 0 0 0.09" size="0.09" {vis}/>
 {link_xml(0)}</body>
 <body name="human" pos="{_vec(HUMAN_PARK_POS)}">

@@ -78,6 +78,8 @@ class SimConfig:
         need("contact_threshold_n", fin(self.contact_threshold_n) and self.contact_threshold_n > 0, "must be > 0 N")
         need("return_timeout_s", fin(self.return_timeout_s) and self.return_timeout_s > 0, "must be > 0 s")
         need("passive_arm", isinstance(self.passive_arm, bool), "must be True or False")
+        need("mass_set", not self.paper_compat or self.mass_set == "paper",
+             "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
 
