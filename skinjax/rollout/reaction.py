@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from skinjax import defaults as D
+from skinjax.model import robot_for
+from skinjax.model.build import velocity_limits_rad_s
 from skinjax.rollout import rrmc
 from skinjax.rollout.common import unit
 from skinjax.rollout.task import MIN_COMMAND_SPEED_M_S
@@ -80,10 +82,11 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfi
 def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimConfig):
     """Joint-velocity command (6,) for the next tick, rate-limited from the previous one."""
     s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
+    lim = velocity_limits_rad_s(robot_for(cfg.paper_compat))  # the simulated robot's (§1, §14)
     qd = jnp.select(
         [rs.mode == Mode.TASK, rs.mode == Mode.STOPPED, rs.mode == Mode.AVOID_AWAY],
-        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s), jnp.zeros(6, jnp.float32),
-         rrmc.rrmc_point(hit_jacp, -rs.u_avoid * s_avoid)],
-        rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid),
+        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim), jnp.zeros(6, jnp.float32),
+         rrmc.rrmc_point(hit_jacp, -rs.u_avoid * s_avoid, lim)],
+        rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid, lim),
     )
     return rrmc.limit_joint_accel(qd, qd_prev, cfg.max_joint_accel_rad_s2, jnp.float32(cfg.dt_s))

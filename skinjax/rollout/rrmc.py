@@ -17,9 +17,9 @@ def damped_pinv(jac, damping=1e-4):
     return jac.T @ jnp.linalg.solve(jjt + damping * eye, eye)
 
 
-def limit_joint_speed(qd):
+def limit_joint_speed(qd, limits_rad_s=VELOCITY_LIMIT_RAD_S):
     """Scale the whole command so every joint stays inside its velocity limit (keeps direction)."""
-    lim = jnp.asarray(np.asarray(VELOCITY_LIMIT_RAD_S), qd.dtype)
+    lim = jnp.asarray(np.asarray(limits_rad_s), qd.dtype)
     scale = jnp.minimum(1.0, jnp.min(lim / jnp.maximum(jnp.abs(qd), 1e-9)))
     return qd * scale
 
@@ -32,12 +32,12 @@ def limit_joint_accel(qd_target, qd_prev, max_accel_rad_s2, dt_s):
     return qd_prev + delta * scale
 
 
-def rrmc_tcp(tcp_jac, v_lin_m_s):
+def rrmc_tcp(tcp_jac, v_lin_m_s, limits_rad_s=VELOCITY_LIMIT_RAD_S):
     """qd = pinv(J_tcp) [v; 0]: straight-line TCP motion with zero angular velocity."""
     twist = jnp.concatenate([v_lin_m_s, jnp.zeros(3, v_lin_m_s.dtype)])
-    return limit_joint_speed(damped_pinv(tcp_jac) @ twist)
+    return limit_joint_speed(damped_pinv(tcp_jac) @ twist, limits_rad_s)
 
 
-def rrmc_point(jacp, v_lin_m_s):
+def rrmc_point(jacp, v_lin_m_s, limits_rad_s=VELOCITY_LIMIT_RAD_S):
     """qd = pinv(J_p) v for a point on a link (3 x 6 Jacobian: the pad in AVOID)."""
-    return limit_joint_speed(damped_pinv(jacp) @ v_lin_m_s)
+    return limit_joint_speed(damped_pinv(jacp) @ v_lin_m_s, limits_rad_s)
