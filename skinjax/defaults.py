@@ -44,6 +44,15 @@ NOISE_STD = 0.01
 PRESSURE_RANGE_N = 80.0
 PRESSURE_TAU_S = 0.01
 SKIN_RATE_HZ = 30.0
+# skin model "distance": the authors' simulated skin (docs/method.md §4.6, §14)
+DISTANCE_SKIN_RANGE_M = 0.03  # pressure rises from this distance (pyUR compute_skin)
+DISTANCE_SKIN_GAIN_1_M = 1e4  # pressure = (0.03 - d) 1e4
+DISTANCE_SKIN_NOISE = 1.0  # + uniform(-1, 1) per sample (bullet_ros send_skin)
+ZSCORE_LAG = 30  # samples (airskin_node.py)
+ZSCORE_INFLUENCE = 0.0
+ZSCORE_THRESHOLDS = (10.0, 650.0, 1000.0)  # x std, levels 0, 1, 2 (utils.py THRESHOLDS["sim"])
+ZSCORE_LOCKOUT_S = 2.0  # no new touch this long after a release (utils.py)
+ZSCORE_WARMUP_SEED = 0  # noise of the warm-up before the task (ours: the authors' is not recorded)
 
 # --- policies (§5)
 BODY_PART_LEVELS = (1, 0, 0)  # upper arm, lower arm, hand

@@ -15,6 +15,7 @@ from skinjax.model import BODY_PARTS
 from skinjax.rollout.task import TASK_SEGMENTS
 from skinjax.rollout.types import (
     REACTIONS,
+    SKIN_MODELS,
     HumanParams,
     ReactionParams,
     RolloutParams,
@@ -33,7 +34,7 @@ DEFAULTS = dict(
     level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
     hand_level=D.BODY_PART_LEVELS[2], pressure_range_n=D.PRESSURE_RANGE_N, pressure_tau_s=D.PRESSURE_TAU_S,
     noise_std=D.NOISE_STD, trigger_progress=D.TRIGGER_PROGRESS, trigger_jitter=D.TRIGGER_JITTER,
-    obstacle_lifetime_s=float("nan"), trigger_delay_s=float("nan"), seed=0, region="",
+    obstacle_lifetime_s=float("nan"), trigger_delay_s=float("nan"), seed=0, region="", skin_model="force",
 )
 SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
 
@@ -51,6 +52,13 @@ def parse_scenario(text: str) -> tuple[int, int]:
     if part not in PART_ALIASES:
         raise InputError("scenario", f"unknown body part {part!r}; choose upper, lower or hand")
     return SCENARIO_PHASES[ph], BODY_PARTS.index(PART_ALIASES[part])
+
+
+def _skin_model_id(name: str) -> int:
+    key = str(name).lower()
+    if key not in SKIN_MODELS:
+        raise InputError("skin_model", f"unknown {name!r}; choose one of {', '.join(SKIN_MODELS)}")
+    return SKIN_MODELS.index(key)
 
 
 def _reaction_id(name: str) -> int:
@@ -132,6 +140,8 @@ def _columns() -> dict[str, Column]:
         C("upper_arm_level", "", "BODY_PARTS level of the upper-arm pads: 0, 1 or 2 (§5)", lo=0, hi=2),
         C("lower_arm_level", "", "BODY_PARTS level of the lower-arm pads (§5)", lo=0, hi=2),
         C("hand_level", "", "BODY_PARTS level of the hand pads (§5)", lo=0, hi=2),
+        C("skin_model", "", "force: ours (§4); distance: the authors' simulated skin and z-score detector (§4.6)",
+          choices=SKIN_MODELS),
         C("pressure_range_n", "N", "force at which a pad's signal saturates (§4)", positive=True),
         C("pressure_tau_s", "s", "pneumatic lag of the pad (§4)", positive=True, hi=10.0),
         C("noise_std", "", "pad noise, fraction of the range (§4)", nonneg=True, hi=1.0),
@@ -196,8 +206,9 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         raise InputError("rollouts", "no rollouts to run")
     pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
     rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
+    skin_model = _per_value(df["skin_model"], _skin_model_id).astype(np.int32)
     sc = _per_value(df["scenario"], parse_scenario).astype(np.int32).reshape(n, 2)
-    text_cols = ("policy", "reaction", "scenario", "region")
+    text_cols = ("policy", "reaction", "scenario", "region", "skin_model")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     for c in num:
         if c not in ("obstacle_lifetime_s", "trigger_delay_s"):
@@ -237,7 +248,8 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
                           trigger_progress=f(trig), trigger_delay_s=f(delay), lifetime_s=f(life),
                           force_limit_n=f(num["region_force_limit_n"])),
         skin=SkinParams(level_fractions=f(fr), pressure_range_n=f(num["pressure_range_n"]),
-                        pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),
+                        pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed,
+                        model=skin_model),
         reaction=ReactionParams(kind=rea),
     )
 

@@ -153,7 +153,8 @@ def test_a_stalled_task_ends_the_rollout_as_timed_out():
     prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], P.to_params(P.grid(scenario="none")))
     z = np.float32(0.0)
     sens = TickSensors(pad_force_max_n=np.zeros(meta.n_pads, np.float32), contact_force_max_n=z,
-                       contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s))
+                       contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s),
+                       human_pos_m=np.array([0.0, 0.0, -5.0], np.float32))
     step = jax.jit(functools.partial(rollout.step, cfg=cfg, meta=meta))
     s = rollout.init(kin, meta.n_pads)
     for _ in range(250):

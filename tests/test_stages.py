@@ -156,7 +156,7 @@ def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
 
 # ----------------------------------------------------------------------------- detection
 SKIN = SkinParams(level_fractions=f32(D.LEVEL_FRACTIONS), pressure_range_n=f32(80.0), pressure_tau_s=f32(0.01),
-                  noise_std=f32(0.0), seed=jnp.asarray(7, jnp.uint32))
+                  noise_std=f32(0.0), seed=jnp.asarray(7, jnp.uint32), model=jnp.asarray(0))
 
 
 def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
@@ -166,7 +166,8 @@ def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
     for k, f in enumerate(forces_n):
         t_old, t = k * CFG.dt_s, (k + 1) * CFG.dt_s
         inp = detection.Inputs(f32(f), jnp.asarray(levels, jnp.int32), jnp.asarray(k), f32(t),
-                               crossed(f32(t_old), f32(t), CFG.skin_hz) | (first_sample & (k == 0)))
+                               crossed(f32(t_old), f32(t), CFG.skin_hz) | (first_sample & (k == 0)),
+                               jnp.full(n_pads, 1.0, jnp.float32))
         ds, ev = upd(ds, inp, skin)
         out.append((ds, ev))
     return out
@@ -207,7 +208,7 @@ def test_each_level_fires_above_its_fraction(level, fires_at_n):
 
 # ----------------------------------------------------------------------------- contact
 def _sens(pads, force, defl=0.0, onset=0.01):
-    return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset))
+    return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset), f32([0, 0, -5]))
 
 
 def test_contact_bookkeeping():
@@ -454,11 +455,12 @@ class _SensMeta:
     pad_touch_sensor_adr = np.array([0, 1])
     human_touch_sensor_adr = 2
     spring_sensor_adr = 3
+    human_pos_sensor_adr = 4
     human_qpos_adr, human_dof_adr, spring_qpos_adr, spring_dof_adr = 2, 1, 9, 7
 
 
 def test_sensor_reduction_same_in_numpy_and_jax(rng):
-    sd = rng.uniform(0, 3, size=(5, 20, 4))
+    sd = rng.uniform(0, 3, size=(5, 20, 7))
     sd[1, :, 2] = 0.0  # no contact in rollout 1
     a = common.reduce_sensors(sd, _SensMeta, 5e-4, 1.0)
     b = common.reduce_sensors(jnp.asarray(sd, jnp.float32), _SensMeta, 5e-4, 1.0, xp=jnp)
@@ -468,6 +470,7 @@ def test_sensor_reduction_same_in_numpy_and_jax(rng):
     assert a.contact_onset_s[0] == pytest.approx((first + 1) * 5e-4)
     assert a.contact_onset_s[1] == pytest.approx(20 * 5e-4)
     np.testing.assert_allclose(a.pad_force_max_n, sd[:, :, :2].max(axis=1))
+    np.testing.assert_allclose(a.human_pos_m, sd[:, -1, 4:7])  # where the body part is at the tick's end
 
 
 def test_spawn_and_park_same_in_numpy_and_jax(rng):
@@ -497,3 +500,94 @@ def test_unknown_backend_option_is_an_error():
         backends.run(prm, backend="bullet")
     assert backends.options("mujoco") == ("nthread", "slots", "progress", "trace", "on_tick")
     assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace")
+
+
+# ----------------------------------------------------------------------------- the authors' skin (distance model)
+class _NumpyZScore:
+    """A direct numpy statement of the authors' detector (airskin_pain/utils.py,
+    AirskinFeedbackStandAlone with lag 30, influence 0), one sample at a time."""
+
+    def __init__(self, lag=30, influence=0.0):
+        self.lag, self.influence, self.i, self.touched, self.release_t, self.pad = lag, influence, 0, False, None, -1
+        self.y = None
+
+    def __call__(self, x, thr, t):
+        x = np.asarray(x, np.float64)
+        if self.y is None:
+            self.y, self.ys = np.tile(x, (self.lag, 1)), np.tile(x, (self.lag, 1))
+            self.avg, self.std, self.old, self.sig = x.copy(), np.zeros_like(x), x.copy(), np.zeros(x.shape, bool)
+        if self.i >= self.lag:
+            self.sig = (x - self.avg) > thr * self.std
+        if self.release_t is not None and t - self.release_t > 2.0:
+            self.release_t = None
+        if self.release_t is None and self.i >= 2 * self.lag and not self.touched and self.sig.any():
+            self.touched, self.pad = True, int(np.flatnonzero(self.sig)[0])
+        elif self.touched and not self.sig.any():
+            self.touched, self.release_t = False, t
+        k = self.i % self.lag
+        held = self.influence * x + (1 - self.influence) * self.old
+        new_y = np.where(self.sig, held, x)
+        new_ys = np.where(self.sig, self.ys[k], self.y[k])
+        self.old = self.y[k].copy()
+        self.y[k], self.ys[k] = new_y, new_ys
+        self.avg = self.y.mean(axis=0)
+        self.std = np.where(self.sig, self.std, self.ys.std(axis=0))
+        self.i += 1
+
+
+def _pressure_trace():
+    """A recorded trace: the distance skin's 30 Hz samples of a paper-compat STOP rollout (+y:hand,
+    level 0 everywhere; a touch, the 1 s hold, a release), after 60 noise samples of warm-up, with
+    two spikes added in the lockout after the release."""
+    from skinjax import backends, params as P, rollout
+
+    prm = P.to_params(P.grid(scenario="+y:hand", policy="uniform", reaction="stop", skin_model="distance"))
+    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=3.0), trace=True)
+    t = res.traces["t_s"][0]
+    t_old = np.concatenate([[0.0], t[:-1]]).astype(np.float32)
+    due = np.asarray(crossed(jnp.asarray(t_old), jnp.asarray(t), CFG.skin_hz))
+    x, firing = res.traces["pressure"][0][due], res.traces["firing"][0][due]
+    warm = np.asarray(jax.random.uniform(jax.random.PRNGKey(D.ZSCORE_WARMUP_SEED), (60, x.shape[1]),
+                                         jnp.float32, -1.0, 1.0))
+    return x, t[due], firing, warm
+
+
+def test_zscore_detector_equals_a_direct_numpy_implementation():
+    x, t, firing, warm = _pressure_trace()
+    # the rollout: one touch, reported on pad 10 and held while the pressure stays up, then released
+    assert firing.any() and not firing[-1] and np.diff(firing.astype(int)).tolist().count(1) == 1
+    # with two spikes in the lockout after the release: no new touch, as in their code
+    rel = int(np.flatnonzero(firing)[-1]) + 1
+    spiked = x.copy()
+    spiked[rel + 5, 3] += 500.0
+    spiked[rel + 30, 7] += 500.0
+    for trace, check_rollout in ((x, True), (spiked, False)):
+        ref = _NumpyZScore()
+        thr = np.full(x.shape[1], D.ZSCORE_THRESHOLDS[0])
+        t_all = np.concatenate([np.arange(-60, 0) / 30.0, t])
+        samples = np.concatenate([warm, trace])
+        zs = detection.zscore_init(samples[0])
+        step = jax.jit(detection.zscore_sample)
+        touched = []
+        for k, (xk, tk) in enumerate(zip(samples, t_all)):
+            ref(xk, thr, tk)
+            zs = step(zs, f32(xk), f32(thr), f32(tk))
+            assert bool(zs.touched) == ref.touched and int(zs.pad) == ref.pad, k
+            np.testing.assert_array_equal(np.asarray(zs.signals), ref.sig, err_msg=str(k))
+            np.testing.assert_allclose(zs.avg, ref.avg, rtol=1e-5, atol=1e-4)
+            np.testing.assert_allclose(zs.std, ref.std, rtol=1e-4, atol=1e-4)
+            touched.append(ref.touched)
+        if check_rollout:  # the stage inside the rollout saw the same reports
+            np.testing.assert_array_equal(np.array(touched[60:]), firing)
+            assert ref.pad == 10
+        else:
+            assert not any(touched[60 + rel:])  # the spikes fell in the 2 s lockout
+
+
+def test_distance_pressure_and_pad_distance():
+    axis = f32([[1, 0, 0], [0, 0, 1]])
+    d = detection.pad_distance_m(f32([[0, 0, 0], [1, 0, 0]]), axis, f32([0.1, 0.1]), 0.03, f32([0.05, 0.09, 0]), 0.04)
+    np.testing.assert_allclose(d, [0.09 - 0.07, np.hypot(0.95, 0.09) - 0.07], atol=1e-6)  # side; the other pad
+    p = detection.distance_pressure(f32([0.02, 0.5, 0.01]))
+    np.testing.assert_allclose(p, [0.0, 0.0, 200.0], atol=1e-3)  # only the closest pad: (0.03 - 0.01) 1e4
+    assert float(detection.distance_pressure(f32([0.05, 0.04]))[0]) == 0.0

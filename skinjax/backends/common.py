@@ -21,6 +21,7 @@ def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_thresh
         pad_force_max_n=pads.max(axis=-2), contact_force_max_n=force.max(axis=-1),
         contact_impulse_ns=force.sum(axis=-1) * dt_phys_s,
         spring_deflection_max_m=xp.maximum(spring.max(axis=-1), 0.0), contact_onset_s=onset * dt_phys_s,
+        human_pos_m=sensordata[..., -1, meta.human_pos_sensor_adr:meta.human_pos_sensor_adr + 3],
     )
 
 

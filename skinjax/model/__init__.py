@@ -53,6 +53,7 @@ class ModelMeta:
     spring_joint_id: int
     spring_sensor_adr: int
     human_touch_sensor_adr: int
+    human_pos_sensor_adr: int  # framepos of the body part's origin: 3 values
     mass_set: str
     robot: str = "nominal"  # build.ROBOTS: "authors" is their URDF (paper-compat)
 
@@ -122,6 +123,7 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper", robot: str = "nominal"
         spring_joint_id=int(spring),
         spring_sensor_adr=_sensor_adr(m, "human_spring"),
         human_touch_sensor_adr=_sensor_adr(m, "human_touch"),
+        human_pos_sensor_adr=_sensor_adr(m, "human_pos"),
         mass_set=mass_set,
         robot=robot,
     )

@@ -371,6 +371,7 @@ def build_mjcf(mass_set: str = "paper", robot: str = "nominal") -> str:
 {touch}
 <jointpos name="human_spring" joint="human_spring"/>
 <touch name="human_touch" site="human_contact"/>
+<framepos name="human_pos" objtype="body" objname="human"/>
 </sensor>
 </mujoco>
 """

@@ -137,5 +137,6 @@
 <touch name="pad10_touch" site="pad10_touch"/>
 <jointpos name="human_spring" joint="human_spring"/>
 <touch name="human_touch" site="human_contact"/>
+<framepos name="human_pos" objtype="body" objname="human"/>
 </sensor>
 </mujoco>

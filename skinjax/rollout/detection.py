@@ -3,6 +3,10 @@ a seeded noisy 30 Hz readout, and firing against each pad's threshold.
 
 Pressures are fractions of each pad's range (0 .. 1); the range is given as the contact force
 that saturates a pad (``pressure_range_n``). Thresholds are fractions of the range, one per level.
+
+Skin model ``distance`` (``SkinParams.model``, docs/method.md §4.6): the authors' simulated skin,
+a pressure from the pad-to-obstacle distance read by their z-score detector. Both models run on
+every tick; the parameter picks whose firing the rollout sees.
 """
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from skinjax.rollout.types import DetectionState, SimConfig, SkinParams
+from skinjax import defaults as D
+from skinjax.rollout.types import DetectionState, SimConfig, SkinModel, SkinParams, ZScoreState
 
 
 def compression_fraction(pad_force_n, pressure_range_n):
@@ -40,33 +45,119 @@ def firing(sample, levels, level_fractions):
     return sample > pad_thresholds(levels, level_fractions)
 
 
+# ----------------------------------------------------------------------------- the authors' skin
+def pad_distance_m(pad_pos_m, pad_axis, pad_half_length_m, pad_radius_m, obstacle_pos_m, obstacle_radius_m):
+    """(P,) distance from each pad's capsule shell to the obstacle's undeformed sphere (negative:
+    the tissue is compressed, as a pad sinks into the authors' static ball), m."""
+    rel = obstacle_pos_m[None, :] - pad_pos_m
+    s = jnp.clip(jnp.sum(rel * pad_axis, axis=-1), -pad_half_length_m, pad_half_length_m)
+    return jnp.linalg.norm(rel - s[:, None] * pad_axis, axis=-1) - pad_radius_m - obstacle_radius_m
+
+
+def distance_pressure(distance_m):
+    """The authors' pressure: (0.03 - d) 1e4 on the one closest pad within 3 cm, 0 elsewhere (P,)."""
+    near = jnp.argmin(distance_m)
+    d = distance_m[near]
+    p = jnp.where(d < D.DISTANCE_SKIN_RANGE_M, (D.DISTANCE_SKIN_RANGE_M - d) * D.DISTANCE_SKIN_GAIN_1_M, 0.0)
+    return jnp.zeros_like(distance_m).at[near].set(p)
+
+
+def zscore_init(x) -> ZScoreState:
+    """The detector's state after its first sample ``x`` (P,) fills the windows, before that
+    sample is processed as their code does."""
+    lag = D.ZSCORE_LAG
+    x = jnp.asarray(x, jnp.float32)
+    no = jnp.zeros(x.shape, bool)
+    return ZScoreState(window=jnp.tile(x, (lag, 1)), std_window=jnp.tile(x, (lag, 1)), avg=x,
+                       std=jnp.zeros_like(x), old=x, count=jnp.asarray(0, jnp.int32), signals=no,
+                       touched=jnp.asarray(False), release_t_s=jnp.asarray(jnp.nan, jnp.float32),
+                       pad=jnp.asarray(-1, jnp.int32))
+
+
+def zscore_sample(zs: ZScoreState, x, thresholds, t_s) -> ZScoreState:
+    """One 30 Hz sample ``x`` (P,) through the authors' z-score detector (docs/method.md §4.6).
+
+    A pad signals when x - mean > threshold x std over the window; the mean's window takes the
+    previous value instead of a signalling sample (influence 0) and the std's window, one window
+    behind, keeps its old value; the std is frozen while a pad signals. A touch is reported after
+    2 x lag samples (the warm-up), not within the lockout after a release, for the lowest-index
+    signalling pad, and released when no pad signals.
+    """
+    lag = D.ZSCORE_LAG
+    sig = jnp.where(zs.count >= lag, (x - zs.avg) > thresholds * zs.std, zs.signals)
+    expired = jnp.isfinite(zs.release_t_s) & (t_s - zs.release_t_s > D.ZSCORE_LOCKOUT_S)
+    release_t = jnp.where(expired, jnp.nan, zs.release_t_s)
+    anysig = jnp.any(sig)
+    report = jnp.isnan(release_t) & (zs.count >= 2 * lag) & ~zs.touched & anysig
+    release = ~report & zs.touched & ~anysig
+    slot = zs.count % lag
+    y_old, s_old = zs.window[slot], zs.std_window[slot]
+    inf = D.ZSCORE_INFLUENCE
+    window = zs.window.at[slot].set(jnp.where(sig, inf * x + (1.0 - inf) * zs.old, x))
+    std_window = zs.std_window.at[slot].set(jnp.where(sig, s_old, y_old))
+    return ZScoreState(
+        window=window, std_window=std_window, avg=jnp.mean(window, axis=0),
+        std=jnp.where(sig, zs.std, jnp.std(std_window, axis=0)), old=y_old, count=zs.count + 1, signals=sig,
+        touched=(zs.touched | report) & ~release, release_t_s=jnp.where(release, t_s, release_t),
+        pad=jnp.where(report, jnp.argmax(sig), zs.pad).astype(jnp.int32))
+
+
+def zscore_warm(n_pads: int) -> ZScoreState:
+    """The detector after its 2 s warm-up on noise alone, which the authors' ran before the task
+    began (their skin node starts before the robot goes to its start pose). The same noise for
+    every rollout: the task's own samples replace it within two windows (2 s)."""
+    key = jax.random.PRNGKey(D.ZSCORE_WARMUP_SEED)
+    noise = jax.random.uniform(key, (2 * D.ZSCORE_LAG, n_pads), jnp.float32, -1.0, 1.0) * D.DISTANCE_SKIN_NOISE
+    thr = jnp.full(n_pads, D.ZSCORE_THRESHOLDS[0], jnp.float32)
+    t0 = -2 * D.ZSCORE_LAG / D.SKIN_RATE_HZ  # it ends as the task starts
+    # warm-up: no touch can be reported (count < 2 lag)
+    return jax.lax.fori_loop(0, 2 * D.ZSCORE_LAG, lambda k, zs: zscore_sample(
+        zs, noise[k], thr, jnp.float32(t0) + k.astype(jnp.float32) / D.SKIN_RATE_HZ), zscore_init(noise[0]))
+
+
+# ----------------------------------------------------------------------------- the stage
 class Inputs(NamedTuple):
     pad_force_n: jax.Array  # (P,) peak pad force over the tick
     levels: jax.Array  # (P,) current threshold levels
     tick: jax.Array  # () index of this tick (seeds the noise)
     t_s: jax.Array  # () end of this tick
     sample_due: jax.Array  # () bool, a readout period starts in this tick
+    pad_distance_m: jax.Array  # (P,) pad shell to the obstacle at the end of this tick (distance model)
 
 
 class Events(NamedTuple):
     fire: jax.Array  # () bool, some pad is over its threshold
     rising: jax.Array  # () bool, a detection starts now
+    pad: jax.Array  # () int lowest-index firing pad (distance model: the one reported), -1 if none
 
 
 def init(n_pads: int) -> DetectionState:
     z = jnp.zeros(n_pads, jnp.float32)
     return DetectionState(pressure=z, sample=z, firing=jnp.asarray(False), n_detections=jnp.asarray(0, jnp.int32),
-                          detected=jnp.asarray(False), first_t_s=jnp.asarray(jnp.nan, jnp.float32))
+                          detected=jnp.asarray(False), first_t_s=jnp.asarray(jnp.nan, jnp.float32),
+                          zscore=zscore_warm(n_pads))
 
 
 def update(ds: DetectionState, inp: Inputs, params: SkinParams, cfg: SimConfig) -> tuple[DetectionState, Events]:
     comp = compression_fraction(inp.pad_force_n, params.pressure_range_n)
     pressure = pneumatic_lag(ds.pressure, comp, jnp.float32(cfg.dt_s), params.pressure_tau_s)
     key = jax.random.fold_in(jax.random.PRNGKey(params.seed), inp.tick)
-    sample = jnp.where(inp.sample_due, readout(pressure, key, params.noise_std), ds.sample)
-    fire = jnp.any(firing(sample, inp.levels, params.level_fractions))
+    force_sample = readout(pressure, key, params.noise_std)
+    k_dist = jax.random.fold_in(key, 1)
+    fires_force = firing(jnp.where(inp.sample_due, force_sample, ds.sample), inp.levels, params.level_fractions)
+    # the authors' model: a new detector state only on a sample
+    x = distance_pressure(inp.pad_distance_m) + D.DISTANCE_SKIN_NOISE * jax.random.uniform(
+        k_dist, pressure.shape, jnp.float32, -1.0, 1.0)
+    thr = jnp.asarray(D.ZSCORE_THRESHOLDS, jnp.float32)[jnp.clip(inp.levels, 0, len(D.ZSCORE_THRESHOLDS) - 1)]
+    zs_new = zscore_sample(ds.zscore, x, thr, inp.t_s)
+    zs = jax.tree_util.tree_map(lambda a, b: jnp.where(inp.sample_due, a, b), zs_new, ds.zscore)
+    dist = params.model == SkinModel.DISTANCE
+    sample = jnp.where(inp.sample_due, jnp.where(dist, x, force_sample), ds.sample)
+    fire = jnp.where(dist, zs.touched, jnp.any(fires_force))
+    pad = jnp.where(dist, zs.pad, jnp.where(jnp.any(fires_force), jnp.argmax(fires_force), -1))
     rising = fire & ~ds.firing
     return DetectionState(
         pressure=pressure, sample=sample, firing=fire, n_detections=ds.n_detections + rising.astype(jnp.int32),
         detected=ds.detected | rising, first_t_s=jnp.where(rising & ~ds.detected, inp.t_s, ds.first_t_s),
-    ), Events(fire=fire, rising=rising)
+        zscore=zs,
+    ), Events(fire=fire, rising=rising, pad=jnp.where(fire, pad, -1).astype(jnp.int32))

@@ -43,9 +43,11 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     pads = policies.make_inputs(kin, meta, cfg.paper_compat)
     due = crossed(s.t_s, t, cfg.policy_hz) | (s.tick == 0)
     thr, _ = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, cfg)
+    dist = detection.pad_distance_m(kin.pad_pos, kin.pad_axis, jnp.asarray(meta.pad_half_length_m, jnp.float32),
+                                    meta.pad_radius_m, sens.human_pos_m, meta.human_radius_m)
     det, dev = detection.update(
-        s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t, crossed(s.t_s, t, cfg.skin_hz)),
-        p.skin, cfg)
+        s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t, crossed(s.t_s, t, cfg.skin_hz),
+                                      dist), p.skin, cfg)
 
     pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
     cp = jnp.maximum(con.pad, 0)

@@ -32,6 +32,16 @@ class Reaction(enum.IntEnum):
 REACTIONS = tuple(r.name.lower() for r in Reaction)
 
 
+class SkinModel(enum.IntEnum):
+    """How pad pressure is made and read (docs/method.md §4)."""
+
+    FORCE = 0  # ours: contact force -> pressure, fixed thresholds per level
+    DISTANCE = 1  # the authors' simulation: distance -> pressure, z-score detector
+
+
+SKIN_MODELS = tuple(m.name.lower() for m in SkinModel)
+
+
 class HumanCmd(enum.IntEnum):
     """What the physics backend does with the body part before the next tick."""
 
@@ -137,6 +147,7 @@ class SkinParams:
     pressure_tau_s: () pneumatic lag, s.
     noise_std: () readout noise, fraction of the range.
     seed: () uint32 seed of the readout noise.
+    model: () int ``SkinModel`` (the fractions, range, lag and noise above are the FORCE model's).
     """
 
     level_fractions: jax.Array
@@ -144,6 +155,7 @@ class SkinParams:
     pressure_tau_s: jax.Array
     noise_std: jax.Array
     seed: jax.Array
+    model: jax.Array
 
 
 @pytree_dataclass
@@ -184,6 +196,7 @@ class TickSensors:
       contact_impulse_ns: () integral of that force over the tick, N s.
       spring_deflection_max_m: () peak compression of the tissue + pad spring, m.
       contact_onset_s: () time into the tick of the first substep in contact (the tick's length if none), s.
+      human_pos_m: (3,) the body part's origin (its undeformed contact sphere's centre) at the tick's end, m.
     """
 
     pad_force_max_n: jax.Array
@@ -191,6 +204,7 @@ class TickSensors:
     contact_impulse_ns: jax.Array
     spring_deflection_max_m: jax.Array
     contact_onset_s: jax.Array
+    human_pos_m: jax.Array
 
 
 # ----------------------------------------------------------------------------- stage states
@@ -244,6 +258,34 @@ class ThresholdState:
 
 
 @pytree_dataclass
+class ZScoreState:
+    """The authors' z-score detector (skin model DISTANCE, docs/method.md §4.6); L = its lag.
+
+    Attributes:
+      window: (L, P) samples the mean is taken over (a signalling sample replaced, influence 0).
+      std_window: (L, P) samples the std is taken over, one window behind.
+      avg, std: (P,) their mean and (frozen while signalling) std.
+      old: (P,) the value last overwritten in ``window``.
+      count: () int samples processed.
+      signals: (P,) bool pads over their threshold at the last sample.
+      touched: () bool a touch is reported and not yet released.
+      release_t_s: () when the last touch was released, s (NaN: no lockout).
+      pad: () int the pad of the last reported touch, -1 before.
+    """
+
+    window: jax.Array
+    std_window: jax.Array
+    avg: jax.Array
+    std: jax.Array
+    old: jax.Array
+    count: jax.Array
+    signals: jax.Array
+    touched: jax.Array
+    release_t_s: jax.Array
+    pad: jax.Array
+
+
+@pytree_dataclass
 class DetectionState:
     """Attributes:
     pressure: (P,) lagged pad pressure, fraction of range.
@@ -252,6 +294,7 @@ class DetectionState:
     n_detections: () int rising edges of ``firing``.
     detected: () bool, at least one detection.
     first_t_s: () time of the first detection, s (NaN before).
+    zscore: the DISTANCE model's detector (runs in every rollout; read only with that model).
     """
 
     pressure: jax.Array
@@ -260,6 +303,7 @@ class DetectionState:
     n_detections: jax.Array
     detected: jax.Array
     first_t_s: jax.Array
+    zscore: ZScoreState
 
 
 @pytree_dataclass
