@@ -32,7 +32,7 @@ f32 = lambda v: jnp.asarray(v, jnp.float32)
 HIT_VEL = np.array([0.3, 0.0, 0.4])  # u = (0.6, 0, 0.8)
 
 
-def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None):
+def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None, frame_vel=(0.0, 0.3, 0.4)):
     """Contact on tick 0 at the origin; by default the pad is then 5 cm behind it (along -u) and the
     body part stays present."""
     upd = jax.jit(functools.partial(reaction.update, cfg=cfg))
@@ -44,7 +44,9 @@ def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None
         present = present_seq[k] if present_seq is not None else True
         inp = reaction.Inputs(q=f32(q), fire=jnp.asarray(fire), rising=jnp.asarray(fire and not prev_fire),
                               new_contact=jnp.asarray(k == 0), contact_present=jnp.asarray(present),
-                              hit_pos_m=f32(pos), hit_vel_m_s=f32(HIT_VEL), hit_normal=f32([0, 0, 1]))
+                              hit_pos_m=f32(pos), hit_vel_m_s=f32(HIT_VEL), hit_normal=f32([0, 0, 1]),
+                              det_pad=jnp.asarray(3 if fire else -1), det_frame_vel_m_s=f32(frame_vel),
+                              task_speed_m_s=f32(0.35))
         rs, _ = upd(rs, inp, ReactionParams(kind=jnp.asarray(kind)))
         modes.append(int(rs.mode))
     return rs, modes
@@ -68,6 +70,50 @@ def test_paper_compat_stop_holds_one_second_after_the_detection():
     fire = [True] * (n_hold + 20) + [False] * 3
     _, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire), pc)
     assert modes[-4:] == [Mode.STOPPED] + [Mode.TASK] * 3
+
+
+def test_paper_compat_avoid_takes_the_detected_pads_frame_and_the_task_speed():
+    pc = SimConfig(paper_compat=True)
+    fire = [False, True, True] + [False] * 4
+    q = [np.zeros(6), np.full(6, 0.1)] + [np.full(6, 0.3)] * 4 + [np.full(6, 0.14)]
+    rs, modes = _reaction_run(Reaction.AVOID, fire, q, pc)
+    np.testing.assert_allclose(rs.u_avoid, [0.0, 0.6, 0.8], atol=1e-6)  # the frame's, not the contact point's
+    assert float(rs.speed_m_s) == pytest.approx(0.35) and int(rs.pad) == 3
+    np.testing.assert_allclose(rs.q_impact, 0.1)  # at the detection, not at the contact
+    # the return ends on the joint tolerance alone (the pad is behind p_impact along u all along)
+    assert modes == [Mode.TASK] + [Mode.AVOID_AWAY] * 2 + [Mode.AVOID_RETURN] * 3 + [Mode.TASK]
+    # a pad frame at rest gives no direction: it holds still instead of dividing by zero
+    rs, _ = _reaction_run(Reaction.AVOID, fire, q, pc, frame_vel=(0.0, 0.0, 0.0))
+    assert np.all(np.isfinite(rs.u_avoid)) and float(jnp.linalg.norm(rs.u_avoid)) == 0.0
+
+
+@pytest.mark.parametrize("n_joints", [2, 3, 6])
+def test_paper_compat_avoid_command_is_the_chains_pseudo_inverse(n_joints, rng):
+    """AWAY: q = pinv(J_chain) (-u s, 0); RETURN: pinv(J_chain) (+u v_max / 2, 0); the joints
+    beyond the chain at 0 (the authors' move_velocity)."""
+    jacp, jacr = rng.normal(size=(3, 6)), rng.normal(size=(3, 6))
+    jacp[:, n_joints:] = jacr[:, n_joints:] = 0.0  # a pad does not move with the joints after it
+    u = np.array([0.0, 0.6, 0.8])
+    fast = SimConfig(paper_compat=True, max_joint_accel_rad_s2=1e9)
+
+    def expected(v):
+        j = np.vstack([jacp, jacr])[:, :n_joints]
+        qd = np.zeros(6)
+        qd[:n_joints] = np.linalg.pinv(j) @ np.concatenate([v, np.zeros(3)])
+        return qd
+
+    for mode, v in ((Mode.AVOID_AWAY, -u * 0.02), (Mode.AVOID_RETURN, u * 0.5 * 0.04)):
+        rs = dataclasses.replace(reaction.init(np.zeros(6)), mode=jnp.asarray(mode, jnp.int32), u_avoid=f32(u),
+                                 speed_m_s=f32(0.02))
+        with jax.enable_x64(True):
+            f64 = lambda x: jnp.asarray(x, jnp.float64)
+            rs64 = dataclasses.replace(rs, u_avoid=f64(u), speed_m_s=f64(0.02))
+            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)), fast,
+                                  (f64(jacp), f64(jacr), jnp.asarray(n_joints), f64(0.04)))
+            np.testing.assert_allclose(qd, expected(v), rtol=1e-9, atol=1e-12)
+        qd32 = reaction.command(rs, f32(np.zeros(3)), f32(np.eye(6)), f32(jacp), f32(np.zeros(6)), fast,
+                                (f32(jacp), f32(jacr), jnp.asarray(n_joints), f32(0.04)))
+        np.testing.assert_allclose(qd32, expected(v), rtol=1e-3, atol=1e-5)  # float32, the rollout path
 
 
 def test_avoid_moves_away_returns_then_resumes():

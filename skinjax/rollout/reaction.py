@@ -4,6 +4,11 @@ STOP holds still while a pad fires and resumes the task when it stops firing. AV
 hit pad back along its impact direction while a pad fires, then returns at half that speed until
 it is back at the impact configuration or the impact point (or until a timeout) and resumes the
 task. A detection the body part cannot have caused has no impact direction: AVOID holds still.
+
+Paper-compat (docs/method.md §6.1) runs the authors' AVOID instead: from the detected pad's frame
+velocity and the task's speed at the detection, through the pseudo-inverse of that pad's chain
+with a 6-D target (v, 0), back at half the task's maximum speed until every joint is within
+0.05 rad of its configuration at the detection.
 """
 from __future__ import annotations
 
@@ -30,13 +35,17 @@ class Inputs(NamedTuple):
     hit_pos_m: jax.Array  # (3,) position of the contact pad's point
     hit_vel_m_s: jax.Array  # (3,) its velocity
     hit_normal: jax.Array  # (3,) its outward normal (the direction when it is at rest)
+    det_pad: jax.Array  # () int the pad the skin reports (paper-compat AVOID), -1 if none
+    det_frame_vel_m_s: jax.Array  # (3,) that pad's URDF-frame velocity (paper-compat)
+    task_speed_m_s: jax.Array  # () the task's speed-profile value now (paper-compat)
 
 
 def init(q) -> ReactionState:
     z = lambda: jnp.asarray(0.0, jnp.float32)
     return ReactionState(mode=jnp.asarray(Mode.TASK, jnp.int32), u_avoid=jnp.zeros(3, jnp.float32),
                          speed_m_s=jnp.asarray(jnp.nan, jnp.float32), q_impact=jnp.asarray(q, jnp.float32),
-                         p_impact=jnp.zeros(3, jnp.float32), away_time_s=z(), return_time_s=z(), stop_time_s=z())
+                         p_impact=jnp.zeros(3, jnp.float32), away_time_s=z(), return_time_s=z(), stop_time_s=z(),
+                         pad=jnp.asarray(0, jnp.int32))
 
 
 def next_mode(mode, fire, kind, return_over, stop_over=True):
@@ -56,6 +65,8 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfi
     # only while the skin fires) from reversing the arm: the pad is then still beyond p_impact, and
     # a return along +u would only drive it further away until the timeout (out to full reach).
     back = jnp.dot(inp.hit_pos_m - rs.p_impact, rs.u_avoid) >= 0.0
+    if cfg.paper_compat:
+        back = jnp.asarray(False)  # their return ends on the joint tolerance only
     timeout = rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5)
     # paper-compat: "the robot stopped for 1 s" after a detection (docs/method.md §6)
     stop_time = jnp.where(inp.rising, 0.0, rs.stop_time_s + dt)
@@ -65,28 +76,60 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfi
     # sample) has no impact direction: u = 0 makes AVOID hold still there, like STOP, instead of
     # replaying an earlier contact's motion from wherever the arm is now.
     stray = inp.rising & ~inp.contact_present
+    u_new = jnp.where(inp.new_contact, unit(inp.hit_vel_m_s, inp.hit_normal), jnp.where(stray, 0.0, rs.u_avoid))
+    speed_new = jnp.where(inp.new_contact, jnp.linalg.norm(inp.hit_vel_m_s), rs.speed_m_s)
+    at_q = inp.new_contact | stray
+    pad = rs.pad
+    if cfg.paper_compat:
+        # the authors' airskin_cb / run: all from the touch event; a pad frame at rest (pad 0 on
+        # both shoulder axes) has no direction: u = 0 holds still instead of their 0/0
+        u_new = jnp.where(inp.rising, unit(inp.det_frame_vel_m_s, jnp.zeros(3, jnp.float32)), rs.u_avoid)
+        speed_new = jnp.where(inp.rising, inp.task_speed_m_s, rs.speed_m_s)
+        at_q = inp.rising
+        pad = jnp.where(inp.rising, jnp.maximum(inp.det_pad, 0), rs.pad)
     return ReactionState(
         mode=mode,
-        u_avoid=jnp.where(inp.new_contact, unit(inp.hit_vel_m_s, inp.hit_normal),
-                          jnp.where(stray, 0.0, rs.u_avoid)),
-        speed_m_s=jnp.where(inp.new_contact, jnp.linalg.norm(inp.hit_vel_m_s), rs.speed_m_s),
-        q_impact=jnp.where(inp.new_contact | stray, inp.q, rs.q_impact),
-        p_impact=jnp.where(inp.new_contact | stray, inp.hit_pos_m, rs.p_impact),
+        u_avoid=u_new,
+        speed_m_s=speed_new,
+        q_impact=jnp.where(at_q, inp.q, rs.q_impact),
+        p_impact=jnp.where(at_q, inp.hit_pos_m, rs.p_impact),
         away_time_s=jnp.where(inp.rising, 0.0, rs.away_time_s + jnp.where(rs.mode == Mode.AVOID_AWAY, dt, 0.0)),
         return_time_s=jnp.where(mode == Mode.AVOID_RETURN,
                                 rs.return_time_s + jnp.where(rs.mode == Mode.AVOID_RETURN, dt, 0.0), 0.0),
         stop_time_s=stop_time,
+        pad=pad.astype(jnp.int32),
     ), None
 
 
-def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimConfig):
-    """Joint-velocity command (6,) for the next tick, rate-limited from the previous one."""
+def chain_twist_command(jacp, jacr, n_joints, v_lin_m_s):
+    """The authors' move_velocity: q = J+ (v, 0) with J the 6 x n Jacobian of the pad's chain
+    (its first n joints; the others get 0), J+ the exact least-squares inverse (KDL's
+    ChainIkSolverVel_pinv, whose SVD drops only singular values below 1e-5)."""
+    outside = jnp.arange(jacp.shape[-1]) >= n_joints
+    jac = jnp.where(outside[None, :], 0.0, jnp.concatenate([jacp, jacr], axis=0))
+    twist = jnp.concatenate([v_lin_m_s, jnp.zeros(3, v_lin_m_s.dtype)])
+    gram = jac.T @ jac + jnp.diag(outside.astype(jac.dtype))
+    return jnp.linalg.solve(gram, jac.T @ twist)
+
+
+def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimConfig, chain=None):
+    """Joint-velocity command (6,) for the next tick, rate-limited from the previous one.
+
+    ``chain`` (paper-compat AVOID): (frame jacp (3, 6), jacr (3, 6), joints in the chain, task
+    v_max m/s) of the pad ``rs.pad``."""
     s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
     lim = velocity_limits_rad_s(robot_for(cfg.paper_compat))  # the simulated robot's (§1, §14)
+    if cfg.paper_compat:
+        jacp, jacr, n, v_max = chain
+        away = rrmc.limit_joint_speed(chain_twist_command(jacp, jacr, n, -rs.u_avoid * jnp.nan_to_num(rs.speed_m_s)),
+                                      lim)
+        back = rrmc.limit_joint_speed(chain_twist_command(jacp, jacr, n, 0.5 * v_max * rs.u_avoid), lim)
+    else:
+        away = rrmc.rrmc_point(hit_jacp, -rs.u_avoid * s_avoid, lim)
+        back = rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid, lim)
     qd = jnp.select(
         [rs.mode == Mode.TASK, rs.mode == Mode.STOPPED, rs.mode == Mode.AVOID_AWAY],
-        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim), jnp.zeros(6, jnp.float32),
-         rrmc.rrmc_point(hit_jacp, -rs.u_avoid * s_avoid, lim)],
-        rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid, lim),
+        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim), jnp.zeros(6, jnp.float32), away],
+        back,
     )
     return rrmc.limit_joint_accel(qd, qd_prev, cfg.max_joint_accel_rad_s2, jnp.float32(cfg.dt_s))

@@ -51,9 +51,13 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
 
     pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
     cp = jnp.maximum(con.pad, 0)
+    dp = jnp.maximum(dev.pad, 0)
+    _, remaining, _ = task.task_velocity(kin.tcp_pos, s.task.phase, s.task.target_m, p.task.v_max_m_s)
     rea, _ = reaction.update(
         s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact & live,
-                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp]), p.reaction, cfg)
+                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp], dev.pad,
+                                    kin.pad_frame_jacp[dp] @ kin.qd, task.phase_speed_m_s(remaining, p.task.v_max_m_s)),
+        p.reaction, cfg)
     tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
     hum, _ = human.update(
         s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
@@ -62,7 +66,9 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
     timed_out = ((s.tick + 1 >= cfg.n_ticks) | tev.stalled) & ~tev.done
     done = tev.done | timed_out
-    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg)
+    chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
+    chain = (kin.pad_frame_jacp[rea.pad], kin.body_jacr[chain_len - 1], jnp.minimum(chain_len, 6), p.task.v_max_m_s)
+    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg, chain)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(

@@ -310,13 +310,16 @@ class DetectionState:
 class ReactionState:
     """Attributes:
     mode: () int ``Mode``.
-    u_avoid: (3,) unit direction of the hit pad's motion at impact.
-    speed_m_s: () the hit pad's speed at impact, m/s (NaN before).
+    u_avoid: (3,) unit direction of the hit pad's motion at impact (paper-compat: of the detected
+      pad's frame at the detection).
+    speed_m_s: () the hit pad's speed at impact, m/s (NaN before; paper-compat: the task's speed
+      at the detection).
     q_impact: (6,) joint configuration at impact (or at a detection without contact), rad.
     p_impact: (3,) the contact pad's point at impact (or at a detection without contact), m.
     away_time_s: () time spent moving away in the current AVOID, s.
     return_time_s: () time spent returning in the current AVOID, s.
     stop_time_s: () time since the latest detection began, s (paper-compat STOP holds ``PAPER_STOP_HOLD_S``).
+    pad: () int the pad whose chain the paper-compat AVOID moves (the detected one).
     """
 
     mode: jax.Array
@@ -327,6 +330,7 @@ class ReactionState:
     away_time_s: jax.Array
     return_time_s: jax.Array
     stop_time_s: jax.Array
+    pad: jax.Array
 
 
 @pytree_dataclass
