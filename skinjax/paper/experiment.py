@@ -21,9 +21,11 @@ DEFAULT_REPS = 10  # as in the paper
 MUJOCO_CHUNK = 144  # rollouts per resumable chunk on the CPU; MJX runs the whole grid as one batch
 
 
-def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES)) -> pd.DataFrame:
+def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES), skin_model: str = "force"
+                    ) -> pd.DataFrame:
     """One row per rollout: every policy x reaction x scenario x repetition."""
-    return P.grid(policy=list(policies), reaction=list(REACTIONS), scenario=list(scenarios), rep=list(range(reps)))
+    return P.grid(policy=list(policies), reaction=list(REACTIONS), scenario=list(scenarios), rep=list(range(reps)),
+                  skin_model=skin_model)
 
 
 def run_experiment(grid: pd.DataFrame, out: pathlib.Path, cfg: SimConfig, backend: str,
@@ -91,7 +93,9 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
         raise InputError("--backend", f"unknown {backend_used!r}; choose one of {', '.join(backends.BACKENDS)}")
     cfg = SimConfig(paper_compat=paper_compat)
     t0 = time.time()
-    res = run_experiment(experiment_grid(reps, scens, pols), out_dir, cfg, backend_used, chunk_size)
+    # paper-compat is the authors' simulation, their simulated skin included (docs/method.md §14)
+    grid = experiment_grid(reps, scens, pols, "distance" if paper_compat else "force")
+    res = run_experiment(grid, out_dir, cfg, backend_used, chunk_size)
     good = runner.finite_rows(res)
     tabs = tables.all_tables(good)
     for name, t in tabs.items():
