@@ -37,7 +37,7 @@ def _grid():
 @pytest.fixture(scope="session", params=[False, True] if FULL else [False], ids=["default", "paper_compat"][:1 + FULL])
 def both_backends(request):
     cfg = rollout.SimConfig(paper_compat=request.param, max_time_s=20.0 if FULL else 7.0)
-    df = _grid()
+    df = _grid().assign(skin_model="distance" if request.param else "force")  # paper-compat: the authors' skin
     return runner.run_frame(df, cfg, backend="mujoco"), runner.run_frame(df, cfg, backend="mjx")
 
 

@@ -70,6 +70,8 @@ def test_batched_policy_id_dispatch_equals_static_dispatch():
     (dict(v_max_m_s=3.5), "v_max_m_s"), (dict(noise_std=-0.1), "noise_std"), (dict(hand_level=3), "hand_level"),
     (dict(trigger_progress=1.5), "trigger_progress"), (dict(obstacle_lifetime_s=-1.0), "obstacle_lifetime_s"),
     (dict(seed=-1), "seed"), (dict(pressure_tau_s=0.0), "pressure_tau_s"),
+    (dict(trigger_delay_s=-0.1), "trigger_delay_s"), (dict(trigger_delay_s=float("inf")), "trigger_delay_s"),
+    (dict(skin_model="pneumatic"), "skin_model"),
 ])
 def test_more_invalid_parameters(kw, field):
     from skinjax.errors import InputError
@@ -77,3 +79,15 @@ def test_more_invalid_parameters(kw, field):
     with pytest.raises(InputError) as e:
         P.to_params(P.grid(**kw))
     assert e.value.field == field
+
+
+def test_trigger_delay_default_and_skin_model_column():
+    """The paper-compat disturbance delay: NaN -> trigger_progress x the phase's length / v_max
+    (docs/method.md §3), unjittered; a given value is kept. skin_model maps to SkinModel."""
+    prm = P.to_params(P.grid(scenario=["+y:hand", "-z:lower", "-x:upper"], v_max_m_s=0.5, skin_model="distance"))
+    np.testing.assert_allclose(prm.human.trigger_delay_s, [0.6, 0.35, 0.75], rtol=1e-6)
+    np.testing.assert_array_equal(prm.skin.model, [1, 1, 1])
+    prm = P.to_params(P.grid(scenario="+y:hand", trigger_delay_s=1.25, trigger_jitter=0.1, rep=[0, 1]))
+    np.testing.assert_allclose(prm.human.trigger_delay_s, [1.25, 1.25])
+    np.testing.assert_array_equal(prm.skin.model, [0, 0])
+
