@@ -25,7 +25,6 @@ class Inputs(NamedTuple):
     levels_before: jax.Array  # (P,) the thresholds in force when the contact began
     force_est_before_n: jax.Array  # (P,)
     mass_est_before_kg: jax.Array  # (P,)
-    impact_speed_m_s: jax.Array  # () the hit pad's speed at impact
     hit_speed_m_s: jax.Array  # () its speed now
     mode_before: jax.Array  # () Mode during this tick
     dt_s: jax.Array
@@ -66,7 +65,8 @@ def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[Metric
         level_at_impact=at_impact(inp.levels_before[cp], ms.level_at_impact),
         force_est_at_impact_n=at_impact(inp.force_est_before_n[cp], ms.force_est_at_impact_n),
         mass_est_at_impact_kg=at_impact(inp.mass_est_before_kg[cp], ms.mass_est_at_impact_kg),
-        speed_at_impact_m_s=inp.impact_speed_m_s,
+        # the contact point's own speed (paper-compat AVOID keeps the task's speed instead)
+        speed_at_impact_m_s=at_impact(inp.hit_speed_m_s, ms.speed_at_impact_m_s),
         iso_lv_force_at_impact_n=at_impact(lv.force_n[cp], ms.iso_lv_force_at_impact_n),
         iso_em_force_at_impact_n=at_impact(em.force_n[cp], ms.iso_em_force_at_impact_n),
         em_at_impact_kg=at_impact(em.effective_mass_kg[cp], ms.em_at_impact_kg),

@@ -73,7 +73,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(
         sens, live, cev.new, cp, pads, thresholds.policy_params(p, cfg), s.thresholds.levels,
-        s.thresholds.force_n, s.thresholds.mass_kg, rea.speed_m_s, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
+        s.thresholds.force_n, s.thresholds.mass_kg, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
         jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix), p)
 
     end_t = jnp.where(timed_out, jnp.float32(cfg.n_ticks * cfg.dt_s), t)  # a time-out counts the full limit
