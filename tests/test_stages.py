@@ -588,11 +588,12 @@ def _pressure_trace():
     from skinjax import backends, params as P, rollout
 
     prm = P.to_params(P.grid(scenario="+y:hand", policy="uniform", reaction="stop", skin_model="distance"))
-    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=3.0), trace=True)
-    t = res.traces["t_s"][0]
+    # the config of test_rollout's paper-compat run: one compile for both
+    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=8.0), trace=True)
+    t = res.traces["t_s"][0][:300]  # the first 3 s
     t_old = np.concatenate([[0.0], t[:-1]]).astype(np.float32)
     due = np.asarray(crossed(jnp.asarray(t_old), jnp.asarray(t), CFG.skin_hz))
-    x, firing = res.traces["pressure"][0][due], res.traces["firing"][0][due]
+    x, firing = res.traces["pressure"][0][:300][due], res.traces["firing"][0][:300][due]
     warm = np.asarray(jax.random.uniform(jax.random.PRNGKey(D.ZSCORE_WARMUP_SEED), (60, x.shape[1]),
                                          jnp.float32, -1.0, 1.0))
     return x, t[due], firing, warm
