@@ -12,9 +12,11 @@ import pandas as pd
 from skinjax import defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.model import BODY_PARTS
+from skinjax.rollout.task import TASK_SEGMENTS
 from skinjax.rollout.types import (
     CONTACT_TYPES,
     REACTIONS,
+    SKIN_MODELS,
     ContactType,
     HumanParams,
     ReactionParams,
@@ -34,7 +36,8 @@ DEFAULTS = dict(
     level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
     hand_level=D.BODY_PART_LEVELS[2], pressure_range_n=D.PRESSURE_RANGE_N, pressure_tau_s=D.PRESSURE_TAU_S,
     noise_std=D.NOISE_STD, trigger_progress=D.TRIGGER_PROGRESS, trigger_jitter=D.TRIGGER_JITTER,
-    obstacle_lifetime_s=float("nan"), seed=0, region="", contact_type=D.CONTACT_TYPE,
+    obstacle_lifetime_s=float("nan"), trigger_delay_s=float("nan"), seed=0, region="", skin_model="force",
+    contact_type=D.CONTACT_TYPE,
 )
 SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
 
@@ -52,6 +55,13 @@ def parse_scenario(text: str) -> tuple[int, int]:
     if part not in PART_ALIASES:
         raise InputError("scenario", f"unknown body part {part!r}; choose upper, lower or hand")
     return SCENARIO_PHASES[ph], BODY_PARTS.index(PART_ALIASES[part])
+
+
+def _skin_model_id(name: str) -> int:
+    key = str(name).lower()
+    if key not in SKIN_MODELS:
+        raise InputError("skin_model", f"unknown {name!r}; choose one of {', '.join(SKIN_MODELS)}")
+    return SKIN_MODELS.index(key)
 
 
 def _reaction_id(name: str) -> int:
@@ -142,11 +152,15 @@ def _columns() -> dict[str, Column]:
         C("upper_arm_level", "", "BODY_PARTS level of the upper-arm pads: 0, 1 or 2 (§5)", lo=0, hi=2),
         C("lower_arm_level", "", "BODY_PARTS level of the lower-arm pads (§5)", lo=0, hi=2),
         C("hand_level", "", "BODY_PARTS level of the hand pads (§5)", lo=0, hi=2),
+        C("skin_model", "", "force: ours (§4); distance: the authors' simulated skin and z-score detector (§4.6)",
+          choices=SKIN_MODELS),
         C("pressure_range_n", "N", "force at which a pad's signal saturates (§4)", positive=True),
         C("pressure_tau_s", "s", "pneumatic lag of the pad (§4)", positive=True, hi=10.0),
         C("noise_std", "", "pad noise, fraction of the range (§4)", nonneg=True, hi=1.0),
         C("trigger_progress", "", "fraction of the phase where the body part appears (§3)", lo=0.0, hi=1.0),
         C("trigger_jitter", "", "seeded +- jitter of that fraction (§3)", lo=0.0, hi=0.5),
+        C("trigger_delay_s", "s", "paper-compat: the body part appears this long after its phase began; NaN ="
+          " trigger_progress x the phase's length / v_max_m_s (§3)", nonneg=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP, forever for AVOID (§3)",
           positive=True, finite=False),
         C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
@@ -208,15 +222,19 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         raise InputError("rollouts", "no rollouts to run")
     pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
     rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
+    skin_model = _per_value(df["skin_model"], _skin_model_id).astype(np.int32)
     sc = _per_value(df["scenario"], parse_scenario).astype(np.int32).reshape(n, 2)
     ct = _per_value(df["contact_type"], _contact_type_id).astype(np.int32)
     if np.any((ct == ContactType.QUASI_STATIC) & (sc[:, 0] < 0)):
         raise InputError("contact_type", "quasi_static needs a scenario with a body part to clamp (got 'none')")
-    text_cols = ("policy", "reaction", "scenario", "region", "contact_type")
+    text_cols = ("policy", "reaction", "scenario", "region", "skin_model", "contact_type")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
     for c in num:
-        if c != "obstacle_lifetime_s":
+        if c not in ("obstacle_lifetime_s", "trigger_delay_s"):
             COLUMNS[c].check(num[c])
+    delay = num["trigger_delay_s"]
+    if np.any(delay[~np.isnan(delay)] < 0) or np.any(np.isinf(delay)):
+        raise InputError("trigger_delay_s", "must be finite and >= 0 (or NaN for the default)")
     fr = np.stack([num["level0"], num["level1"], num["level2"]], axis=1)
     if np.any(np.diff(fr, axis=1) <= 0):
         raise InputError("level_fractions", "threshold fractions must increase: level0 < level1 < level2")
@@ -233,6 +251,10 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     pairs, inv = np.unique(np.stack([seed, num["rep"]], axis=1).astype(np.int64), axis=0, return_inverse=True)
     jitter = np.array([np.random.default_rng([int(s), int(r)]).uniform(-1, 1) for s, r in pairs])[inv.reshape(-1)]
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
+    # the authors' delays (their data/configs) are unpublished: by default the time the phase's
+    # trigger_progress point is reached at the task speed, unjittered (docs/method.md §3)
+    seg_m = np.abs(np.array([seg[1] for seg in TASK_SEGMENTS]))[np.clip(sc[:, 0], 0, len(TASK_SEGMENTS) - 1)]
+    delay = np.where(np.isnan(delay), num["trigger_progress"] * seg_m / num["v_max_m_s"], delay)
     f = lambda x: np.asarray(x, np.float32)
     seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)
     return RolloutParams(
@@ -242,10 +264,11 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
         task=TaskParams(v_max_m_s=f(num["v_max_m_s"])),
         human=HumanParams(phase=sc[:, 0], body_part=sc[:, 1], mass_kg=f(num["human_mass_kg"]),
                           stiffness_n_m=f(num["stiffness_n_m"]), pad_stiffness_n_m=f(num["pad_stiffness_n_m"]),
-                          trigger_progress=f(trig), lifetime_s=f(life),
+                          trigger_progress=f(trig), trigger_delay_s=f(delay), lifetime_s=f(life),
                           force_limit_n=f(num["region_force_limit_n"]), contact_type=ct),
         skin=SkinParams(level_fractions=f(fr), pressure_range_n=f(num["pressure_range_n"]),
-                        pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed),
+                        pressure_tau_s=f(num["pressure_tau_s"]), noise_std=f(num["noise_std"]), seed=seed,
+                        model=skin_model),
         reaction=ReactionParams(kind=rea),
     )
 

@@ -32,7 +32,7 @@ f32 = lambda v: jnp.asarray(v, jnp.float32)
 HIT_VEL = np.array([0.3, 0.0, 0.4])  # u = (0.6, 0, 0.8)
 
 
-def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None):
+def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None, frame_vel=(0.0, 0.3, 0.4)):
     """Contact on tick 0 at the origin; by default the pad is then 5 cm behind it (along -u) and the
     body part stays present."""
     upd = jax.jit(functools.partial(reaction.update, cfg=cfg))
@@ -44,7 +44,9 @@ def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None
         present = present_seq[k] if present_seq is not None else True
         inp = reaction.Inputs(q=f32(q), fire=jnp.asarray(fire), rising=jnp.asarray(fire and not prev_fire),
                               new_contact=jnp.asarray(k == 0), contact_present=jnp.asarray(present),
-                              hit_pos_m=f32(pos), hit_vel_m_s=f32(HIT_VEL), hit_normal=f32([0, 0, 1]))
+                              hit_pos_m=f32(pos), hit_vel_m_s=f32(HIT_VEL), hit_normal=f32([0, 0, 1]),
+                              det_pad=jnp.asarray(3 if fire else -1), det_frame_vel_m_s=f32(frame_vel),
+                              task_speed_m_s=f32(0.35))
         rs, _ = upd(rs, inp, ReactionParams(kind=jnp.asarray(kind)))
         modes.append(int(rs.mode))
     return rs, modes
@@ -56,6 +58,62 @@ def test_stop_holds_while_firing_and_resumes():
     assert modes == [Mode.STOPPED] * 5 + [Mode.TASK] * 3
     np.testing.assert_allclose(rs.u_avoid, [0.6, 0.0, 0.8], atol=1e-6)  # the pad's direction at impact
     assert float(rs.speed_m_s) == pytest.approx(0.5)
+
+
+def test_paper_compat_stop_holds_one_second_after_the_detection():
+    pc = SimConfig(paper_compat=True)
+    n_hold = round(D.PAPER_STOP_HOLD_S / CFG.dt_s)  # 100 ticks
+    fire = [True] * 5 + [False] * n_hold
+    _, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire), pc)
+    assert modes[:n_hold] == [Mode.STOPPED] * n_hold and modes[n_hold:] == [Mode.TASK] * 5
+    # firing longer than the hold: it resumes when the firing ends, as in the default mode
+    fire = [True] * (n_hold + 20) + [False] * 3
+    _, modes = _reaction_run(Reaction.STOP, fire, [np.zeros(6)] * len(fire), pc)
+    assert modes[-4:] == [Mode.STOPPED] + [Mode.TASK] * 3
+
+
+def test_paper_compat_avoid_takes_the_detected_pads_frame_and_the_task_speed():
+    pc = SimConfig(paper_compat=True)
+    fire = [False, True, True] + [False] * 4
+    q = [np.zeros(6), np.full(6, 0.1)] + [np.full(6, 0.3)] * 4 + [np.full(6, 0.14)]
+    rs, modes = _reaction_run(Reaction.AVOID, fire, q, pc)
+    np.testing.assert_allclose(rs.u_avoid, [0.0, 0.6, 0.8], atol=1e-6)  # the frame's, not the contact point's
+    assert float(rs.speed_m_s) == pytest.approx(0.35) and int(rs.pad) == 3
+    np.testing.assert_allclose(rs.q_impact, 0.1)  # at the detection, not at the contact
+    # the return ends on the joint tolerance alone (the pad is behind p_impact along u all along)
+    assert modes == [Mode.TASK] + [Mode.AVOID_AWAY] * 2 + [Mode.AVOID_RETURN] * 3 + [Mode.TASK]
+    # a pad frame at rest gives no direction: it holds still instead of dividing by zero
+    rs, _ = _reaction_run(Reaction.AVOID, fire, q, pc, frame_vel=(0.0, 0.0, 0.0))
+    assert np.all(np.isfinite(rs.u_avoid)) and float(jnp.linalg.norm(rs.u_avoid)) == 0.0
+
+
+@pytest.mark.parametrize("n_joints", [2, 3, 6])
+def test_paper_compat_avoid_command_is_the_chains_pseudo_inverse(n_joints, rng):
+    """AWAY: q = pinv(J_chain) (-u s, 0); RETURN: pinv(J_chain) (+u v_max / 2, 0); the joints
+    beyond the chain at 0 (the authors' move_velocity)."""
+    jacp, jacr = rng.normal(size=(3, 6)), rng.normal(size=(3, 6))
+    jacp[:, n_joints:] = jacr[:, n_joints:] = 0.0  # a pad does not move with the joints after it
+    u = np.array([0.0, 0.6, 0.8])
+    fast = SimConfig(paper_compat=True, max_joint_accel_rad_s2=1e9)
+
+    def expected(v):
+        j = np.vstack([jacp, jacr])[:, :n_joints]
+        qd = np.zeros(6)
+        qd[:n_joints] = np.linalg.pinv(j) @ np.concatenate([v, np.zeros(3)])
+        return qd
+
+    for mode, v in ((Mode.AVOID_AWAY, -u * 0.02), (Mode.AVOID_RETURN, u * 0.5 * 0.04)):
+        rs = dataclasses.replace(reaction.init(np.zeros(6)), mode=jnp.asarray(mode, jnp.int32), u_avoid=f32(u),
+                                 speed_m_s=f32(0.02))
+        with jax.enable_x64(True):
+            f64 = lambda x: jnp.asarray(x, jnp.float64)
+            rs64 = dataclasses.replace(rs, u_avoid=f64(u), speed_m_s=f64(0.02))
+            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)), fast,
+                                  (f64(jacp), f64(jacr), jnp.asarray(n_joints), f64(0.04)))
+            np.testing.assert_allclose(qd, expected(v), rtol=1e-9, atol=1e-12)
+        qd32 = reaction.command(rs, f32(np.zeros(3)), f32(np.eye(6)), f32(jacp), f32(np.zeros(6)), fast,
+                                (f32(jacp), f32(jacr), jnp.asarray(n_joints), f32(0.04)))
+        np.testing.assert_allclose(qd32, expected(v), rtol=1e-3, atol=1e-5)  # float32, the rollout path
 
 
 def test_avoid_moves_away_returns_then_resumes():
@@ -144,7 +202,7 @@ def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
 
 # ----------------------------------------------------------------------------- detection
 SKIN = SkinParams(level_fractions=f32(D.LEVEL_FRACTIONS), pressure_range_n=f32(80.0), pressure_tau_s=f32(0.01),
-                  noise_std=f32(0.0), seed=jnp.asarray(7, jnp.uint32))
+                  noise_std=f32(0.0), seed=jnp.asarray(7, jnp.uint32), model=jnp.asarray(0))
 
 
 def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
@@ -154,7 +212,8 @@ def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
     for k, f in enumerate(forces_n):
         t_old, t = k * CFG.dt_s, (k + 1) * CFG.dt_s
         inp = detection.Inputs(f32(f), jnp.asarray(levels, jnp.int32), jnp.asarray(k), f32(t),
-                               crossed(f32(t_old), f32(t), CFG.skin_hz) | (first_sample & (k == 0)))
+                               crossed(f32(t_old), f32(t), CFG.skin_hz) | (first_sample & (k == 0)),
+                               jnp.full(n_pads, 1.0, jnp.float32))
         ds, ev = upd(ds, inp, skin)
         out.append((ds, ev))
     return out
@@ -195,7 +254,7 @@ def test_each_level_fires_above_its_fraction(level, fires_at_n):
 
 # ----------------------------------------------------------------------------- contact
 def _sens(pads, force, defl=0.0, onset=0.01):
-    return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset))
+    return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset), f32([0, 0, -5]))
 
 
 def test_contact_bookkeeping():
@@ -261,16 +320,26 @@ def _kin4():
 
 
 HP = HumanParams(phase=jnp.asarray(0), body_part=jnp.asarray(1), mass_kg=f32(5.6), stiffness_n_m=f32(75e3),
-                 pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), lifetime_s=f32(np.inf),
-                 force_limit_n=f32(280.0), contact_type=jnp.asarray(0))
+                 pad_stiffness_n_m=f32(25e3), trigger_progress=f32(0.5), trigger_delay_s=f32(0.3),
+                 lifetime_s=f32(np.inf), force_limit_n=f32(280.0), contact_type=jnp.asarray(0))
 
 
-def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0):
+def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.nan, phase=0, phase_t=0.0, cfg=CFG):
     kin = _kin4()
     vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
     inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
-                       jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t))
-    return human.update(hs, inp, hp, CFG, _Meta)[0]
+                       jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t), f32(phase_t))
+    return human.update(hs, inp, hp, cfg, _Meta)[0]
+
+
+def test_paper_compat_spawns_a_fixed_time_after_the_phase_began():
+    pc = SimConfig(paper_compat=True)
+    # progress is ignored; the phase's clock decides (trigger_delay_s = 0.3 s)
+    assert not bool(_human_tick(human.init(), 1.0, 0.9, phase_t=0.29, cfg=pc).spawned)
+    assert bool(_human_tick(human.init(), 1.0, 0.1, phase_t=0.30, cfg=pc).spawned)
+    assert not bool(_human_tick(human.init(), 1.0, 0.9, phase_t=0.31, phase=1, cfg=pc).spawned)  # other phase
+    # and the default mode ignores the clock
+    assert not bool(_human_tick(human.init(), 1.0, 0.1, phase_t=5.0).spawned)
 
 
 def test_spawn_ahead_of_the_chosen_pad_and_withdraw_after_release():
@@ -335,6 +404,21 @@ def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
     assert int(ts3.phase) == 1
     np.testing.assert_allclose(ts3.target_m, [0.01, 0.595, -0.35], atol=1e-6)  # from where phase 0 ended
     assert not bool(ev.done)
+
+
+def test_paper_compat_targets_are_absolute_and_have_no_cross_track_term():
+    pc = SimConfig(paper_compat=True)
+    tp = TaskParams(v_max_m_s=f32(0.5))
+    ts = task.init(np.zeros(3))
+    ts1, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, pc)
+    assert int(ts1.phase) == 1 and float(ev.phase_time_s) == 0.0
+    np.testing.assert_allclose(ts1.target_m, [0, 0.6, -0.35], atol=1e-6)  # the start pose's end point + offset
+    # 1 cm off the line: the command stays along -z only (the default mode would pull it back)
+    ts2, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.STOPPED)), tp, pc)
+    np.testing.assert_allclose(ev.v_task_m_s, [0, 0, -0.5], atol=1e-6)
+    assert float(ev.phase_time_s) == pytest.approx(CFG.dt_s)  # the phase's clock runs during reactions too
+    _, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.TASK)), tp, CFG)
+    np.testing.assert_allclose(ev.v_task_m_s, [-0.05, 0, -0.5], atol=1e-6)
 
 
 def test_task_stall_guard():
@@ -412,7 +496,9 @@ def test_metrics_definitions():
 def test_reacted_needs_a_detection_after_the_contact():
     r = _results(det_t=0.5)  # detected before the contact began (a false detection)
     assert not r["reacted"] and np.isnan(r["reaction_time_s"])
-    assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + 2 * D.DETECTION_PENALTY_S)
+    # one penalty per run with any detection, however many (the paper's rule)
+    assert _results(n_det=2)["total_time_s"] == pytest.approx(5.0 + D.DETECTION_PENALTY_S)
+    assert _results(n_det=0, detected=False, det_t=np.nan)["total_time_s"] == pytest.approx(5.0)
     assert not _results(had_contact=False)["reacted"]
     assert not _results(spring=280.0)["exceeded_limit"]
 
@@ -429,11 +515,12 @@ class _SensMeta:
     pad_touch_sensor_adr = np.array([0, 1])
     human_touch_sensor_adr = 2
     spring_sensor_adr = 3
+    human_pos_sensor_adr = 4
     human_qpos_adr, human_dof_adr, spring_qpos_adr, spring_dof_adr = 2, 1, 9, 7
 
 
 def test_sensor_reduction_same_in_numpy_and_jax(rng):
-    sd = rng.uniform(0, 3, size=(5, 20, 4))
+    sd = rng.uniform(0, 3, size=(5, 20, 7))
     sd[1, :, 2] = 0.0  # no contact in rollout 1
     a = common.reduce_sensors(sd, _SensMeta, 5e-4, 1.0)
     b = common.reduce_sensors(jnp.asarray(sd, jnp.float32), _SensMeta, 5e-4, 1.0, xp=jnp)
@@ -443,6 +530,7 @@ def test_sensor_reduction_same_in_numpy_and_jax(rng):
     assert a.contact_onset_s[0] == pytest.approx((first + 1) * 5e-4)
     assert a.contact_onset_s[1] == pytest.approx(20 * 5e-4)
     np.testing.assert_allclose(a.pad_force_max_n, sd[:, :, :2].max(axis=1))
+    np.testing.assert_allclose(a.human_pos_m, sd[:, -1, 4:7])  # where the body part is at the tick's end
 
 
 def test_spawn_and_park_same_in_numpy_and_jax(rng):
@@ -472,3 +560,95 @@ def test_unknown_backend_option_is_an_error():
         backends.run(prm, backend="bullet")
     assert backends.options("mujoco") == ("nthread", "slots", "progress", "trace", "on_tick")
     assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace")
+
+
+# ----------------------------------------------------------------------------- the authors' skin (distance model)
+class _NumpyZScore:
+    """A direct numpy statement of the authors' detector (airskin_pain/utils.py,
+    AirskinFeedbackStandAlone with lag 30, influence 0), one sample at a time."""
+
+    def __init__(self, lag=30, influence=0.0):
+        self.lag, self.influence, self.i, self.touched, self.release_t, self.pad = lag, influence, 0, False, None, -1
+        self.y = None
+
+    def __call__(self, x, thr, t):
+        x = np.asarray(x, np.float64)
+        if self.y is None:
+            self.y, self.ys = np.tile(x, (self.lag, 1)), np.tile(x, (self.lag, 1))
+            self.avg, self.std, self.old, self.sig = x.copy(), np.zeros_like(x), x.copy(), np.zeros(x.shape, bool)
+        if self.i >= self.lag:
+            self.sig = (x - self.avg) > thr * self.std
+        if self.release_t is not None and t - self.release_t > 2.0:
+            self.release_t = None
+        if self.release_t is None and self.i >= 2 * self.lag and not self.touched and self.sig.any():
+            self.touched, self.pad = True, int(np.flatnonzero(self.sig)[0])
+        elif self.touched and not self.sig.any():
+            self.touched, self.release_t = False, t
+        k = self.i % self.lag
+        held = self.influence * x + (1 - self.influence) * self.old
+        new_y = np.where(self.sig, held, x)
+        new_ys = np.where(self.sig, self.ys[k], self.y[k])
+        self.old = self.y[k].copy()
+        self.y[k], self.ys[k] = new_y, new_ys
+        self.avg = self.y.mean(axis=0)
+        self.std = np.where(self.sig, self.std, self.ys.std(axis=0))
+        self.i += 1
+
+
+def _pressure_trace():
+    """A recorded trace: the distance skin's 30 Hz samples of a paper-compat STOP rollout (+y:hand,
+    level 0 everywhere; a touch, the 1 s hold, a release), after 60 noise samples of warm-up, with
+    two spikes added in the lockout after the release."""
+    from skinjax import backends, params as P, rollout
+
+    prm = P.to_params(P.grid(scenario="+y:hand", policy="uniform", reaction="stop", skin_model="distance"))
+    # the config of test_rollout's paper-compat run: one compile for both
+    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=8.0), trace=True)
+    t = res.traces["t_s"][0][:300]  # the first 3 s
+    t_old = np.concatenate([[0.0], t[:-1]]).astype(np.float32)
+    due = np.asarray(crossed(jnp.asarray(t_old), jnp.asarray(t), CFG.skin_hz))
+    x, firing = res.traces["pressure"][0][:300][due], res.traces["firing"][0][:300][due]
+    warm = np.asarray(jax.random.uniform(jax.random.PRNGKey(D.ZSCORE_WARMUP_SEED), (60, x.shape[1]),
+                                         jnp.float32, -1.0, 1.0))
+    return x, t[due], firing, warm
+
+
+def test_zscore_detector_equals_a_direct_numpy_implementation():
+    x, t, firing, warm = _pressure_trace()
+    # the rollout: one touch, reported on pad 10 and held while the pressure stays up, then released
+    assert firing.any() and not firing[-1] and np.diff(firing.astype(int)).tolist().count(1) == 1
+    # with two spikes in the lockout after the release: no new touch, as in their code
+    rel = int(np.flatnonzero(firing)[-1]) + 1
+    spiked = x.copy()
+    spiked[rel + 5, 3] += 500.0
+    spiked[rel + 30, 7] += 500.0
+    for trace, check_rollout in ((x, True), (spiked, False)):
+        ref = _NumpyZScore()
+        thr = np.full(x.shape[1], D.ZSCORE_THRESHOLDS[0])
+        t_all = np.concatenate([np.arange(-60, 0) / 30.0, t])
+        samples = np.concatenate([warm, trace])
+        zs = detection.zscore_init(samples[0])
+        step = jax.jit(detection.zscore_sample)
+        touched = []
+        for k, (xk, tk) in enumerate(zip(samples, t_all)):
+            ref(xk, thr, tk)
+            zs = step(zs, f32(xk), f32(thr), f32(tk))
+            assert bool(zs.touched) == ref.touched and int(zs.pad) == ref.pad, k
+            np.testing.assert_array_equal(np.asarray(zs.signals), ref.sig, err_msg=str(k))
+            np.testing.assert_allclose(zs.avg, ref.avg, rtol=1e-5, atol=1e-4)
+            np.testing.assert_allclose(zs.std, ref.std, rtol=1e-4, atol=1e-4)
+            touched.append(ref.touched)
+        if check_rollout:  # the stage inside the rollout saw the same reports
+            np.testing.assert_array_equal(np.array(touched[60:]), firing)
+            assert ref.pad == 10
+        else:
+            assert not any(touched[60 + rel:])  # the spikes fell in the 2 s lockout
+
+
+def test_distance_pressure_and_pad_distance():
+    axis = f32([[1, 0, 0], [0, 0, 1]])
+    d = detection.pad_distance_m(f32([[0, 0, 0], [1, 0, 0]]), axis, f32([0.1, 0.1]), 0.03, f32([0.05, 0.09, 0]), 0.04)
+    np.testing.assert_allclose(d, [0.09 - 0.07, np.hypot(0.95, 0.09) - 0.07], atol=1e-6)  # side; the other pad
+    p = detection.distance_pressure(f32([0.02, 0.5, 0.01]))
+    np.testing.assert_allclose(p, [0.0, 0.0, 200.0], atol=1e-3)  # only the closest pad: (0.03 - 0.01) 1e4
+    assert float(detection.distance_pressure(f32([0.05, 0.04]))[0]) == 0.0

@@ -28,10 +28,10 @@ def contact_types(paper_compat: bool) -> tuple[str, ...]:
 
 
 def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES),
-                    contact_types: Sequence[str] = ("transient",)) -> pd.DataFrame:
+                    contact_types: Sequence[str] = ("transient",), skin_model: str = "force") -> pd.DataFrame:
     """One row per rollout: every contact type x policy x reaction x scenario x repetition."""
     df = P.grid(contact_type=list(contact_types), policy=list(policies), reaction=list(REACTIONS),
-                scenario=list(scenarios), rep=list(range(reps)))
+                scenario=list(scenarios), rep=list(range(reps)), skin_model=skin_model)
     # clamping is judged against the hand's quasi-static limit; the policies keep the paper's F_lim
     df.loc[df["contact_type"] == "quasi_static", "region_force_limit_n"] = D.QUASI_STATIC_FORCE_LIMIT_N
     return df
@@ -103,7 +103,9 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     cfg = SimConfig(paper_compat=paper_compat)
     t0 = time.time()
     types = contact_types(paper_compat)
-    res = run_experiment(experiment_grid(reps, scens, pols, types), out_dir, cfg, backend_used, chunk_size)
+    # paper-compat is the authors' simulation, their simulated skin included (docs/method.md §14)
+    grid = experiment_grid(reps, scens, pols, types, "distance" if paper_compat else "force")
+    res = run_experiment(grid, out_dir, cfg, backend_used, chunk_size)
     good = runner.finite_rows(res)
     by_type = {t: good[good["contact_type"] == t] for t in types}
     tabs = tables.all_tables(by_type[types[0]])  # the paper's tables and figures: the first type

@@ -51,7 +51,8 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
         (f"Contact type of the tables below: **{types[0]}** ({CONTACT_TYPE_TEXT[types[0]]}). "
          + "".join(f"The {t} contacts follow in their own section. " for t in types[1:])
          + "See docs/method.md §3.\n"),
-        "## Mean total time (s, +5 s per detection) — paper Table II\n", markdown_table(tables["total_time"]),
+        "## Mean total time (s, +5 s per run with a detection) — paper Table II\n",
+        markdown_table(tables["total_time"]),
         "## Contacts the robot reacted to (%) — paper Table III\n", markdown_table(tables["reacted"], 1),
         "## Threshold level of the hit pad at impact (%) — paper Table IV\n", markdown_table(tables["levels"], 1),
         "## Reaction time (s) — paper Fig. 4\n", markdown_table(tables["reaction_time"], 3),

@@ -43,29 +43,37 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     pads = policies.make_inputs(kin, meta, cfg.paper_compat)
     due = crossed(s.t_s, t, cfg.policy_hz) | (s.tick == 0)
     thr, _ = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, cfg)
+    dist = detection.pad_distance_m(kin.pad_pos, kin.pad_axis, jnp.asarray(meta.pad_half_length_m, jnp.float32),
+                                    meta.pad_radius_m, sens.human_pos_m, meta.human_radius_m)
     det, dev = detection.update(
-        s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t, crossed(s.t_s, t, cfg.skin_hz)),
-        p.skin, cfg)
+        s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t, crossed(s.t_s, t, cfg.skin_hz),
+                                      dist), p.skin, cfg)
 
     pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
     cp = jnp.maximum(con.pad, 0)
+    dp = jnp.maximum(dev.pad, 0)
+    _, remaining, _ = task.task_velocity(kin.tcp_pos, s.task.phase, s.task.target_m, p.task.v_max_m_s)
     rea, _ = reaction.update(
         s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact & live,
-                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp]), p.reaction, cfg)
+                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp], dev.pad,
+                                    kin.pad_frame_jacp[dp] @ kin.qd, task.phase_speed_m_s(remaining, p.task.v_max_m_s)),
+        p.reaction, cfg)
     tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
     hum, _ = human.update(
         s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
-                              con.ended, con.end_t_s), p.human, cfg, meta)
+                              con.ended, con.end_t_s, tev.phase_time_s), p.human, cfg, meta)
 
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
     timed_out = ((s.tick + 1 >= cfg.n_ticks) | tev.stalled) & ~tev.done
     done = tev.done | timed_out
-    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg)
+    chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
+    chain = (kin.pad_frame_jacp[rea.pad], kin.body_jacr[chain_len - 1], jnp.minimum(chain_len, 6), p.task.v_max_m_s)
+    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg, chain)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(
         sens, live, cev.new, cp, pads, thresholds.policy_params(p, cfg), s.thresholds.levels,
-        s.thresholds.force_n, s.thresholds.mass_kg, rea.speed_m_s, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
+        s.thresholds.force_n, s.thresholds.mass_kg, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
         jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix), p)
 
     end_t = jnp.where(timed_out, jnp.float32(cfg.n_ticks * cfg.dt_s), t)  # a time-out counts the full limit

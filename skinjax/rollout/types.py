@@ -42,6 +42,16 @@ class ContactType(enum.IntEnum):
 CONTACT_TYPES = tuple(c.name.lower() for c in ContactType)
 
 
+class SkinModel(enum.IntEnum):
+    """How pad pressure is made and read (docs/method.md §4)."""
+
+    FORCE = 0  # ours: contact force -> pressure, fixed thresholds per level
+    DISTANCE = 1  # the authors' simulation: distance -> pressure, z-score detector
+
+
+SKIN_MODELS = tuple(m.name.lower() for m in SkinModel)
+
+
 class HumanCmd(enum.IntEnum):
     """What the physics backend does with the body part before the next tick."""
 
@@ -88,6 +98,8 @@ class SimConfig:
         need("contact_threshold_n", fin(self.contact_threshold_n) and self.contact_threshold_n > 0, "must be > 0 N")
         need("return_timeout_s", fin(self.return_timeout_s) and self.return_timeout_s > 0, "must be > 0 s")
         need("passive_arm", isinstance(self.passive_arm, bool), "must be True or False")
+        need("mass_set", not self.paper_compat or self.mass_set == "paper",
+             "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
 
@@ -121,6 +133,7 @@ class HumanParams:
       stiffness_n_m: () tissue spring, N/m.
       pad_stiffness_n_m: () the pad's compliance in series with the tissue, N/m.
       trigger_progress: () fraction of the phase's length at which the body part appears.
+      trigger_delay_s: () paper-compat instead: time after the phase began at which it appears, s.
       lifetime_s: () longest time the body part stays, s (inf: until its contact ends).
       force_limit_n: () the limit the measured peak force is judged against, N.
       contact_type: () int ``ContactType``; QUASI_STATIC fixes the body part in space.
@@ -132,6 +145,7 @@ class HumanParams:
     stiffness_n_m: jax.Array
     pad_stiffness_n_m: jax.Array
     trigger_progress: jax.Array
+    trigger_delay_s: jax.Array
     lifetime_s: jax.Array
     force_limit_n: jax.Array
     contact_type: jax.Array
@@ -145,6 +159,7 @@ class SkinParams:
     pressure_tau_s: () pneumatic lag, s.
     noise_std: () readout noise, fraction of the range.
     seed: () uint32 seed of the readout noise.
+    model: () int ``SkinModel`` (the fractions, range, lag and noise above are the FORCE model's).
     """
 
     level_fractions: jax.Array
@@ -152,6 +167,7 @@ class SkinParams:
     pressure_tau_s: jax.Array
     noise_std: jax.Array
     seed: jax.Array
+    model: jax.Array
 
 
 @pytree_dataclass
@@ -192,6 +208,7 @@ class TickSensors:
       contact_impulse_ns: () integral of that force over the tick, N s.
       spring_deflection_max_m: () peak compression of the tissue + pad spring, m.
       contact_onset_s: () time into the tick of the first substep in contact (the tick's length if none), s.
+      human_pos_m: (3,) the body part's origin (its undeformed contact sphere's centre) at the tick's end, m.
     """
 
     pad_force_max_n: jax.Array
@@ -199,6 +216,7 @@ class TickSensors:
     contact_impulse_ns: jax.Array
     spring_deflection_max_m: jax.Array
     contact_onset_s: jax.Array
+    human_pos_m: jax.Array
 
 
 # ----------------------------------------------------------------------------- stage states
@@ -209,12 +227,14 @@ class TaskState:
     target_m: (3,) where the current phase ends, world frame, m.
     anchor_m: () remaining distance when the task last (re)started or gained 1 cm, m.
     stall_s: () time doing the task since then, s.
+    phase_time_s: () time since the current phase began (reactions included), s.
     """
 
     phase: jax.Array
     target_m: jax.Array
     anchor_m: jax.Array
     stall_s: jax.Array
+    phase_time_s: jax.Array
 
 
 @pytree_dataclass
@@ -250,6 +270,34 @@ class ThresholdState:
 
 
 @pytree_dataclass
+class ZScoreState:
+    """The authors' z-score detector (skin model DISTANCE, docs/method.md §4.6); L = its lag.
+
+    Attributes:
+      window: (L, P) samples the mean is taken over (a signalling sample replaced, influence 0).
+      std_window: (L, P) samples the std is taken over, one window behind.
+      avg, std: (P,) their mean and (frozen while signalling) std.
+      old: (P,) the value last overwritten in ``window``.
+      count: () int samples processed.
+      signals: (P,) bool pads over their threshold at the last sample.
+      touched: () bool a touch is reported and not yet released.
+      release_t_s: () when the last touch was released, s (NaN: no lockout).
+      pad: () int the pad of the last reported touch, -1 before.
+    """
+
+    window: jax.Array
+    std_window: jax.Array
+    avg: jax.Array
+    std: jax.Array
+    old: jax.Array
+    count: jax.Array
+    signals: jax.Array
+    touched: jax.Array
+    release_t_s: jax.Array
+    pad: jax.Array
+
+
+@pytree_dataclass
 class DetectionState:
     """Attributes:
     pressure: (P,) lagged pad pressure, fraction of range.
@@ -258,6 +306,7 @@ class DetectionState:
     n_detections: () int rising edges of ``firing``.
     detected: () bool, at least one detection.
     first_t_s: () time of the first detection, s (NaN before).
+    zscore: the DISTANCE model's detector (runs in every rollout; read only with that model).
     """
 
     pressure: jax.Array
@@ -266,18 +315,23 @@ class DetectionState:
     n_detections: jax.Array
     detected: jax.Array
     first_t_s: jax.Array
+    zscore: ZScoreState
 
 
 @pytree_dataclass
 class ReactionState:
     """Attributes:
     mode: () int ``Mode``.
-    u_avoid: (3,) unit direction of the hit pad's motion at impact.
-    speed_m_s: () the hit pad's speed at impact, m/s (NaN before).
+    u_avoid: (3,) unit direction of the hit pad's motion at impact (paper-compat: of the detected
+      pad's frame at the detection).
+    speed_m_s: () the hit pad's speed at impact, m/s (NaN before; paper-compat: the task's speed
+      at the detection).
     q_impact: (6,) joint configuration at impact (or at a detection without contact), rad.
     p_impact: (3,) the contact pad's point at impact (or at a detection without contact), m.
     away_time_s: () time spent moving away in the current AVOID, s.
     return_time_s: () time spent returning in the current AVOID, s.
+    stop_time_s: () time since the latest detection began, s (paper-compat STOP holds ``PAPER_STOP_HOLD_S``).
+    pad: () int the pad whose chain the paper-compat AVOID moves (the detected one).
     """
 
     mode: jax.Array
@@ -287,6 +341,8 @@ class ReactionState:
     p_impact: jax.Array
     away_time_s: jax.Array
     return_time_s: jax.Array
+    stop_time_s: jax.Array
+    pad: jax.Array
 
 
 @pytree_dataclass
