@@ -45,9 +45,10 @@ def stiffness_mass_sweep():
 
 def test_undetected_peak_force_vs_iso_and_monotone(stiffness_mass_sweep):
     """The undetected peak against the ISO/TS 15066 closed form with the Khatib mass at impact and the
-    series stiffness of tissue and pad. With a light body part (2 kg against the arm's 16.7 kg) the
-    velocity servo barely matters and the closed form holds to 3 % (measured 1.025-1.028); heavier
-    parts load the arm longer and the servo adds up to 26 % (measured 1.07-1.255). Leaving out the
+    series stiffness of tissue and pad, servos on. -x:lower hits pad 9 (the paper's pad rule), whose
+    Khatib mass is 2.5 kg: the velocity servo adds 23-24 % with a 2 kg body part and more the longer a
+    heavier one loads the arm (measured 1.44-1.46 at 5.6 kg, 1.79-1.88 at 20 kg; docs/method.md §7.1,
+    the passive arm meets the closed form within 5 %: tests/test_contact_physics.py). Leaving out the
     pad's compliance would raise every ratio by sqrt(1 + k / k_pad) >= 1.41."""
     df = stiffness_mass_sweep
     assert df["contact"].all() and not df["reacted"].any()
@@ -59,8 +60,10 @@ def test_undetected_peak_force_vs_iso_and_monotone(stiffness_mass_sweep):
     print("\npeak / closed form:\n", df.assign(ratio=ratio)[
         ["stiffness_n_m", "human_mass_kg", "peak_force_n", "ratio"]].round(3).to_string())
     light = (df["human_mass_kg"] == 2.0).to_numpy()
-    np.testing.assert_allclose(ratio[light], 1.0, atol=0.05)
-    assert np.all((ratio >= 1.0) & (ratio <= 1.3))
+    np.testing.assert_allclose(ratio[light], 1.24, atol=0.03)
+    assert np.all((ratio >= 1.0) & (ratio <= 2.0))
+    for _, g in df.assign(ratio=ratio).groupby("stiffness_n_m"):  # the servo's share grows with m_H
+        assert g.sort_values("human_mass_kg")["ratio"].is_monotonic_increasing
     for _, g in df.groupby("human_mass_kg"):
         assert g.sort_values("stiffness_n_m")["peak_force_n"].is_monotonic_increasing
     for _, g in df.groupby("stiffness_n_m"):
