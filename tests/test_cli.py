@@ -178,7 +178,8 @@ def test_simulate_out_writes_what_it_prints(capsys, tmp_path):
 
 def test_reproduce_paper_compat_through_the_cli(capsys, tmp_path):
     """--paper-compat reaches the simulation: the rows equal a direct paper-compatible run (the
-    authors' skin model too) and differ from the default one."""
+    authors' skin model and their static obstacle, a quasi-static contact, too) and differ from the
+    default one."""
     import pandas as pd
 
     from skinjax import params as P, rollout
@@ -190,8 +191,9 @@ def test_reproduce_paper_compat_through_the_cli(capsys, tmp_path):
     assert rc == 0, err
     got = pd.read_parquet(out / "rollouts.parquet")
     df = P.grid(policy="effective_mass", reaction=["stop", "avoid"], scenario="-x:hand", rep=[0])
-    want = runner.run_frame(df.assign(skin_model="distance"), rollout.SimConfig(paper_compat=True), backend="mujoco")
-    assert (got["skin_model"] == "distance").all()
+    want = runner.run_frame(df.assign(skin_model="distance", contact_type="quasi_static", region_force_limit_n=140.0),
+                            rollout.SimConfig(paper_compat=True), backend="mujoco")
+    assert (got["skin_model"] == "distance").all() and (got["contact_type"] == "quasi_static").all()
     cols = ["reaction", "total_time_s", "level_at_impact", "force_est_at_impact_n", "mass_est_at_impact_kg"]
     pd.testing.assert_frame_equal(got[cols].reset_index(drop=True), want[cols].reset_index(drop=True))
     default = runner.run_frame(df, rollout.SimConfig(), backend="mujoco")
