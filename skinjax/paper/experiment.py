@@ -5,6 +5,7 @@ paper's, the figures and ``report.md``.
 """
 from __future__ import annotations
 
+import json
 import pathlib
 import time
 from collections.abc import Sequence
@@ -106,6 +107,11 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     # paper-compat is the authors' simulation, their simulated skin included (docs/method.md §14)
     grid = experiment_grid(reps, scens, pols, types, "distance" if paper_compat else "force")
     res = run_experiment(grid, out_dir, cfg, backend_used, chunk_size)
+    # the simulation's wall time summed over the invocations that ran chunks (a resumed run that
+    # found every chunk on disk adds ~0), kept beside the chunks
+    clock = out_dir / "rollouts" / "wall_s.json"
+    sim_s = (json.loads(clock.read_text()) if clock.exists() else 0.0) + (time.time() - t0)
+    runner.atomic_write_text(json.dumps(sim_s), clock)
     good = runner.finite_rows(res)
     by_type = {t: good[good["contact_type"] == t] for t in types}
     tabs = tables.all_tables(by_type[types[0]])  # the paper's tables and figures: the first type
@@ -117,7 +123,7 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
             runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}_{typ}.csv")
     meta = {"command": _command(reps, paper_compat, backend, scenarios, policies, out_dir if out else None),
             "backend": backend_used, "paper_compat": paper_compat, "reps": reps, "contact_types": types,
-            "n_rollouts": len(res), "n_nonfinite": int(res.nonfinite.sum()), "wall_s": time.time() - t0,
+            "n_rollouts": len(res), "n_nonfinite": int(res.nonfinite.sum()), "wall_s": sim_s,
             "reaction_force_correlation": tables.reaction_force_correlation(by_type[types[0]]),
             "others": {t: {"tables": others[t], "reaction_force_correlation":
                            tables.reaction_force_correlation(by_type[t])} for t in others}}

@@ -47,7 +47,7 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
         (f"Command: `{meta['command']}`  \nBackend: {meta['backend']}, "
          f"paper-compatible quirks: {meta['paper_compat']}, "
          f"{meta.get('n_rollouts', len(df))} rollouts ({meta['reps']} repetitions), "
-         f"{meta['n_nonfinite']} flagged non-finite and excluded, wall time {meta['wall_s']:.0f} s.\n"),
+         f"{meta['n_nonfinite']} flagged non-finite and excluded, simulation wall time {meta['wall_s']:.0f} s.\n"),
         (f"Contact type of the tables below: **{types[0]}** ({CONTACT_TYPE_TEXT[types[0]]}). "
          + "".join(f"The {t} contacts follow in their own section. " for t in types[1:])
          + "See docs/method.md §3.\n"),
@@ -61,6 +61,8 @@ def write_report(out: pathlib.Path, df: pd.DataFrame, tables: dict[str, pd.DataF
          f"{tables['reaction_time']['max_s'].max():.3f} s (paper: {ref.LONGEST_REACTION_TIME_S} s).\n"),
         "## AVOID travel distance of the hit pad (m) — paper Fig. 5\n", markdown_table(tables["avoid"], 4),
         "## Estimated force during x / y motion (N) — paper Table V, with our measured peak (tissue-spring force)\n",
+        ("The paper's Table V comes from its real-robot session (5 repetitions), not from its 10-repetition "
+         "simulation: `paper_estimate_n` and `paper_real_measured_n` are real-robot values.\n"),
         markdown_table(tables["estimated_force"], 1),
         "## Measured peak force (through the tissue spring, what a measuring device reads) vs the ISO/TS 15066 "
         "estimates (N)\n",
