@@ -28,7 +28,10 @@ def test_files_and_schema(small_run):
                  "avoid_distance.png", "thresholds_over_time.png"):
         assert (out / name).stat().st_size > 0, name
     rows = pd.read_parquet(out / "rollouts.parquet")
-    assert len(rows) == 4 * 2 * 2
+    assert len(rows) == 2 * 4 * 2 * 2  # both contact types x policies x reactions x scenarios
+    assert rows.groupby("contact_type").size().to_dict() == {"quasi_static": 16, "transient": 16}
+    assert (out / "reacted_quasi_static.csv").stat().st_size > 0
+    assert "## quasi_static" in (out / "report.md").read_text()
     assert {"policy", "reaction", "scenario", "rep", "total_time_s", "reacted", "peak_force_n"} <= set(rows.columns)
     tt = pd.read_csv(out / "total_time.csv")
     assert list(tt.columns) == ["policy", "reaction", "mean_s", "sd_s", "paper_mean_s", "diff_s", "n"]
@@ -38,12 +41,15 @@ def test_files_and_schema(small_run):
     np.testing.assert_allclose(lv[["level0_pct", "level1_pct", "level2_pct"]].sum(axis=1), 100.0)
     assert "Why our numbers differ" in (out / "report.md").read_text()
     # every table is what its function makes of the written rollouts
-    good = rows[~rows.nonfinite.astype(bool)]
+    finite = rows[~rows.nonfinite.astype(bool)]
+    good = finite[finite.contact_type == "transient"]  # the paper's tables: the first contact type
+    clamped = finite[finite.contact_type == "quasi_static"]
     for name, fn in (("total_time", tables.total_time_table), ("levels", tables.level_share_table),
                      ("reacted", tables.reacted_table), ("reaction_time", tables.reaction_time_table),
                      ("measured_force", tables.measured_force_table)):
-        expected = pd.read_csv(io.StringIO(fn(good).to_csv(index=False)))
-        pd.testing.assert_frame_equal(pd.read_csv(out / f"{name}.csv"), expected, check_exact=True)
+        for suffix, part in (("", good), ("_quasi_static", clamped)):
+            expected = pd.read_csv(io.StringIO(fn(part).to_csv(index=False)))
+            pd.testing.assert_frame_equal(pd.read_csv(out / f"{name}{suffix}.csv"), expected, check_exact=True)
     # and the numbers themselves: the mean total time of each (policy, reaction) from the rows
     mean = good.groupby(["policy", "reaction"])["total_time_s"].mean()
     for r in tt.itertuples():
