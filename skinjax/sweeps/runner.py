@@ -168,12 +168,9 @@ def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
     if not grid_path.exists():
         raise InputError("DIR", f"{str(out_dir)!r} holds no run (no grid.parquet)")
     done = sorted((out_dir / "chunks").glob("[0-9]*.parquet"))
-    if not done and (out_dir / "rollouts.parquet").exists():
-        done = [out_dir / "rollouts.parquet"]  # a finished run kept without its chunks (results/sweeps/)
-        g = pd.read_parquet(grid_path, columns=["chunk_size"]) if "chunk_size" in _schema(grid_path) else None
-        rows = pd.read_parquet(done[0])
-        n_chunks = -(-len(rows) // int(g["chunk_size"].iloc[0])) if g is not None else 1
-        return rows, n_chunks, n_chunks
+    whole = not done and (out_dir / "rollouts.parquet").exists()
+    if whole:  # a finished run kept without its chunks (results/sweeps/)
+        done = [out_dir / "rollouts.parquet"]
     if not done:
         raise InputError("DIR", f"{str(out_dir)!r} has no finished chunk yet")
     try:
@@ -182,7 +179,8 @@ def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
         raise InputError("DIR", f"cannot read the chunks in {str(out_dir)!r} ({type(e).__name__}: {e})") from None
     g = pd.read_parquet(grid_path, columns=["chunk_size"]) if "chunk_size" in _schema(grid_path) else None
     size = int(g["chunk_size"].iloc[0]) if g is not None else len(pd.read_parquet(done[0]))
-    return rows, len(done), -(-len(g if g is not None else pd.read_parquet(grid_path)) // size)
+    total = -(-len(g if g is not None else pd.read_parquet(grid_path)) // size)
+    return rows, (total if whole else len(done)), total
 
 
 def finite_rows(df: pd.DataFrame) -> pd.DataFrame:
