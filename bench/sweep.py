@@ -12,6 +12,9 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --rows 65536 --skip b,c,d
     python bench/sweep.py --cpu --reps 3        # (c) and (d) only, (c) around each (d), 3 times
     JAX_PLATFORMS=cpu python bench/sweep.py --cpu --c-rows 768 --c-slots 256 --c-groups 4,2,1  # (d) per group count
+    python bench/sweep.py --rows 32768 --slots 16384 --solvers 1/4,2/4 --skip b,d --out results/bench/sweep_solvers.json
+        # (a) again per MJX solver cap (Newton / line-search iterations), its rows against (a)'s
+    python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
 """
 from __future__ import annotations
 
@@ -67,16 +70,38 @@ def summarize(res, prm, cfg: rollout.SimConfig, wall_s: float, compile_s: float)
             "timed_out": int(m["timed_out"].sum()), "nonfinite": int(m["nonfinite"].sum())}
 
 
-def refill_mjx(rows: int, slots: int | None, chunk_ticks: int) -> dict:
+def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax", solver: str | None = None,
+               keep: list | None = None) -> dict:
+    """(a); ``solver`` "it/ls": with those Newton / line-search iteration caps instead of the model's
+    (``mjx.run``'s solver_iterations / ls_iterations; docs/method.md §12)."""
     cfg = rollout.SimConfig()
     prm = P.to_params(workload(rows))
+    opts = {}
+    if solver:
+        opts["solver_iterations"], opts["ls_iterations"] = (int(x) for x in solver.split("/"))
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
-    res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks)
+    res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks, impl=impl, **opts)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
     out.update(slots=slots or min(rows, 65_536), chunk_ticks=chunk_ticks, devices=len(jax.local_devices()),
-               peak_gpu_bytes=peak_gpu_bytes())
+               peak_gpu_bytes=peak_gpu_bytes(), impl=impl, solver=solver or "model")
+    if keep is not None:
+        keep.append(rollout.results(res.state, prm))
     return out
+
+
+def agreement(ref: dict, other: dict) -> dict:
+    """How far a what-if run's rows are from the reference run's (same rows)."""
+    a, b = ({k: np.asarray(v) for k, v in r.items()} for r in (ref, other))
+    ok = ~(a["nonfinite"] | b["nonfinite"])
+
+    def rel(k):  # relative to max(|ref|, 1): a 0 N peak (no contact) compares in newtons
+        d = np.abs(b[k][ok] - a[k][ok]) / np.maximum(np.abs(a[k][ok]), 1.0)
+        return [float(np.percentile(d, 50)), float(np.percentile(d, 99)), float(d.max())]
+
+    out = {f"same_{k}": float(np.mean(a[k] == b[k])) for k in ("contact", "reacted", "timed_out")}
+    return {**out, "peak_force_rel_diff_p50_p99_max": rel("peak_force_n"),
+            "total_time_rel_diff_p50_p99_max": rel("total_time_s")}
 
 
 def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
@@ -119,6 +144,10 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=None, help="rollouts of the workload on MJX")
     ap.add_argument("--slots", type=int, default=None, help="MJX slots per device (default min(rows, 65536))")
     ap.add_argument("--chunk-ticks", type=int, default=25)
+    ap.add_argument("--impl", default="jax", help="MJX implementation of (a): jax or warp")
+    ap.add_argument("--solvers", default="",
+                    help="comma list of it/ls (Newton / line-search iterations): one more (a) run each, "
+                         "with its rate and its rows' distance from (a)'s")
     ap.add_argument("--lockstep-batches", default="",
                     help="comma list of (b) batch sizes (default: the refill's slot count); the ratio is "
                          "against the one equal to the slots and against the fastest")
@@ -140,9 +169,18 @@ def main() -> None:
     nthread = args.nthread or os.cpu_count() or 1
     out = {"device": info, "command": " ".join(["python bench/sweep.py"] + sys.argv[1:])}
     if "a" not in skip:
-        out["refill_mjx"] = refill_mjx(args.rows or (65_536 if gpu else 16), args.slots, args.chunk_ticks)
+        kept: list = []
+        rows = args.rows or (65_536 if gpu else 16)
+        out["refill_mjx"] = refill_mjx(rows, args.slots, args.chunk_ticks, args.impl, keep=kept)
         print("refill mjx", out["refill_mjx"], flush=True)
         write_section(args.out, info["platform"], out)  # each part as it ends: a time limit keeps what ran
+        for solver in [x for x in args.solvers.split(",") if x]:
+            r = refill_mjx(rows, args.slots, args.chunk_ticks, args.impl, solver, keep=kept)
+            r["over_model_solver"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
+            r["rows_vs_model_solver"] = agreement(kept[0], kept[-1])
+            out.setdefault("refill_mjx_solvers", []).append(r)
+            print("refill mjx, solver", solver, r, flush=True)
+            write_section(args.out, info["platform"], out)
     if "b" not in skip:
         from throughput import pipeline_mjx
 
@@ -183,6 +221,8 @@ def main() -> None:
                                                              / out["lockstep_best_env_steps_per_s"])
     if a and raw:
         out["refill_useful_over_raw_mujoco"] = a["useful_env_steps_per_s"] / raw["env_steps_per_s"]
+        for r in out.get("refill_mjx_solvers", []):
+            r["useful_over_raw_mujoco"] = r["useful_env_steps_per_s"] / raw["env_steps_per_s"]
     if cs and raws:
         # each C run against the mean of the raw runs either side of it (other load on the host drifts)
         around = [raws[0]["env_steps_per_s"] if len(raws) == 1 else

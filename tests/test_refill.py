@@ -86,7 +86,9 @@ def test_mjx_sharded_over_4_devices_equals_1(mjx_rows, mjx_refill, tmp_path):
 
 @pytest.mark.parametrize("kw, field", [(dict(slots=0), "slots"), (dict(chunk_ticks=-5), "chunk_ticks"),
                                        (dict(devices=len(jax.local_devices()) + 1), "devices"),
-                                       (dict(slots=2.5), "slots")])
+                                       (dict(slots=2.5), "slots"), (dict(impl="cuda"), "impl"),
+                                       (dict(solver_iterations=0), "solver_iterations"),
+                                       (dict(ls_iterations=True), "ls_iterations")])
 def test_bad_engine_settings(kw, field):
     prm = P.to_params(P.grid())
     with pytest.raises(InputError) as e:
@@ -96,3 +98,14 @@ def test_bad_engine_settings(kw, field):
         with pytest.raises(InputError):
             mujoco_c.run(prm, **kw)
 
+
+def test_solver_caps_reach_the_model(monkeypatch):
+    seen = []
+    monkeypatch.setattr(mjx, "_run_refill", lambda *a: seen.append(a[-1]))
+    prm = P.to_params(P.grid(policy=["uniform"], scenario=["none"]))
+    mjx.run(prm, solver_iterations=2)
+    mjx.run(prm, solver_iterations=1, ls_iterations=4)
+    mjx.run(prm)
+    assert seen == [(2, 8), (1, 4), None]  # a cap not given keeps the model's (4 / 8)
+    mx = mjx._stages(rollout.SimConfig(), "jax", (1, 4))[0]
+    assert (mx.opt.iterations, mx.opt.ls_iterations) == (1, 4)

@@ -54,45 +54,87 @@ def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta):
 
 
 def _select(mask, new, old):
-    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool)."""
+    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool). MJX-Warp data keeps its
+    contact buffer shared by all worlds (leading dim S x contacts per world, never S, see
+    ``warp_capacity``) and its contact count (shape (1,)); the next step's collision rewrites both,
+    so the old ones are kept."""
+    S = mask.shape[0]
     return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+        if a.ndim and a.shape[0] == S else b, new, old)
 
 
-def _stages(cfg: SimConfig, impl: str):
-    """The per-rollout functions both schedules share: one control tick and the initial state."""
+def warp_capacity(m, meta: ModelMeta) -> tuple[int, int]:
+    """MJX-Warp's buffer sizes for this model: contacts per world (every pad-geom x body-part-geom
+    pair; all are primitive pairs of one contact each) and constraint rows per world (those
+    contacts, frictionless, plus one per limited joint). Both are exact upper bounds, so no
+    contact is ever dropped."""
+    ct, ca = np.asarray(m.geom_contype), np.asarray(m.geom_conaffinity)
+    per_world = int(((ct & 2) > 0).sum() * ((ca & 2) > 0).sum())
+    if m.neq or m.ntendon or np.any(np.asarray(m.dof_frictionloss) > 0) or m.opt.cone != 0:
+        raise ValueError("warp_capacity: the model has constraint types this bound does not count")
+    return per_world, per_world + int(np.asarray(m.jnt_limited).sum())
+
+
+IMPLS = ("jax", "warp")
+
+
+def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
+    """The per-rollout functions both schedules share: one control tick and the initial state.
+
+    impl ``"warp"``: MJX-Warp steps the physics; the controller's kinematics stay MJX-JAX,
+    computed from the stepped ``qpos``/``qvel`` on an unbatched model (the arm's tree holds no
+    swept field), as the C backend does. ``initial(mxi, n_worlds)``: ``n_worlds`` is the batch size
+    (static), which sizes Warp's contact buffer, shared by all worlds. ``solver``: (Newton
+    iterations, line-search iterations) instead of the model's (docs/method.md §12)."""
     mjx = _mjx()
     m, meta = load_model(cfg.mass_set, cfg.robot_key)
+    if solver:
+        m.opt.iterations, m.opt.ls_iterations = solver
     mx = mjx.put_model(m, impl=impl)
+    if impl == "warp":
+        import warp
+
+        warp.config.quiet = True  # its start-up and kernel-load lines would go to stdout
+        kin_mx = mjx.put_model(m, impl="jax")
+        kin_d0 = mjx.make_data(kin_mx)
+        per_world, njmax = warp_capacity(m, meta)
+
+    def kin_of(mxi, d):
+        if impl == "warp":
+            dj = kinematics.refresh_mjx(kin_mx, kin_d0.replace(qpos=d.qpos, qvel=d.qvel))
+            return kinematics.from_mjx(kin_mx, dj, meta)
+        return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
     def tick_one(mxi, d, cs, p):
         d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta)
-        d = kinematics.refresh_mjx(mxi, d)
-        kin = kinematics.from_mjx(mxi, d, meta)
+        kin = kin_of(mxi, d)
         cs = rollout.step(cs, kin, sens, p, cfg, meta)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
         return d.replace(qpos=qpos, qvel=qvel), cs, rollout.trace_row(cs, kin)
 
-    def initial(mxi):
-        d = mjx.make_data(mxi)
+    def initial(mxi, n_worlds: int):
+        if impl == "warp":
+            d = mjx.make_data(m, impl="warp", naconmax=n_worlds * per_world, njmax=njmax)
+        else:
+            d = mjx.make_data(mxi)
         q0 = jnp.asarray(meta.description.start_pose_rad, jnp.float32)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(q0))
         d = mjx.forward(mxi, d)
-        kin = kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
-        return d, rollout.init(kin, meta.n_pads, cfg)
+        return d, rollout.init(kin_of(mxi, d), meta.n_pads, cfg)
 
     return mx, meta, tick_one, initial
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
+def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
     """Lock-step: the whole batch from start to the end of its slowest rollout."""
-    mx, meta, tick_one, initial = _stages(cfg, impl)
+    mx, meta, tick_one, initial = _stages(cfg, impl, solver)
 
     @jax.jit
     def run_batch(params):
         mxb, axes = batched_model(mx, meta, params)
-        d0, cs0 = jax.vmap(initial, in_axes=(axes,))(mxb)
+        d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=params.policy_id.shape[0]), in_axes=(axes,))(mxb)
         vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0))
 
         def tick(c, _):
@@ -119,21 +161,22 @@ def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool):
 
 
 @functools.lru_cache(maxsize=8)
-def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devices: tuple):
+def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devices: tuple,
+                solver: tuple | None = None):
     """Slot refill, per device: ``n_slots`` slots run ``chunk_ticks`` ticks per call; at each call's
     start the slots whose rollout is done bank its ``Record`` and take the next rows of their
     device's queue (the auto-reset pattern of Brax / EnvPool). Each device owns a disjoint slice of
     the rows, so nothing on the hot path is collective; shapes never change, nothing recompiles."""
     from jax.sharding import Mesh, PartitionSpec
 
-    mx, meta, tick_one, initial = _stages(cfg, impl)
+    mx, meta, tick_one, initial = _stages(cfg, impl, solver)
     mesh = Mesh(np.asarray(devices), ("d",))
     D = PartitionSpec("d")
 
     def start(table):
         p = jax.tree_util.tree_map(lambda x: x[jnp.arange(n_slots) % x.shape[0]], table)
         mxb, axes = batched_model(mx, meta, p)
-        d, cs = jax.vmap(initial, in_axes=(axes,))(mxb)
+        d, cs = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
         cs = dataclasses.replace(cs, done=jnp.ones_like(cs.done))
         rows = table.policy_id.shape[0]
         out = jax.tree_util.tree_map(lambda x: jnp.zeros((rows,) + x.shape[1:], x.dtype), rollout.record(cs))
@@ -158,7 +201,7 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
         mxb, axes = batched_model(mx, meta, p)
 
         def reset(dc):
-            d0, cs0 = jax.vmap(initial, in_axes=(axes,))(mxb)
+            d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
             return _select(take, d0, dc[0]), _select(take, cs0, dc[1])
 
         d, cs = jax.lax.cond(jnp.any(take), reset, lambda dc: dc, (d, cs))
@@ -176,7 +219,7 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
 
 
 def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: int, slots: int | None,
-                devices: int | None, progress) -> Result:
+                devices: int | None, progress, solver: tuple | None) -> Result:
     from jax.sharding import NamedSharding, PartitionSpec
 
     local = jax.local_devices()
@@ -190,7 +233,7 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: i
     order = ids.reshape(rows, n_dev).T.reshape(-1)  # device-major global row ids
     n_rows = np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
     n_slots = int(min(slots or DEFAULT_SLOTS, rows))
-    mesh, start, chunk, bank = _refill_fns(cfg, impl, chunk_ticks, n_slots, tuple(local[:n_dev]))
+    mesh, start, chunk, bank = _refill_fns(cfg, impl, chunk_ticks, n_slots, tuple(local[:n_dev]), solver)
     put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     n_rows_d = put(n_rows)
@@ -211,8 +254,20 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: i
 DEFAULT_SLOTS = 65_536
 
 
-def _check_options(chunk_ticks, slots, devices) -> None:
+def _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations) -> None:
     from skinjax.errors import InputError
+
+    for name, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)):
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100):
+            raise InputError(name, f"must be an integer in 1..100 (got {v!r})")
+
+    if impl not in IMPLS:
+        raise InputError("impl", f"unknown {impl!r}; choose one of {', '.join(IMPLS)}")
+    if impl == "warp":
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            raise InputError("impl", "warp needs warp-lang (pip install 'skinjax[warp]')") from None
 
     if not (isinstance(chunk_ticks, int) and chunk_ticks >= 1):
         raise InputError("chunk_ticks", f"must be an integer >= 1 (got {chunk_ticks!r})")
@@ -225,24 +280,32 @@ def _check_options(chunk_ticks, slots, devices) -> None:
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax", chunk_ticks: int = 25,
         refill: bool = True, slots: int | None = None, devices: int | None = None,
-        progress: Callable[[int], None] | None = None, trace: bool = False) -> Result:
+        progress: Callable[[int], None] | None = None, trace: bool = False,
+        solver_iterations: int | None = None, ls_iterations: int | None = None) -> Result:
     """Run a batch on MJX.
 
-    impl: ``mjx.put_model`` implementation. refill (default): a fixed set of slots per device, each
+    impl: ``"jax"`` (MJX-JAX, default) or ``"warp"`` (MJX-Warp physics on an NVIDIA GPU, or the
+    CPU; needs warp-lang; docs/method.md §12). refill (default): a fixed set of slots per device, each
     refilled from the row queue when its rollout is done, every ``chunk_ticks`` ticks; ``slots``
     per device (default min(rows per device, 65,536)), over the first ``devices`` local devices
     (default all); ``progress`` is called with the count of finished rollouts. ``refill=False`` runs
     the batch in lock-step (all rows at once, until the slowest is done; ``chunk_ticks`` between
     checks). trace: per-tick traces, lock-step over the full ``cfg.n_ticks``.
-    Results come back in row order either way.
+    solver_iterations / ls_iterations: MJX's Newton and line-search iteration caps instead of the
+    model's 4 / 8; 1 / 4 ran the GPU sweep workload 1.5x faster with the same outcomes
+    (docs/method.md §12). Results come back in row order either way.
     """
-    _check_options(chunk_ticks, slots, devices)
+    _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations)
+    solver = None
+    if solver_iterations is not None or ls_iterations is not None:
+        m, _ = load_model(cfg.mass_set, cfg.robot_key)
+        solver = (solver_iterations or int(m.opt.iterations), ls_iterations or int(m.opt.ls_iterations))
     if cfg.passive_arm:
         from skinjax.errors import InputError
 
         raise InputError("passive_arm", "the passive-arm validation runs on the mujoco backend only")
     if refill and not trace:
-        return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress)
-    cs, traces = _compiled(cfg, impl, chunk_ticks, trace)(jax.tree_util.tree_map(jnp.asarray, params))
+        return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress, solver)
+    cs, traces = _compiled(cfg, impl, chunk_ticks, trace, solver)(jax.tree_util.tree_map(jnp.asarray, params))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if trace else None)

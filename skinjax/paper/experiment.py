@@ -28,6 +28,34 @@ def contact_types(paper_compat: bool) -> tuple[str, ...]:
     return ("quasi_static",) if paper_compat else ("transient", "quasi_static")
 
 
+def check_reps(reps: int) -> None:
+    if not 1 <= reps <= 10_000:
+        raise InputError("--reps", f"must be in [1, 10000] (got {reps})")
+
+
+def resolve_backend(backend: str | None) -> str:
+    """``backend`` or the machine's default; an unknown one is an ``InputError``."""
+    from skinjax import backends
+
+    used = backend or backends.default_backend()
+    if used not in backends.BACKENDS:
+        raise InputError("--backend", f"unknown {used!r}; choose one of {', '.join(backends.BACKENDS)}")
+    return used
+
+
+def add_wall_clock(clock: pathlib.Path, seconds: float) -> float:
+    """Add ``seconds`` to the simulation wall time kept in ``clock`` (summed over invocations; a
+    damaged file restarts at 0) and return the sum."""
+    from skinjax.sweeps import runner
+
+    try:
+        before = float(json.loads(clock.read_text())) if clock.exists() else 0.0
+    except (ValueError, TypeError, OSError):
+        before = 0.0
+    runner.atomic_write_text(json.dumps(before + seconds), clock)
+    return before + seconds
+
+
 def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES),
                     contact_types: Sequence[str] = ("transient",), skin_model: str = "force") -> pd.DataFrame:
     """One row per rollout: every contact type x policy x reaction x scenario x repetition."""
@@ -132,12 +160,10 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     paper-compatible report as ``default_*`` columns (default: ``results/paper`` when it holds a
     finished run). Bad input raises ``InputError`` before anything is simulated. Returns the tables.
     """
-    from skinjax import backends
     from skinjax.paper import figures as figs, report, tables
     from skinjax.sweeps import runner
 
-    if not 1 <= reps <= 10_000:
-        raise InputError("--reps", f"must be in [1, 10000] (got {reps})")
+    check_reps(reps)
     out_dir = pathlib.Path(out) if out else (DEFAULT_OUT.with_name(DEFAULT_OUT.name + "-compat")
                                              if paper_compat else DEFAULT_OUT)
     runner.check_writable(out_dir)
@@ -152,9 +178,7 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
             if named:
                 raise
             beside_dir = None  # results/paper found but unusable: the report goes without it
-    backend_used = backend or backends.default_backend()
-    if backend_used not in backends.BACKENDS:
-        raise InputError("--backend", f"unknown {backend_used!r}; choose one of {', '.join(backends.BACKENDS)}")
+    backend_used = resolve_backend(backend)
     cfg = SimConfig(paper_compat=paper_compat)
     t0 = time.time()
     types = contact_types(paper_compat)
@@ -163,9 +187,7 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     res = run_experiment(grid, out_dir, cfg, backend_used, chunk_size)
     # the simulation's wall time summed over the invocations that ran chunks (a resumed run that
     # found every chunk on disk adds ~0), kept beside the chunks
-    clock = out_dir / "rollouts" / "wall_s.json"
-    sim_s = (json.loads(clock.read_text()) if clock.exists() else 0.0) + (time.time() - t0)
-    runner.atomic_write_text(json.dumps(sim_s), clock)
+    sim_s = add_wall_clock(out_dir / "rollouts" / "wall_s.json", time.time() - t0)
     good = runner.finite_rows(res)
     by_type = {t: good[good["contact_type"] == t] for t in types}
     tabs = tables.all_tables(by_type[types[0]])  # the paper's tables and figures: the first type

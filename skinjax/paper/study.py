@@ -11,7 +11,6 @@ parquet per robot (resumable); the tables and ``report.md`` compare the modes.
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 import time
 from collections.abc import Sequence
@@ -101,15 +100,6 @@ def contact_table(df: pd.DataFrame) -> pd.DataFrame:
                  ).reset_index()
 
 
-def _md(t: pd.DataFrame, digits: int = 2) -> str:
-    cols = list(t.columns)
-    fmt = lambda v: (f"{v:.{digits}f}" if isinstance(v, (float, np.floating)) and np.isfinite(v) else
-                     ("" if isinstance(v, (float, np.floating)) else str(v)))
-    rows = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    rows += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in t.itertuples(index=False)]
-    return "\n".join(rows) + "\n"
-
-
 def _headline(modes: pd.DataFrame, theirs_pct: float) -> str:
     gains = modes[modes["mode"] != "factory"].dropna(subset=["gain_over_factory_pct"])
     if gains.empty:
@@ -136,6 +126,7 @@ def _timeouts(modes: pd.DataFrame) -> str:
 
 def write_report(out_dir: pathlib.Path, modes: pd.DataFrame, contacts: pd.DataFrame, meta: dict) -> None:
     from skinjax.paper import reference_study as ref
+    from skinjax.paper.report import markdown_table
     from skinjax.sweeps import runner
 
     skipped = meta["robots_skipped"]
@@ -156,10 +147,10 @@ def write_report(out_dir: pathlib.Path, modes: pd.DataFrame, contacts: pd.DataFr
         "counted at 20 s; `stops`: reactions that took effect (`n_interruptions`); `continued_at_onset`: "
         "detections judged \"continue\" at their onset (a later tick may still stop them, §15.4); "
         "`gain_over_factory_pct`: FACTORY's cycle time over this mode's, minus 1 (more cycles per hour).\n",
-        _md(modes),
+        markdown_table(modes),
         _headline(modes, ref.HEADLINE_GAIN_PCT),
         "## Peak forces against the limits, contacts only\n",
-        _md(contacts),
+        markdown_table(contacts),
         ref.COMPARISON,
     ]
     runner.atomic_write_text("\n".join(t for t in text if t), out_dir / "report.md")
@@ -177,17 +168,14 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
         robots: Sequence[str] | None = None, chunk_size: int = 0) -> dict[str, pd.DataFrame]:
     """Run (or resume) the study and write rollouts (per robot), ``modes.csv``, ``contacts.csv``
     and ``report.md``. Bad input raises ``InputError`` before anything is simulated."""
-    from skinjax import backends
+    from skinjax.paper.experiment import add_wall_clock, check_reps, resolve_backend
     from skinjax.sweeps import runner
 
-    if not 1 <= reps <= 10_000:
-        raise InputError("--reps", f"must be in [1, 10000] (got {reps})")
+    check_reps(reps)
     if robots is not None and not robots:
         raise InputError("--robots", "names no robot; give nominal, iiwa14 or both")
     robots = list(dict.fromkeys(robots)) if robots is not None else None
-    backend_used = backend or backends.default_backend()
-    if backend_used not in backends.BACKENDS:
-        raise InputError("--backend", f"unknown {backend_used!r}; choose one of {', '.join(backends.BACKENDS)}")
+    backend_used = resolve_backend(backend)
     have = available_robots()
     for r in robots or ():
         if r not in ROBOTS:
@@ -206,13 +194,7 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
                                    chunk_size=chunk, desc=f"study {robot}")
         runner.atomic_write_parquet(res, out_dir / robot / "rollouts.parquet")
         parts.append(res.assign(robot=robot))
-    clock = out_dir / "wall_s.json"
-    try:  # simulation wall time summed over the invocations (a damaged clock restarts at 0)
-        before = float(json.loads(clock.read_text())) if clock.exists() else 0.0
-    except (ValueError, TypeError, OSError):
-        before = 0.0
-    sim_s = before + (time.time() - t0)
-    runner.atomic_write_text(json.dumps(sim_s), clock)
+    sim_s = add_wall_clock(out_dir / "wall_s.json", time.time() - t0)
     all_rows = pd.concat(parts, ignore_index=True)
     good = runner.finite_rows(all_rows)
     tabs = {"modes": mode_table(good), "contacts": contact_table(good)}

@@ -1,0 +1,30 @@
+"""MJX-Warp physics (``mjx.run(impl="warp")``) against MJX-JAX on the same rows (CPU; Warp's CPU
+device runs the same kernels as its CUDA one, compiled for the host)."""
+import numpy as np
+import pytest
+
+from skinjax import params as P, rollout
+from skinjax.backends import mjx
+
+pytest.importorskip("warp")
+
+# float32 both; the two solvers differ in summation order only (measured: <= 7e-6 relative)
+RTOL = 1e-4
+
+
+def test_warp_physics_agrees_with_jax_through_contact_and_reaction():
+    # two contacts at 1 m/s, a STOP and an AVOID; one slot for two rows, so the second row starts
+    # from a refilled slot (Warp's contact buffer is shared by all worlds: mjx._select)
+    df = P.grid(policy=["uniform"], reaction=["stop", "avoid"], scenario=["+y:lower"], v_max_m_s=[1.0])
+    prm = P.to_params(df)
+    cfg = rollout.SimConfig(max_time_s=0.8)
+    ref = rollout.results(mjx.run(prm, cfg, refill=False, chunk_ticks=80).state, prm)
+    got = rollout.results(mjx.run(prm, cfg, impl="warp", slots=1, chunk_ticks=20).state, prm)
+    assert ref["contact"].all() and ref["reacted"].all() and (ref["peak_force_n"] > 100).all()
+    for k in ref:
+        a, b = np.asarray(ref[k]), np.asarray(got[k])
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(b, a, rtol=RTOL, atol=1e-6, err_msg=k)
+        else:
+            np.testing.assert_array_equal(b, a, err_msg=k)
+
