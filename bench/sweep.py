@@ -99,7 +99,8 @@ def agreement(ref: dict, other: dict) -> dict:
         d = np.abs(b[k][ok] - a[k][ok]) / np.maximum(np.abs(a[k][ok]), 1.0)
         return [float(np.percentile(d, 50)), float(np.percentile(d, 99)), float(d.max())]
 
-    out = {f"same_{k}": float(np.mean(a[k] == b[k])) for k in ("contact", "reacted", "timed_out")}
+    exact = [k for k in a if a[k].dtype.kind in "biu"]  # every integer and boolean outcome
+    out = {f"same_{k}": float(np.mean(a[k] == b[k])) for k in exact}
     return {**out, "peak_force_rel_diff_p50_p99_max": rel("peak_force_n"),
             "total_time_rel_diff_p50_p99_max": rel("total_time_s")}
 
@@ -188,7 +189,7 @@ def main() -> None:
         batches = [int(x) for x in args.lockstep_batches.split(",") if x] or [slots]
         runs = []
         for batch in batches:
-            runs.append(pipeline_mjx(batch, 50 if gpu else 5, "jax"))
+            runs.append(pipeline_mjx(batch, 50 if gpu else 5, args.impl))
             print("lock-step pipeline", runs[-1], flush=True)
         same = next((r for r in runs if r["batch"] == slots), runs[0])
         out["lockstep_pipeline_mjx"] = same if len(runs) == 1 else {**same, "runs": runs}

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from skinjax import kinematics, rollout
@@ -39,41 +40,76 @@ def batched_model(mx, meta: ModelMeta, params: RolloutParams):
     return mxb, in_axes
 
 
-def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta):
-    """``cfg.substeps`` MJX steps under one command; returns data and the reduced sensors."""
+def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta, overflow_mask: int = 0):
+    """``cfg.substeps`` MJX steps under one command; returns data and the reduced sensors.
+    ``overflow_mask`` (MJX-Warp): overflow bits that make the tick's contact force NaN, so the
+    rollout is flagged non-finite (``rollout.step``'s guard) rather than run with dropped contacts."""
     mjx = _mjx()
 
     def sub(d, _):
         d = mjx.step(mx, d)
-        return d, d.sensordata
+        return d, (d.sensordata, (d._impl.overflow & overflow_mask) if overflow_mask else jnp.zeros((), jnp.int32))
 
-    d, rows = jax.lax.scan(sub, d.replace(ctrl=qd_cmd.astype(d.ctrl.dtype)), None, length=cfg.substeps)
+    d, (rows, ovf) = jax.lax.scan(sub, d.replace(ctrl=qd_cmd.astype(d.ctrl.dtype)), None, length=cfg.substeps)
     # the last step's constraint force: that of the state before it, as the C backend recomputes it
     qfrc = d.qfrc_constraint if sensing_torques(meta) else None
-    return d, reduce_sensors(rows, meta, mx.opt.timestep, cfg.contact_threshold_n, xp=jnp, qfrc_constraint=qfrc)
+    sens = reduce_sensors(rows, meta, mx.opt.timestep, cfg.contact_threshold_n, xp=jnp, qfrc_constraint=qfrc)
+    if overflow_mask:
+        sens = dataclasses.replace(sens, contact_force_max_n=jnp.where(jnp.any(ovf != 0), jnp.nan,
+                                                                        sens.contact_force_max_n))
+    return d, sens
 
 
 def _select(mask, new, old):
-    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool). MJX-Warp data keeps its
-    contact buffer shared by all worlds (leading dim S x contacts per world, never S, see
-    ``warp_capacity``) and its contact count (shape (1,)); the next step's collision rewrites both,
-    so the old ones are kept."""
-    S = mask.shape[0]
+    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool); every leaf has the slot axis."""
     return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
-        if a.ndim and a.shape[0] == S else b, new, old)
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def warp_capacity(m, meta: ModelMeta) -> tuple[int, int]:
-    """MJX-Warp's buffer sizes for this model: contacts per world (every pad-geom x body-part-geom
-    pair; all are primitive pairs of one contact each) and constraint rows per world (those
-    contacts, frictionless, plus one per limited joint). Both are exact upper bounds, so no
-    contact is ever dropped."""
+def _select_data(mask, new, old):
+    """``_select`` for MJX data. MJX-Warp keeps some fields shared by all worlds (its contact buffer
+    and counts, ``mjx.warp.types.DATA_NON_VMAP``): the next step's collision rewrites them, so
+    the old ones are kept; every other field is per slot."""
+    if new.impl != _mjx().Impl.WARP:
+        return _select(mask, new, old)
+    from mujoco.mjx.warp.types import DATA_NON_VMAP
+
+    def one(path, a, b):
+        name = "__".join(str(getattr(k, "name", k)) for k in path if not str(getattr(k, "name", k)) == "_impl")
+        if name in DATA_NON_VMAP:
+            return b
+        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+    return jax.tree_util.tree_map_with_path(one, new, old)
+
+
+def warp_capacity(m) -> tuple[int, int]:
+    """MJX-Warp's buffer sizes for this model: contacts per world and constraint rows per world.
+    Every geom pair that may collide (contype/conaffinity, other bodies) must be a frictionless
+    (condim 1) sphere against a sphere or capsule, one contact at most; rows are those contacts plus
+    one per limited joint. Both are then exact upper bounds, so no contact is dropped; a model
+    outside these assumptions is refused (``InputError``)."""
+    from skinjax.errors import InputError
+
     ct, ca = np.asarray(m.geom_contype), np.asarray(m.geom_conaffinity)
-    per_world = int(((ct & 2) > 0).sum() * ((ca & 2) > 0).sum())
-    if m.neq or m.ntendon or np.any(np.asarray(m.dof_frictionloss) > 0) or m.opt.cone != 0:
-        raise ValueError("warp_capacity: the model has constraint types this bound does not count")
-    return per_world, per_world + int(np.asarray(m.jnt_limited).sum())
+    body, kind, condim = np.asarray(m.geom_bodyid), np.asarray(m.geom_type), np.asarray(m.geom_condim)
+    i, j = np.triu_indices(m.ngeom, 1)
+    may = (((ct[i] & ca[j]) | (ct[j] & ca[i])) != 0) & (body[i] != body[j])
+    i, j = i[may], j[may]
+    sphere, capsule = int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    one_contact = (((kind[i] == sphere) & np.isin(kind[j], (sphere, capsule)))
+                   | ((kind[j] == sphere) & np.isin(kind[i], (sphere, capsule))))
+    if not (one_contact.all() and (condim[i] == 1).all() and (condim[j] == 1).all()) or m.npair or m.nflex:
+        raise InputError("impl", "warp: the model has collision pairs other than frictionless sphere-sphere "
+                                 "or sphere-capsule, whose contact count is not bounded here")
+    if m.neq or m.ntendon or np.any(np.asarray(m.dof_frictionloss) > 0):
+        raise InputError("impl", "warp: the model has equality, tendon or friction-loss constraints, "
+                                 "whose rows are not counted here")
+    return len(i), len(i) + int(np.asarray(m.jnt_limited).sum())
+
+
+# MuJoCo-Warp overflow bits of a dropped contact or constraint row (not the solver's iteration caps)
+WARP_DROP_BITS = 1 | 2 | 4 | 8 | 16  # NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD
 
 
 IMPLS = ("jax", "warp")
@@ -98,7 +134,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         warp.config.quiet = True  # its start-up and kernel-load lines would go to stdout
         kin_mx = mjx.put_model(m, impl="jax")
         kin_d0 = mjx.make_data(kin_mx)
-        per_world, njmax = warp_capacity(m, meta)
+        per_world, njmax = warp_capacity(m)
 
     def kin_of(mxi, d):
         if impl == "warp":
@@ -107,7 +143,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
     def tick_one(mxi, d, cs, p):
-        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta)
+        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, WARP_DROP_BITS if impl == "warp" else 0)
         kin = kin_of(mxi, d)
         cs = rollout.step(cs, kin, sens, p, cfg, meta)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
@@ -202,7 +238,7 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
 
         def reset(dc):
             d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
-            return _select(take, d0, dc[0]), _select(take, cs0, dc[1])
+            return _select_data(take, d0, dc[0]), _select(take, cs0, dc[1])
 
         d, cs = jax.lax.cond(jnp.any(take), reset, lambda dc: dc, (d, cs))
         cs = dataclasses.replace(cs, done=cs.done | (slot_row < 0))  # idle slots stay frozen
@@ -268,6 +304,8 @@ def _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iter
             import warp  # noqa: F401
         except ImportError:
             raise InputError("impl", "warp needs warp-lang (pip install 'skinjax[warp]')") from None
+        if (devices or len(jax.local_devices())) > 1:  # MJX-Warp under shard_map is not checked here
+            raise InputError("devices", "impl warp runs on one device; pass devices=1")
 
     if not (isinstance(chunk_ticks, int) and chunk_ticks >= 1):
         raise InputError("chunk_ticks", f"must be an integer >= 1 (got {chunk_ticks!r})")

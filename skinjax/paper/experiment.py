@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import sys
 import time
 from collections.abc import Sequence
 
@@ -51,6 +52,7 @@ def add_wall_clock(clock: pathlib.Path, seconds: float) -> float:
     try:
         before = float(json.loads(clock.read_text())) if clock.exists() else 0.0
     except (ValueError, TypeError, OSError):
+        print(f"skinjax: note: {clock} is damaged; the wall time restarts at 0", file=sys.stderr)
         before = 0.0
     runner.atomic_write_text(json.dumps(before + seconds), clock)
     return before + seconds
