@@ -559,7 +559,8 @@ def test_unknown_backend_option_is_an_error():
     with pytest.raises(InputError, match="backend"):
         backends.run(prm, backend="bullet")
     assert backends.options("mujoco") == ("nthread", "slots", "groups", "progress", "trace", "on_tick")
-    assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace")
+    assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace",
+                                       "solver_iterations", "ls_iterations")
 
 
 # ----------------------------------------------------------------------------- the authors' skin (distance model)
