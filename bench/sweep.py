@@ -12,6 +12,7 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --rows 65536 --skip b,c,d
     python bench/sweep.py --cpu --reps 3        # (c) and (d) only, (c) around each (d), 3 times
     JAX_PLATFORMS=cpu python bench/sweep.py --cpu --c-rows 768 --c-slots 256 --c-groups 4,2,1  # (d) per group count
+    python bench/sweep.py --cpu --c-rows 1536 --c-slots 512 --c-workers 1,4,8  # (d) per worker-process count
     python bench/sweep.py --rows 32768 --slots 16384 --solvers 1/4,2/4 --skip b,d --out results/bench/sweep_solvers.json
         # (a) again per MJX solver cap (Newton / line-search iterations), its rows against (a)'s
     python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
@@ -19,6 +20,7 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
@@ -123,19 +125,21 @@ def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
     return {"batch": batch, "steps": steps, "nthread": nthread, "env_steps_per_s": batch * steps / dt}
 
 
-def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None) -> dict:
-    from skinjax.backends.mujoco_c import default_groups
+def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, workers: int | None = None) -> dict:
+    """(d); ``workers`` > 1: worker processes, whose compile time (not seen here) counts as run time."""
+    from skinjax.backends.mujoco_c import default_groups, default_workers
 
     cfg = rollout.SimConfig()
     prm = P.to_params(workload(rows, seed=1))
-    groups = groups or default_groups(slots, nthread)
+    workers = workers or default_workers(rows, nthread)
+    groups = groups or default_groups(-(-slots // workers), max(1, nthread // workers))
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
-    res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups)
+    res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups, workers=workers)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
     st = res.stage_s
     # per group tick: physics (MuJoCo threads), post (sensors, kinematics, controller), refill
-    out.update(slots=slots, nthread=nthread, groups=groups, group_ticks=int(st["ticks"]),
+    out.update(slots=slots, nthread=nthread, groups=groups, workers=workers, group_ticks=int(st["ticks"]),
                stage_ms_per_group_tick={k: 1e3 * v / max(st["ticks"], 1) for k, v in st.items() if k != "ticks"})
     return out
 
@@ -154,6 +158,8 @@ def main() -> None:
                          "against the one equal to the slots and against the fastest")
     ap.add_argument("--c-rows", type=int, default=None)
     ap.add_argument("--c-slots", type=int, default=None, help="C backend slots (default min(c-rows, 256))")
+    ap.add_argument("--c-workers", default="",
+                    help="comma list of C backend worker-process counts, one (d) run each (default: default_workers)")
     ap.add_argument("--c-groups", default="",
                     help="comma list of C backend slot groups, one (d) run each (default: mujoco_c.default_groups)")
     ap.add_argument("--skip", default="", help="comma list of a,b,c,d to skip")
@@ -199,14 +205,15 @@ def main() -> None:
     # rows several times the slots: refill keeps the slots full, the last rows' drain is a small share
     c_rows = args.c_rows or (2048 if gpu else 256)
     c_groups = [int(x) for x in args.c_groups.split(",") if x] or [None]
-    for _ in range(max(1, args.reps)):  # c d c d ... c: every d between two raw runs
-        for groups in c_groups:
-            if "c" not in skip and (not raws or "d" not in skip):
-                raws.append(raw_mujoco(4 * nthread * 32, 1000, nthread))
-                print("raw mujoco.rollout", raws[-1], flush=True)
-            if "d" not in skip:
-                cs.append(c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread, groups))
-                print("mujoco C backend", cs[-1], flush=True)
+    c_workers = [int(x) for x in args.c_workers.split(",") if x] or [None]
+    # c d c d ... c: every d between two raw runs
+    for _, groups, workers in itertools.product(range(max(1, args.reps)), c_groups, c_workers):
+        if "c" not in skip and (not raws or "d" not in skip):
+            raws.append(raw_mujoco(4 * nthread * 32, 1000, nthread))
+            print("raw mujoco.rollout", raws[-1], flush=True)
+        if "d" not in skip:
+            cs.append(c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread, groups, workers))
+            print("mujoco C backend", cs[-1], flush=True)
     if "c" not in skip and "d" not in skip:
         raws.append(raw_mujoco(4 * nthread * 32, 1000, nthread))
         print("raw mujoco.rollout", raws[-1], flush=True)
@@ -233,7 +240,7 @@ def main() -> None:
         if len(ratios) > 1:
             out["c_backend_over_raw_mujoco_runs"] = ratios
         for c, r in zip(cs, ratios):
-            print(f"C backend slots {c['slots']} groups {c['groups']} nthread {c['nthread']}: "
+            print(f"C backend slots {c['slots']} groups {c['groups']} workers {c['workers']} nthread {c['nthread']}: "
                   f"{c['useful_env_steps_per_s']:.0f} useful env-steps/s = {r:.3f} of raw mujoco.rollout", flush=True)
     print({k: v for k, v in out.items() if k.endswith(("_over_lockstep_step_rate", "_over_raw_mujoco"))})
     print(write_section(args.out, info["platform"], out))

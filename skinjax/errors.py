@@ -7,3 +7,6 @@ class InputError(ValueError):
         self.field = field
         self.reason = message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self):  # pickled by a worker process, re-raised in the caller
+        return type(self), (self.field, self.reason)

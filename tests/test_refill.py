@@ -106,6 +106,8 @@ def test_solver_caps_reach_the_model(monkeypatch):
     mjx.run(prm, solver_iterations=2)
     mjx.run(prm, solver_iterations=1, ls_iterations=4)
     mjx.run(prm)
-    assert seen == [(2, 8), (1, 4), None]  # a cap not given keeps the model's (4 / 8)
+    assert seen == [(2, None), (1, 4), None]
     mx = mjx._stages(rollout.SimConfig(), "jax", (1, 4))[0]
     assert (mx.opt.iterations, mx.opt.ls_iterations) == (1, 4)
+    mx = mjx._stages(rollout.SimConfig(), "jax", (2, None))[0]
+    assert (mx.opt.iterations, mx.opt.ls_iterations) == (2, 8)  # a cap not given keeps the model's (4 / 8)

@@ -108,8 +108,12 @@ def warp_capacity(m) -> tuple[int, int]:
     return len(i), len(i) + int(np.asarray(m.jnt_limited).sum())
 
 
-# MuJoCo-Warp overflow bits of a dropped contact or constraint row (not the solver's iteration caps)
-WARP_DROP_BITS = 1 | 2 | 4 | 8 | 16  # NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD
+def warp_drop_bits() -> int:
+    """MuJoCo-Warp's overflow bits that mean a dropped contact or constraint row (not its solver's
+    iteration cap); needs warp-lang."""
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType as O
+
+    return int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD)
 
 
 IMPLS = ("jax", "warp")
@@ -122,11 +126,14 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
     computed from the stepped ``qpos``/``qvel`` on an unbatched model (the arm's tree holds no
     swept field), as the C backend does. ``initial(mxi, n_worlds)``: ``n_worlds`` is the batch size
     (static), which sizes Warp's contact buffer, shared by all worlds. ``solver``: (Newton
-    iterations, line-search iterations) instead of the model's (docs/method.md §12)."""
+    iterations, line-search iterations) instead of the model's, either None for the model's
+    (docs/method.md §12)."""
     mjx = _mjx()
     m, meta = load_model(cfg.mass_set, cfg.robot_key)
     if solver:
-        m.opt.iterations, m.opt.ls_iterations = solver
+        m.opt.iterations = solver[0] or m.opt.iterations
+        m.opt.ls_iterations = solver[1] or m.opt.ls_iterations
+    drop_bits = 0
     mx = mjx.put_model(m, impl=impl)
     if impl == "warp":
         import warp
@@ -135,6 +142,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         kin_mx = mjx.put_model(m, impl="jax")
         kin_d0 = mjx.make_data(kin_mx)
         per_world, njmax = warp_capacity(m)
+        drop_bits = warp_drop_bits()
 
     def kin_of(mxi, d):
         if impl == "warp":
@@ -143,7 +151,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
     def tick_one(mxi, d, cs, p):
-        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, WARP_DROP_BITS if impl == "warp" else 0)
+        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits)
         kin = kin_of(mxi, d)
         cs = rollout.step(cs, kin, sens, p, cfg, meta)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
@@ -334,10 +342,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax
     (docs/method.md §12). Results come back in row order either way.
     """
     _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations)
-    solver = None
-    if solver_iterations is not None or ls_iterations is not None:
-        m, _ = load_model(cfg.mass_set, cfg.robot_key)
-        solver = (solver_iterations or int(m.opt.iterations), ls_iterations or int(m.opt.ls_iterations))
+    # filled from the model's <option> in _stages (None: both the model's)
+    solver = None if solver_iterations is None and ls_iterations is None else (solver_iterations, ls_iterations)
     if cfg.passive_arm:
         from skinjax.errors import InputError
 

@@ -113,6 +113,80 @@ def default_groups(slots: int, nthread: int) -> int:
     return 1 if nthread < 8 else max(1, min(2, slots // 64))
 
 
+def default_workers(rows: int, nthread: int) -> int:
+    """Worker processes ``run`` splits a batch over: 1 (set from the 16-core measurement below)."""
+    return 1
+
+
+def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: int, slots: int | None,
+                 groups: int | None, progress: Callable[[int], None] | None) -> Result:
+    """``run`` over ``workers`` processes (``_c_worker``), each with its own controller (its own GIL
+    and XLA runtime) and ``nthread // workers`` MuJoCo threads, on every ``workers``-th row of the
+    longest-first queue."""
+    import pickle
+    import subprocess
+    import sys
+    import tempfile
+
+    from skinjax.errors import InputError
+
+    B = int(np.asarray(params.policy_id).shape[0])
+    order = longest_first(params.task.v_max_m_s, B)
+    shards = [np.sort(order[w::workers]) for w in range(workers)]
+    each = max(1, nthread // workers)
+    per_slots = None if slots is None else max(1, -(-slots // workers))
+    counts = [0] * workers
+    lock = threading.Lock()
+
+    def read(w: int, proc) -> None:  # one thread per worker: its finished-rollout counts
+        for line in proc.stdout:
+            with lock:
+                counts[w] = int(line)
+                if progress is not None:
+                    progress(sum(counts))
+
+    with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
+        procs, readers = [], []
+        try:
+            for w, idx in enumerate(shards):
+                proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.pkl"],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=False)
+                procs.append(proc)
+                args = dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params), cfg=cfg,
+                            nthread=each, slots=per_slots, groups=groups)
+                proc.stdin.write(pickle.dumps(args))
+                proc.stdin.close()
+                readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
+                readers[-1].start()
+            for proc, t in zip(procs, readers):
+                proc.wait()
+                t.join()
+        finally:
+            for proc in procs:  # interrupted or failed: no worker outlives the call
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+        parts = []
+        for w, proc in enumerate(procs):
+            try:
+                with open(f"{tmp}/{w}.pkl", "rb") as f:
+                    part = pickle.load(f)
+            except OSError:
+                raise RuntimeError(f"MuJoCo C worker {w} exited with status {proc.returncode} "
+                                   "before it wrote its result (its error is above)") from None
+            if isinstance(part, InputError):
+                raise part
+            parts.append(part)
+    out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), parts[0][0])
+    stage_s = dict.fromkeys(parts[0][1], 0.0)
+    for idx, (state, st) in zip(shards, parts):
+        for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(state)):
+            o[idx] = r
+        for k, v in st.items():
+            stage_s[k] += v
+    return Result(out, params, None, stage_s)
+
+
 class _Slots:
     """One group of slots stepped together: per slot a MjModel, the physics state, the controller
     state and the kinematics, plus the preallocated ``mujoco.rollout`` inputs and outputs of one
@@ -137,7 +211,7 @@ class _Slots:
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
         slots: int | None = None, groups: int | None = None, progress: Callable[[int], None] | None = None,
-        trace: bool = False, on_tick: Callable[[TickView], None] | None = None) -> Result:
+        trace: bool = False, on_tick: Callable[[TickView], None] | None = None, workers: int | None = None) -> Result:
     """Run a batch on MuJoCo C. ``params`` fields are numpy arrays with a leading batch axis.
 
     nthread: MuJoCo threads (default: all cores). slots: rollouts stepped together (default: all
@@ -149,6 +223,10 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     progress: called with the count of finished rollouts. trace: per-tick traces (all rows at once).
     on_tick: called after every control tick with a ``TickView`` of the slots (``skinjax run`` paces,
     shows and records a rollout through it: the same per-tick code path as any batch).
+    workers: processes the rows are split over (every ``workers``-th row of the longest-first queue
+    each), each running this function with ``nthread // workers`` MuJoCo threads and ``slots //
+    workers`` slots, so the controllers run in parallel (default ``default_workers``; 1 with
+    ``trace`` or ``on_tick``).
     Results (``Record``s) come back in row order and do not depend on slots or groups.
 
     Per tick and group: the active slots' physics on the MuJoCo threads, then for all of them at
@@ -161,11 +239,14 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
 
     m, meta, chain, step, init, kin_update = _compiled(cfg)
     B = int(np.asarray(params.policy_id).shape[0])
-    for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread)):
-        if v is not None and not (isinstance(v, int) and v >= 1):
+    for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread), ("workers", workers)):
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
             raise InputError(name, f"must be an integer >= 1 (got {v!r})")
-    S = B if (slots is None or trace) else min(slots, B)
     nthread = nthread or os.cpu_count() or 1
+    W = 1 if (trace or on_tick is not None) else min(workers or default_workers(B, nthread), B)
+    if W > 1:
+        return _run_workers(params, cfg, W, nthread, slots, groups, progress)
+    S = B if (slots is None or trace) else min(slots, B)
     G = 1 if (trace or on_tick is not None) else min(groups or default_groups(S, nthread), S)
     d, s0 = start_state(m, meta)
     qa, va = 1, 1 + m.nq  # FULLPHYSICS layout: time, qpos, qvel, ...
