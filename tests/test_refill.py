@@ -1,5 +1,6 @@
 """The sweep engine's slot refill: the same rows as lock-step, on both backends, on 1 or 4 devices."""
 import os
+import pickle
 import subprocess
 import sys
 
@@ -36,6 +37,23 @@ def test_mujoco_refill_equals_lockstep_for_rollouts_10x_apart():
     # slot groups stepped by their own threads take rows from one queue in whatever order they
     # free up: the same results (3 groups of 2 slots, so the queue is shared while rows remain)
     _same(lock, mujoco_c.run(prm, cfg, slots=5, groups=3), prm)
+
+
+def test_mujoco_worker_processes_give_the_same_rows():
+    # every 2nd row of the longest-first queue to each of 2 processes (their own controller and
+    # MuJoCo threads): the rows come back in row order, bit for bit, with progress up to all rows
+    df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop"], scenario=["+y:hand", "-x:lower", "none"],
+                v_max_m_s=[0.5, 1.0])
+    prm, cfg = P.to_params(df), rollout.SimConfig(max_time_s=3.0)
+    one, seen = mujoco_c.run(prm, cfg, slots=4), []
+    two = mujoco_c.run(prm, cfg, slots=4, workers=2, progress=seen.append)
+    _same(one, two, prm)
+    assert seen == sorted(seen) and seen[-1] == len(df)
+    with pytest.raises(InputError) as e:  # checked before any worker starts
+        mujoco_c.run(prm, cfg, workers=2, groups=2.5)
+    assert e.value.field == "groups"
+    e = pickle.loads(pickle.dumps(InputError("groups", "must be an integer")))  # as a worker hands it back
+    assert (e.field, e.reason, str(e)) == ("groups", "must be an integer", "groups: must be an integer")
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +115,13 @@ def test_bad_engine_settings(kw, field):
     if field == "slots":
         with pytest.raises(InputError):
             mujoco_c.run(prm, **kw)
+
+
+@pytest.mark.parametrize("workers", [0, -1, 1.5, True])
+def test_bad_worker_count(workers):
+    with pytest.raises(InputError) as e:
+        mujoco_c.run(P.to_params(P.grid()), workers=workers)
+    assert e.value.field == "workers"
 
 
 def test_solver_caps_reach_the_model(monkeypatch):
