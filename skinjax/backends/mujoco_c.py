@@ -149,8 +149,10 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
         procs, readers = [], []
         try:
             for w, idx in enumerate(shards):
+                # its own session: Ctrl-C reaches the caller only, which ends the workers (below); a
+                # worker whose caller was killed ends at its next finished row (its stdout is gone)
                 proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.pkl"],
-                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=False)
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
                 procs.append(proc)
                 args = dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params), cfg=cfg,
                             nthread=each, slots=per_slots, groups=groups)
@@ -158,9 +160,12 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
                 proc.stdin.close()
                 readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
                 readers[-1].start()
-            for proc, t in zip(procs, readers):
-                proc.wait()
-                t.join()
+            while any(p.poll() is None for p in procs):  # a worker that fails ends the call at once
+                if any(p.poll() not in (None, 0) for p in procs):
+                    break
+                time.sleep(0.05)
+            for t in readers:
+                t.join(timeout=1.0)
         finally:
             for proc in procs:  # interrupted or failed: no worker outlives the call
                 if proc.poll() is None:
@@ -168,12 +173,13 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
                     proc.wait()
         parts = []
         for w, proc in enumerate(procs):
+            if proc.returncode != 0:
+                raise RuntimeError(f"MuJoCo C worker {w} exited with status {proc.returncode} (its error is above)")
             try:
                 with open(f"{tmp}/{w}.pkl", "rb") as f:
                     part = pickle.load(f)
-            except OSError:
-                raise RuntimeError(f"MuJoCo C worker {w} exited with status {proc.returncode} "
-                                   "before it wrote its result (its error is above)") from None
+            except (OSError, EOFError, pickle.UnpicklingError):
+                raise RuntimeError(f"MuJoCo C worker {w} wrote no result (its error is above)") from None
             if isinstance(part, InputError):
                 raise part
             parts.append(part)
