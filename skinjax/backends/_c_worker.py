@@ -1,11 +1,12 @@
 """A MuJoCo C backend worker process (``mujoco_c.run(..., workers=N)``).
 
-Started as ``python -m skinjax.backends._c_worker RESULT_PATH``, not through ``multiprocessing``:
+Started as ``python -m skinjax.backends._c_worker ARGS_PATH RESULT_PATH``, not through ``multiprocessing``:
 its spawn start method re-runs the caller's ``__main__``, and a sweep script without a
 ``if __name__ == "__main__"`` guard would then start its sweep again in every worker. Protocol: the
-arguments of ``mujoco_c.run`` arrive pickled on stdin; stdout carries one line per finished
+arguments of ``mujoco_c.run`` are pickled in ARGS_PATH; stdout carries one line per finished
 rollout count; the result (``Records``, stage seconds) or the ``InputError`` is pickled to
-RESULT_PATH. Anything else a library prints goes to stderr.
+RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other workers at once). Anything
+else a library prints goes to stderr.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ import sys
 def main() -> int:
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # stray prints must not enter the protocol
-    args = pickle.load(sys.stdin.buffer)
+    with open(sys.argv[1], "rb") as f:
+        args = pickle.load(f)
     import jax
 
     jax.config.update("jax_platforms", "cpu")  # a worker must not take a GPU
@@ -26,12 +28,12 @@ def main() -> int:
 
     try:
         res = mujoco_c.run(**args, progress=lambda n: print(n, file=proto))
-        out = (res.state, res.stage_s)
+        out, rc = (res.state, res.stage_s), 0
     except InputError as e:
-        out = e
-    with open(sys.argv[1], "wb") as f:
+        out, rc = e, 2
+    with open(sys.argv[2], "wb") as f:
         pickle.dump(out, f)
-    return 0
+    return rc
 
 
 if __name__ == "__main__":

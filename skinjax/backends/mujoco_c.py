@@ -127,6 +127,7 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
     import subprocess
     import sys
     import tempfile
+    import warnings
 
     from skinjax.errors import InputError
 
@@ -137,52 +138,70 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
     per_slots = None if slots is None else max(1, -(-slots // workers))
     counts = [0] * workers
     lock = threading.Lock()
+    failed: list[BaseException] = []  # the first error of a progress reader (the caller's callback)
 
     def read(w: int, proc) -> None:  # one thread per worker: its finished-rollout counts
-        for line in proc.stdout:
+        for line in proc.stdout:  # drained to the end, so a worker never blocks on a full pipe
             with lock:
-                counts[w] = int(line)
-                if progress is not None:
-                    progress(sum(counts))
+                try:
+                    counts[w] = int(line)
+                    if progress is not None and not failed:
+                        progress(sum(counts))
+                except Exception as e:  # raised in the caller's thread below
+                    failed.append(e)
 
+    # the package's own directory first: a worker imports the same skinjax as its caller
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [x for x in [os.environ.get("PYTHONPATH")] if x]))
     with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
         procs, readers = [], []
         try:
             for w, idx in enumerate(shards):
+                with open(f"{tmp}/{w}.in.pkl", "wb") as f:  # a file, not stdin: no write waits for a worker
+                    pickle.dump(dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params),
+                                     cfg=cfg, nthread=each, slots=per_slots, groups=groups, workers=1), f)
                 # its own session: Ctrl-C reaches the caller only, which ends the workers (below); a
                 # worker whose caller was killed ends at its next finished row (its stdout is gone)
-                proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.pkl"],
-                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+                with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.in.pkl",
+                                             f"{tmp}/{w}.pkl"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                            start_new_session=True, env=env)
                 procs.append(proc)
-                args = dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params), cfg=cfg,
-                            nthread=each, slots=per_slots, groups=groups)
-                proc.stdin.write(pickle.dumps(args))
-                proc.stdin.close()
                 readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
                 readers[-1].start()
-            while any(p.poll() is None for p in procs):  # a worker that fails ends the call at once
-                if any(p.poll() not in (None, 0) for p in procs):
-                    break
+            first_bad = None
+            while first_bad is None and any(p.poll() is None for p in procs):  # a failure ends the call at once
+                first_bad = next((w for w, p in enumerate(procs) if p.poll() not in (None, 0)), None)
                 time.sleep(0.05)
-            for t in readers:
-                t.join(timeout=1.0)
+            if first_bad is None:
+                first_bad = next((w for w, p in enumerate(procs) if p.returncode != 0), None)
         finally:
             for proc in procs:  # interrupted or failed: no worker outlives the call
                 if proc.poll() is None:
                     proc.kill()
                     proc.wait()
-        parts = []
-        for w, proc in enumerate(procs):
-            if proc.returncode != 0:
-                raise RuntimeError(f"MuJoCo C worker {w} exited with status {proc.returncode} (its error is above)")
+            for t in readers:  # every pipe ends once its worker has exited
+                t.join()
+        if failed:
+            raise failed[0]
+
+        def result(w: int):
             try:
                 with open(f"{tmp}/{w}.pkl", "rb") as f:
-                    part = pickle.load(f)
+                    return pickle.load(f)
             except (OSError, EOFError, pickle.UnpicklingError):
-                raise RuntimeError(f"MuJoCo C worker {w} wrote no result (its error is above)") from None
+                return None
+
+        if first_bad is not None:
+            part = result(first_bad)
             if isinstance(part, InputError):
                 raise part
-            parts.append(part)
+            raise RuntimeError(f"MuJoCo C worker {first_bad} exited with status {procs[first_bad].returncode} "
+                               "(its error is above)")
+        parts = [result(w) for w in range(len(procs))]
+        if any(p is None for p in parts):
+            raise RuntimeError("a MuJoCo C worker wrote no result (its error is above)")
     out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), parts[0][0])
     stage_s = dict.fromkeys(parts[0][1], 0.0)
     for idx, (state, st) in zip(shards, parts):
