@@ -127,12 +127,12 @@ def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
 
 def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, workers: int | None = None) -> dict:
     """(d); ``workers`` > 1: worker processes, whose compile time (not seen here) counts as run time."""
-    from skinjax.backends.mujoco_c import default_groups, default_workers
+    from skinjax.backends.mujoco_c import default_groups, default_workers, worker_share
 
     cfg = rollout.SimConfig()
     prm = P.to_params(workload(rows, seed=1))
     workers = workers or default_workers(rows, nthread)
-    groups = groups or default_groups(-(-slots // workers), max(1, nthread // workers))
+    groups = groups or default_groups(*worker_share(slots, nthread, workers))
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
     res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups, workers=workers)

@@ -114,8 +114,23 @@ def default_groups(slots: int, nthread: int) -> int:
 
 
 def default_workers(rows: int, nthread: int) -> int:
-    """Worker processes ``run`` splits a batch over: 1 (set from the 16-core measurement below)."""
+    """Worker processes ``run`` splits a batch over: 1. On 2 cores 2 workers ran 1.04x one process
+    (``results/bench/sweep.json``, ``cpu``); many cores are not measured yet."""
     return 1
+
+
+def worker_share(slots: int | None, nthread: int, workers: int) -> tuple[int | None, int]:
+    """Each worker's slots (None: all its rows) and MuJoCo threads."""
+    return (None if slots is None else max(1, -(-slots // workers))), max(1, nthread // workers)
+
+
+def _put_rows(out: Record | None, rec: Record, rows: np.ndarray, B: int, pick=slice(None)) -> Record:
+    """``rec[pick]`` into rows ``rows`` of ``out`` (B rows, made on first use)."""
+    if out is None:
+        out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), rec)
+    for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(rec)):
+        o[rows] = r[pick]
+    return out
 
 
 def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: int, slots: int | None,
@@ -134,8 +149,7 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
     B = int(np.asarray(params.policy_id).shape[0])
     order = longest_first(params.task.v_max_m_s, B)
     shards = [np.sort(order[w::workers]) for w in range(workers)]
-    each = max(1, nthread // workers)
-    per_slots = None if slots is None else max(1, -(-slots // workers))
+    per_slots, each = worker_share(slots, nthread, workers)
     counts = [0] * workers
     lock = threading.Lock()
     failed: list[BaseException] = []  # the first error of a progress reader (the caller's callback)
@@ -202,11 +216,9 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
         parts = [result(w) for w in range(len(procs))]
         if any(p is None for p in parts):
             raise RuntimeError("a MuJoCo C worker wrote no result (its error is above)")
-    out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), parts[0][0])
-    stage_s = dict.fromkeys(parts[0][1], 0.0)
+    out, stage_s = None, dict.fromkeys(parts[0][1], 0.0)
     for idx, (state, st) in zip(shards, parts):
-        for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(state)):
-            o[idx] = r
+        out = _put_rows(out, state, idx, B)
         for k, v in st.items():
             stage_s[k] += v
     return Result(out, params, None, stage_s)
@@ -249,8 +261,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     on_tick: called after every control tick with a ``TickView`` of the slots (``skinjax run`` paces,
     shows and records a rollout through it: the same per-tick code path as any batch).
     workers: processes the rows are split over (every ``workers``-th row of the longest-first queue
-    each), each running this function with ``nthread // workers`` MuJoCo threads and ``slots //
-    workers`` slots, so the controllers run in parallel (default ``default_workers``; 1 with
+    each), each running this function with its share of the threads and slots
+    (``worker_share``), so the controllers run in parallel (default ``default_workers``; 1 with
     ``trace`` or ``on_tick``).
     Results (``Record``s) come back in row order and do not depend on slots or groups.
 
@@ -262,7 +274,6 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
 
     from skinjax.errors import InputError
 
-    m, meta, chain, step, init, kin_update = _compiled(cfg)
     B = int(np.asarray(params.policy_id).shape[0])
     for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread), ("workers", workers)):
         if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -271,6 +282,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     W = 1 if (trace or on_tick is not None) else min(workers or default_workers(B, nthread), B)
     if W > 1:
         return _run_workers(params, cfg, W, nthread, slots, groups, progress)
+    m, meta, chain, step, init, kin_update = _compiled(cfg)
     S = B if (slots is None or trace) else min(slots, B)
     G = 1 if (trace or on_tick is not None) else min(groups or default_groups(S, nthread), S)
     d, s0 = start_state(m, meta)
@@ -302,10 +314,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
         with lock:
             if finished.any():  # bank finished rows, free their slots
                 rec = jax.tree_util.tree_map(np.asarray, rollout.record(g.cs))
-                if out is None:
-                    out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), rec)
-                for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(rec)):
-                    o[g.row[finished]] = r[finished]
+                out = _put_rows(out, rec, g.row[finished], B, finished)
                 n_done += int(finished.sum())
                 g.row[finished] = -1
                 if progress is not None:
