@@ -16,6 +16,7 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --rows 32768 --slots 16384 --solvers 1/4,2/4 --skip b,d --out results/bench/sweep_solvers.json
         # (a) again per MJX solver cap (Newton / line-search iterations), its rows against (a)'s
     python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
+    python bench/sweep.py --rows 65536 --slots 16384 --impl warp,jax --skip b,d  # (a) per impl, rows compared
 """
 from __future__ import annotations
 
@@ -149,7 +150,9 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=None, help="rollouts of the workload on MJX")
     ap.add_argument("--slots", type=int, default=None, help="MJX slots per device (default min(rows, 65536))")
     ap.add_argument("--chunk-ticks", type=int, default=25)
-    ap.add_argument("--impl", default="jax", help="MJX implementation of (a): jax or warp")
+    ap.add_argument("--impl", default="jax",
+                    help="MJX implementation of (a), jax or warp; a comma list: (a) once each, every later "
+                         "one with its rate and its rows' distance from the first's")
     ap.add_argument("--solvers", default="",
                     help="comma list of it/ls (Newton / line-search iterations): one more (a) run each, "
                          "with its rate and its rows' distance from (a)'s")
@@ -173,16 +176,25 @@ def main() -> None:
     info = device_info()
     gpu = info["platform"] == "gpu"
     skip = set(args.skip.split(",")) | ({"a", "b"} if args.cpu else set())
+    impls = [x for x in args.impl.split(",") if x] or ["jax"]
     nthread = args.nthread or os.cpu_count() or 1
     out = {"device": info, "command": " ".join(["python bench/sweep.py"] + sys.argv[1:])}
     if "a" not in skip:
         kept: list = []
         rows = args.rows or (65_536 if gpu else 16)
-        out["refill_mjx"] = refill_mjx(rows, args.slots, args.chunk_ticks, args.impl, keep=kept)
+        impl, *other_impls = impls
+        out["refill_mjx"] = refill_mjx(rows, args.slots, args.chunk_ticks, impl, keep=kept)
         print("refill mjx", out["refill_mjx"], flush=True)
         write_section(args.out, info["platform"], out)  # each part as it ends: a time limit keeps what ran
+        for other in other_impls:
+            r = refill_mjx(rows, args.slots, args.chunk_ticks, other, keep=kept)
+            r["over_first_impl"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
+            r["rows_vs_first_impl"] = agreement(kept[0], kept[-1])
+            out.setdefault("refill_mjx_impls", []).append(r)
+            print("refill mjx, impl", other, r, flush=True)
+            write_section(args.out, info["platform"], out)
         for solver in [x for x in args.solvers.split(",") if x]:
-            r = refill_mjx(rows, args.slots, args.chunk_ticks, args.impl, solver, keep=kept)
+            r = refill_mjx(rows, args.slots, args.chunk_ticks, impl, solver, keep=kept)
             r["over_model_solver"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
             r["rows_vs_model_solver"] = agreement(kept[0], kept[-1])
             out.setdefault("refill_mjx_solvers", []).append(r)
@@ -195,7 +207,7 @@ def main() -> None:
         batches = [int(x) for x in args.lockstep_batches.split(",") if x] or [slots]
         runs = []
         for batch in batches:
-            runs.append(pipeline_mjx(batch, 50 if gpu else 5, args.impl))
+            runs.append(pipeline_mjx(batch, 50 if gpu else 5, impls[0]))
             print("lock-step pipeline", runs[-1], flush=True)
         same = next((r for r in runs if r["batch"] == slots), runs[0])
         out["lockstep_pipeline_mjx"] = same if len(runs) == 1 else {**same, "runs": runs}
@@ -229,7 +241,7 @@ def main() -> None:
                                                              / out["lockstep_best_env_steps_per_s"])
     if a and raw:
         out["refill_useful_over_raw_mujoco"] = a["useful_env_steps_per_s"] / raw["env_steps_per_s"]
-        for r in out.get("refill_mjx_solvers", []):
+        for r in out.get("refill_mjx_impls", []) + out.get("refill_mjx_solvers", []):
             r["useful_over_raw_mujoco"] = r["useful_env_steps_per_s"] / raw["env_steps_per_s"]
     if cs and raws:
         # each C run against the mean of the raw runs either side of it (other load on the host drifts)

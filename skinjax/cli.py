@@ -199,7 +199,9 @@ def cmd_sweep(args) -> int:
     from skinjax.sweeps import sweep
 
     sweep.run(args.spec, out=args.out, backend=args.backend, shard=args.shard, dry_run=args.dry_run,
-              ray=args.ray, chunk_size=args.chunk_size)
+              ray=args.ray, chunk_size=args.chunk_size,
+              options={"workers": args.workers, "impl": args.impl, "solver_iterations": args.solver_iterations,
+                       "ls_iterations": args.ls_iterations})
     return 0
 
 
@@ -353,6 +355,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--chunk-size", type=int, default=None, help="rollouts per resumable chunk")
     sw.add_argument("--ray", default=None, help="run the chunks as Ray tasks: local | auto | ADDRESS")
     sw.add_argument("--dry-run", action="store_true", help="print the row count and an estimated time")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="MuJoCo C: worker processes, each with its share of the cores (same rows; docs/method.md §11)")
+    sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
+    sw.add_argument("--solver-iterations", type=int, default=None,
+                    help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")
+    sw.add_argument("--ls-iterations", type=int, default=None, help="MJX: line-search iteration cap")
     sw.set_defaults(fn=cmd_sweep)
 
     pr = sub.add_parser("pareto", help="productivity-safety summaries and fronts of a sweep directory")

@@ -222,12 +222,50 @@ def test_resume_after_a_kill_and_shards(tmp_path, capsys, monkeypatch):
     (["--shard", "a/b"], "--shard"),
     (["--backend", "bullet"], "--backend"),
     (["--chunk-size", "-1"], "--chunk-size"),
+    (["--workers", "0"], "workers"),
+    (["--impl", "warp"], "--impl"),  # the CPU default backend is MuJoCo C
+    (["--backend", "mujoco", "--solver-iterations", "2"], "--solver-iterations"),
+    (["--backend", "mjx", "--workers", "2"], "--workers"),
+    (["--backend", "mjx", "--impl", "bullet"], "impl"),
+    (["--backend", "mjx", "--ls-iterations", "0"], "ls_iterations"),
 ])
 def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, field):
     out = tmp_path / "run"
     rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--out", out, *argv)
-    assert rc == 2 and e.startswith(f"skinjax: error: {field}:") and e.count("\n") == 1
+    assert rc == 2 and e.startswith(f"skinjax: error: {field}:") and e.count("\n") == 1, e
     assert not (out / "chunks").exists()
+    if "--shard" not in argv and "--chunk-size" not in argv:  # backend options: checked before anything is written
+        assert not out.exists()
+
+
+def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, capsys, monkeypatch):
+    """``--workers`` changes how a chunk runs, not its rows, so it is not part of the run: a run
+    started with one process resumes with two. Physics options (MJX's impl and solver caps) are."""
+    spec = write(tmp_path, TINY)
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert run_cli(capsys, "sweep", spec, "--out", one, "--chunk-size", "8")[0] == 0
+    real = runner.run_frame
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    assert run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4")[0] == 130  # killed, nothing done
+    seen = []
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (seen.append(k.get("options")), real(*a, **k))[1])
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4", "--workers", "2")
+    assert rc == 0, e
+    assert seen == [{"workers": 2}] * 2
+    pd.testing.assert_frame_equal(pd.read_parquet(two / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
+    prov = __import__("json").loads((two / "provenance.json").read_text())
+    assert prov["backend_options"] == {"workers": 2} and "--workers=2" in prov["command"]
+
+    from skinjax import params as P, rollout
+
+    df, cfg = P.grid(policy="uniform", scenario="-x:hand"), rollout.SimConfig()
+    runner.prepare(df, tmp_path / "a", cfg, 8, {"workers": 4, "slots": 2})  # the run of no physics options
+    runner.prepare(df, tmp_path / "a", cfg, 8)
+    for physics in ({"impl": "warp"}, {"solver_iterations": 1}, {"ls_iterations": 4}):
+        with pytest.raises(InputError, match="holds a different run"):
+            runner.prepare(df, tmp_path / "a", cfg, 8, physics)
+    runner.prepare(df, tmp_path / "b", cfg, 8, {"solver_iterations": 1, "ls_iterations": 4})
+    runner.prepare(df, tmp_path / "b", cfg, 8, {"ls_iterations": 4, "solver_iterations": 1, "workers": 3})
 
 
 @pytest.mark.parametrize("argv, field", [

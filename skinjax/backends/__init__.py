@@ -22,6 +22,7 @@ from skinjax.errors import InputError
 from skinjax.rollout import RolloutParams, SimConfig
 
 REGISTRY = {"mujoco": mujoco_c.run, "mjx": mjx.run}
+CHECKS = {"mujoco": mujoco_c.check_options, "mjx": mjx.check_options}  # a run's options, before it runs
 
 
 def enable_compile_cache() -> str | None:

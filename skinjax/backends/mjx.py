@@ -298,7 +298,9 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: i
 DEFAULT_SLOTS = 65_536
 
 
-def _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations) -> None:
+def check_options(impl: str = "jax", chunk_ticks: int = 25, slots: int | None = None, devices: int | None = None,
+                  solver_iterations: int | None = None, ls_iterations: int | None = None, **_) -> None:
+    """``run``'s options checked before anything runs (one ``InputError`` for the first bad one)."""
     from skinjax.errors import InputError
 
     for name, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)):
@@ -341,7 +343,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax
     model's 4 / 8; 1 / 4 ran the GPU sweep workload 1.5x faster with the same outcomes
     (docs/method.md §12). Results come back in row order either way.
     """
-    _check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations)
+    check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations)
     # filled from the model's <option> in _stages (None: both the model's)
     solver = None if solver_iterations is None and ls_iterations is None else (solver_iterations, ls_iterations)
     if cfg.passive_arm:

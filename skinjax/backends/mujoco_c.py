@@ -246,6 +246,16 @@ class _Slots:
         self.nthread = nthread
 
 
+def check_options(slots: int | None = None, groups: int | None = None, nthread: int | None = None,
+                  workers: int | None = None, **_) -> None:
+    """``run``'s counts checked before anything runs (one ``InputError`` for the first bad one)."""
+    from skinjax.errors import InputError
+
+    for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread), ("workers", workers)):
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+            raise InputError(name, f"must be an integer >= 1 (got {v!r})")
+
+
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
         slots: int | None = None, groups: int | None = None, progress: Callable[[int], None] | None = None,
         trace: bool = False, on_tick: Callable[[TickView], None] | None = None, workers: int | None = None) -> Result:
@@ -272,12 +282,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     """
     from mujoco import rollout as mj_rollout
 
-    from skinjax.errors import InputError
-
     B = int(np.asarray(params.policy_id).shape[0])
-    for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread), ("workers", workers)):
-        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-            raise InputError(name, f"must be an integer >= 1 (got {v!r})")
+    check_options(slots=slots, groups=groups, nthread=nthread, workers=workers)
     nthread = nthread or os.cpu_count() or 1
     W = 1 if (trace or on_tick is not None) else min(workers or default_workers(B, nthread), B)
     if W > 1:

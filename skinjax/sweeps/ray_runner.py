@@ -16,19 +16,20 @@ from skinjax.errors import InputError
 from skinjax.sweeps import runner
 
 
-def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str) -> int:
-    part = runner.run_frame(rows, cfg, backend)
+def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str, options: dict | None = None) -> int:
+    part = runner.run_frame(rows, cfg, backend, options=options)
     runner.atomic_write_parquet(part, pathlib.Path(path))
     return len(part)
 
 
-def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "local") -> pd.DataFrame:
+def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "local",
+        options: dict | None = None) -> pd.DataFrame:
     try:
         import ray
     except ImportError:
         raise InputError("--ray", "Ray is not installed; pip install 'skinjax[ray]'") from None
     # the grid file, its hash check and the chunk numbering are the single-process run's
-    df, paths = runner.prepare(sp.frame, out_dir, sp.cfg, chunk)
+    df, paths = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options)
     todo = [c for c, p in enumerate(paths) if not p.exists()]
     started = not ray.is_initialized()
     if started:
@@ -37,7 +38,8 @@ def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "loc
     try:
         gpus = int(ray.cluster_resources().get("GPU", 0))
         task = ray.remote(num_gpus=1 if gpus else 0, num_cpus=1, max_retries=2)(_run_chunk)
-        pending = {task.remote(df.iloc[c * chunk:(c + 1) * chunk], sp.cfg, backend, str(paths[c])): c for c in todo}
+        pending = {task.remote(df.iloc[c * chunk:(c + 1) * chunk], sp.cfg, backend, str(paths[c]), options): c
+                   for c in todo}
         with tqdm(total=len(df), initial=len(df) - sum(len(df.iloc[c * chunk:(c + 1) * chunk]) for c in todo),
                   desc=f"{sp.name} (ray)", unit="rollout", disable=None) as bar:
             while pending:

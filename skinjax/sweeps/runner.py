@@ -72,10 +72,16 @@ def jax_device_count() -> int:
     return len(jax.local_devices())
 
 
+# backend options that change a rollout's numbers (another physics), so a run's grid hash holds them;
+# the others (workers, slots, threads) give the same rows and may differ between resumes
+RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations")
+
+
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
-              backend: str | None = None, progress=None) -> pd.DataFrame:
+              backend: str | None = None, progress=None, options: dict | None = None) -> pd.DataFrame:
     """Run every row of a parameter frame; returns the frame with metric columns appended.
-    ``progress`` (optional) is called with the count of finished rollouts."""
+    ``progress`` (optional) is called with the count of finished rollouts; ``options``: keyword
+    options of the backend (``backends.options``), e.g. ``workers`` or ``impl``."""
     prm = P.to_params(df)
     opts = {"progress": progress} if progress is not None else {}
     if (backend or backends.default_backend()) == "mjx":
@@ -86,6 +92,7 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
         # MuJoCo C, the same quarter: with a slot per row the chunk's few slowest rollouts run alone
         # for most of its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
         opts["slots"] = max(1, -(-len(df) // 4))
+    opts.update(options or {})
     res = backends.run(prm, cfg, backend=backend, **opts)
     return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
 
@@ -107,18 +114,20 @@ def chunk_paths(out_dir: pathlib.Path, n_rows: int, chunk_size: int) -> list[pat
     return [pathlib.Path(out_dir) / "chunks" / f"{c:05d}.parquet" for c in range(-(-n_rows // chunk_size))]
 
 
-def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int
-            ) -> tuple[pd.DataFrame, list[pathlib.Path]]:
+def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
+            options: dict | None = None) -> tuple[pd.DataFrame, list[pathlib.Path]]:
     """Validate ``df``, check ``out_dir`` holds this run or none, write its grid; returns the frame as
-    it will run and the chunk paths. Nothing is simulated."""
+    it will run and the chunk paths. Nothing is simulated. ``options``: the backend options, of which
+    those in ``RESULT_OPTIONS`` are part of the run (a resume with others is refused)."""
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
     df = P.table(df).reset_index(drop=True)
     P.to_params(df)  # validate everything before any compile or simulation
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
-    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size,
-                            _model=model_digest(cfg.mass_set, cfg.robot_key)))
+    physics = {k: v for k, v in sorted((options or {}).items()) if k in RESULT_OPTIONS and v is not None}
+    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size, _model=model_digest(cfg.mass_set, cfg.robot_key),
+                            **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
         try:
@@ -134,14 +143,15 @@ def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chu
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
                   backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts",
-                  shard: tuple[int, int] = (0, 1)) -> pd.DataFrame:
+                  shard: tuple[int, int] = (0, 1), options: dict | None = None) -> pd.DataFrame:
     """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns the rows of
     this shard's chunks (chunk c belongs to shard c mod N), in frame order.
 
     N processes with shards 0/N .. N-1/N on one directory split the work without overlap.
+    ``options``: the backend's keyword options (``run_frame``).
     """
     i_shard, n_shards = shard
-    df, paths = prepare(df, out_dir, cfg, chunk_size)
+    df, paths = prepare(df, out_dir, cfg, chunk_size, options)
     mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
     total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
@@ -159,7 +169,8 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
                 bar.update(len(rows))
             else:
                 start = bar.n
-                part = run_frame(rows, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n))
+                part = run_frame(rows, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
+                                 options=options)
                 atomic_write_parquet(part, path)
                 parts.append(part)
                 bar.update(start + len(rows) - bar.n)

@@ -63,11 +63,30 @@ def _check_dir(out: pathlib.Path, sp: Spec) -> None:
             raise InputError("--out", f"{str(out)!r} holds a different sweep; choose another directory or remove it")
 
 
+def _options(backend: str, options: dict | None) -> dict:
+    """The backend options given (None values dropped), each one the backend takes, checked before
+    anything is written."""
+    from skinjax import backends
+
+    given = {k: v for k, v in (options or {}).items() if v is not None}
+    for k in given:
+        if k not in backends.options(backend):
+            takes = [b for b in backends.BACKENDS if k in backends.options(b)]
+            raise InputError("--" + k.replace("_", "-"), f"the {backend} backend does not take it "
+                             f"({' and '.join(takes) or 'no backend'} does)")
+    backends.CHECKS[backend](**given)
+    return given
+
+
 def run(spec_path: str, out: str | None = None, backend: str | None = None, shard: str | None = None,
-        dry_run: bool = False, ray: str | None = None, chunk_size: int | None = None) -> pd.DataFrame | None:
-    """Validate, then run (or resume) a sweep. Returns this process's rows (None for a dry run)."""
+        dry_run: bool = False, ray: str | None = None, chunk_size: int | None = None,
+        options: dict | None = None) -> pd.DataFrame | None:
+    """Validate, then run (or resume) a sweep. Returns this process's rows (None for a dry run).
+    ``options``: backend options (``workers`` for MuJoCo C; ``impl``, ``solver_iterations``,
+    ``ls_iterations`` for MJX); those that change the physics are part of the run's hash."""
     sp = S.load(spec_path)
     b = _backend(backend)
+    opts = _options(b, options)
     i, n = runner.parse_shard(shard)
     chunk = chunk_size or sp.chunk_size or min(CHUNK[b], len(sp.frame))
     if chunk < 1:
@@ -86,19 +105,21 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     _check_dir(out_dir, sp)
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
-    prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk}
+    prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     t0 = time.perf_counter()
     if ray is not None:
         from skinjax.sweeps import ray_runner
 
-        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray)
+        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts)
     else:
-        rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n))
+        rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n),
+                                    options=opts)
     # this invocation's wall time (a resumed run counts only what it ran), for the report
     prov["wall_s"] = round(time.perf_counter() - t0, 1)
     prov["command"] = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
-                               + (["--backend", b] if backend else []) + (["--shard", shard] if shard else []))
+                               + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
+                               + [f"--{k.replace('_', '-')}={v}" for k, v in opts.items()])
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)
     return rows
