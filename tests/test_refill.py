@@ -56,6 +56,45 @@ def test_mujoco_worker_processes_give_the_same_rows():
     assert (e.field, e.reason, str(e)) == ("groups", "must be an integer", "groups: must be an integer")
 
 
+def _workers_under(tmp) -> list[int]:
+    """Pids of the worker processes whose arguments live under ``tmp``."""
+    pids = []
+    for d in os.listdir("/proc"):
+        try:
+            cmd = open(f"/proc/{d}/cmdline", "rb").read().decode(errors="replace")
+        except OSError:
+            continue
+        if "skinjax.backends._c_worker" in cmd and str(tmp) in cmd:
+            pids.append(int(d))
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_workers_exit_when_their_caller_is_killed(tmp_path):
+    # SIGKILL runs no finally: the workers themselves notice the caller is gone
+    import signal
+    import time
+
+    script = ("from skinjax import params as P, rollout\nfrom skinjax.backends import mujoco_c\n"
+              "prm = P.to_params(P.grid(policy='uniform', scenario='none', v_max_m_s=0.1, rep=[0, 1]))\n"
+              "mujoco_c.run(prm, rollout.SimConfig(max_time_s=60.0), workers=2)\n")
+    caller = subprocess.Popen([sys.executable, "-c", script], env=dict(os.environ, TMPDIR=str(tmp_path)),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t = time.monotonic()
+        while len(_workers_under(tmp_path)) < 2 and time.monotonic() - t < 120:
+            time.sleep(0.2)
+        workers = _workers_under(tmp_path)
+        assert len(workers) == 2, "the workers did not start"
+    finally:
+        caller.send_signal(signal.SIGKILL)
+        caller.wait()
+    t = time.monotonic()
+    while _workers_under(tmp_path) and time.monotonic() - t < 10:
+        time.sleep(0.1)
+    assert not _workers_under(tmp_path), "a worker outlived its killed caller by 10 s"
+
+
 @pytest.fixture(scope="module")
 def mjx_rows():
     """Four MJX rollouts; row 1 turns non-finite in its first tick, so it ends 20x sooner than the

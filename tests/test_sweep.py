@@ -240,21 +240,31 @@ def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, fie
 
 def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, capsys, monkeypatch):
     """``--workers`` changes how a chunk runs, not its rows, so it is not part of the run: a run
-    started with one process resumes with two. Physics options (MJX's impl and solver caps) are."""
-    spec = write(tmp_path, TINY)
+    started with one process resumes with two (and with its chunk size, none asked for). Physics
+    options (MJX's impl and solver caps) are part of the run."""
+    spec = write(tmp_path, TINY.replace("chunk_size = 3\n", ""))
     one, two = tmp_path / "one", tmp_path / "two"
     assert run_cli(capsys, "sweep", spec, "--out", one, "--chunk-size", "8")[0] == 0
     real = runner.run_frame
     monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     assert run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4")[0] == 130  # killed, nothing done
     seen = []
-    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (seen.append(k.get("options")), real(*a, **k))[1])
-    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4", "--workers", "2")
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (seen.append((len(a[0]), k.get("options"))),
+                                                              real(*a, **k))[1])
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--workers", "2")
     assert rc == 0, e
-    assert seen == [{"workers": 2}] * 2
+    assert seen == [(4, {"workers": 2})] * 2
     pd.testing.assert_frame_equal(pd.read_parquet(two / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
     prov = __import__("json").loads((two / "provenance.json").read_text())
     assert prov["backend_options"] == {"workers": 2} and "--workers=2" in prov["command"]
+    # the same spec whose grid is now another run (here: another robot model) is refused before
+    # its provenance or anything else in the directory is rewritten
+    before = {q: q.read_bytes() for q in two.rglob("*") if q.is_file()}
+    monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two)
+    assert rc == 2 and e.startswith("skinjax: error: --out:") and "different run" in e, e
+    assert {q: q.read_bytes() for q in two.rglob("*") if q.is_file()} == before
+    monkeypatch.undo()
 
     from skinjax import params as P, rollout
 

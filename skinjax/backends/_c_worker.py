@@ -6,16 +6,44 @@ its spawn start method re-runs the caller's ``__main__``, and a sweep script wit
 arguments of ``mujoco_c.run`` are pickled in ARGS_PATH; stdout carries one line per finished
 rollout count; the result (``Records``, stage seconds) or the ``InputError`` is pickled to
 RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other workers at once). Anything
-else a library prints goes to stderr.
+else a library prints goes to stderr. A worker whose caller dies (even by SIGKILL, which no
+``finally`` sees) is killed with it: on Linux by the kernel (``PR_SET_PDEATHSIG``), elsewhere by a
+thread that polls the parent pid, which may wait while a compile holds the GIL.
 """
 from __future__ import annotations
 
 import os
 import pickle
+import signal
 import sys
+import threading
+import time
+
+PARENT_ENV = "SKINJAX_WORKER_PARENT"  # the caller's pid, set by mujoco_c._run_workers
+
+
+def _die_with_parent() -> None:
+    parent = int(os.environ.get(PARENT_ENV) or os.getppid())
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) != 0:
+            raise OSError
+    except (OSError, AttributeError):  # not Linux: poll
+
+        def poll() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(3)
+
+        threading.Thread(target=poll, daemon=True).start()
+    if os.getppid() != parent:  # the caller died before the signal was armed
+        os._exit(3)
 
 
 def main() -> int:
+    _die_with_parent()
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # stray prints must not enter the protocol
     with open(sys.argv[1], "rb") as f:

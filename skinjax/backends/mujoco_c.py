@@ -166,7 +166,8 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
 
     # the package's own directory first: a worker imports the same skinjax as its caller
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [x for x in [os.environ.get("PYTHONPATH")] if x]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [x for x in [os.environ.get("PYTHONPATH")] if x]),
+               SKINJAX_WORKER_PARENT=str(os.getpid()))
     with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
         procs, readers = [], []
         try:
@@ -175,7 +176,7 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
                     pickle.dump(dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params),
                                      cfg=cfg, nthread=each, slots=per_slots, groups=groups, workers=1), f)
                 # its own session: Ctrl-C reaches the caller only, which ends the workers (below); a
-                # worker whose caller was killed ends at its next finished row (its stdout is gone)
+                # worker whose caller was killed outright dies with it (_c_worker)
                 with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once
                     warnings.simplefilter("ignore", RuntimeWarning)
                     proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.in.pkl",
@@ -274,7 +275,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     each), each running this function with its share of the threads and slots
     (``worker_share``), so the controllers run in parallel (default ``default_workers``; 1 with
     ``trace`` or ``on_tick``).
-    Results (``Record``s) come back in row order and do not depend on slots or groups.
+    Results (``Record``s) come back in row order; slots, groups and workers change no integer outcome,
+    and a float metric at most in its last float32 bits (XLA:CPU vectorises the controller by batch
+    size, and the rounding of a batch of 64 can differ from one of 216).
 
     Per tick and group: the active slots' physics on the MuJoCo threads, then for all of them at
     once the sensor reduction, the kinematics (``kinematics.ArmChain``, jitted in float64), one jitted

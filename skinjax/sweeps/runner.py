@@ -187,6 +187,16 @@ def _has_hash(path: pathlib.Path) -> bool:
     return "grid_hash" in _schema(path)
 
 
+def run_chunk_size(out_dir: pathlib.Path) -> int | None:
+    """The chunk size of the run already in ``out_dir`` (None: no run, or one that did not record it),
+    so a resume keeps the chunking it started with when none is asked for."""
+    grid_path = pathlib.Path(out_dir) / "grid.parquet"
+    try:
+        return int(pd.read_parquet(grid_path, columns=["chunk_size"])["chunk_size"].iloc[0])
+    except Exception:  # none there, an older one, or a damaged one (prepare() names that)
+        return None
+
+
 def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
     """All finished chunks of a run directory, in frame order: (rows, chunks done, chunks in all)."""
     out_dir = pathlib.Path(out_dir)

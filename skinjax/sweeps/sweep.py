@@ -19,7 +19,10 @@ from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
 
 DEFAULT_ROOT = pathlib.Path("runs")
-CHUNK = {"mujoco": 256, "mjx": 262_144}  # rows per resumable chunk
+# rows per resumable chunk; a chunk is one backend call whose slots are a quarter of its rows, and
+# MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores:
+# 255 s at chunks of 256 rows, 216 s at 864; docs/method.md §11)
+CHUNK = {"mujoco": 1024, "mjx": 262_144}
 TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
 
@@ -88,10 +91,11 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     b = _backend(backend)
     opts = _options(b, options)
     i, n = runner.parse_shard(shard)
-    chunk = chunk_size or sp.chunk_size or min(CHUNK[b], len(sp.frame))
+    out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / sp.name
+    # asked for, else the spec's, else the run's being resumed, else the backend's
+    chunk = chunk_size or sp.chunk_size or runner.run_chunk_size(out_dir) or min(CHUNK[b], len(sp.frame))
     if chunk < 1:
         raise InputError("--chunk-size", f"must be >= 1 (got {chunk})")
-    out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / sp.name
     n_chunks = -(-len(sp.frame) // chunk)
     if dry_run:
         mine = len(range(i, n_chunks, n))
@@ -103,6 +107,7 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
         return None
     runner.check_writable(out_dir)
     _check_dir(out_dir, sp)
+    runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts)  # another run there is refused before anything is written
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
