@@ -64,7 +64,7 @@ def _workers_under(tmp) -> list[int]:
             cmd = open(f"/proc/{d}/cmdline", "rb").read().decode(errors="replace")
         except OSError:
             continue
-        if "skinjax.backends._c_worker" in cmd and str(tmp) in cmd:
+        if "skinjax._c_worker" in cmd and str(tmp) in cmd:
             pids.append(int(d))
     return pids
 
@@ -80,19 +80,24 @@ def test_workers_exit_when_their_caller_is_killed(tmp_path):
               "mujoco_c.run(prm, rollout.SimConfig(max_time_s=60.0), workers=2)\n")
     caller = subprocess.Popen([sys.executable, "-c", script], env=dict(os.environ, TMPDIR=str(tmp_path)),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    def threads(pid):
+        try:
+            return int(next(x for x in open(f"/proc/{pid}/status") if x.startswith("Threads:")).split()[1])
+        except (OSError, StopIteration):
+            return 0
+
     try:
-        t = time.monotonic()
-        while len(_workers_under(tmp_path)) < 2 and time.monotonic() - t < 120:
+        t = time.monotonic()  # armed: a worker arms the signal before it imports JAX, whose threads show it
+        while not (len(_workers_under(tmp_path)) == 2 and all(threads(w) > 4 for w in _workers_under(tmp_path))):
+            assert time.monotonic() - t < 120, "the workers did not start"
             time.sleep(0.2)
-        workers = _workers_under(tmp_path)
-        assert len(workers) == 2, "the workers did not start"
     finally:
         caller.send_signal(signal.SIGKILL)
         caller.wait()
     t = time.monotonic()
-    while _workers_under(tmp_path) and time.monotonic() - t < 10:
-        time.sleep(0.1)
-    assert not _workers_under(tmp_path), "a worker outlived its killed caller by 10 s"
+    while _workers_under(tmp_path) and time.monotonic() - t < 3:
+        time.sleep(0.05)
+    assert not _workers_under(tmp_path), "a worker outlived its killed caller by 3 s"
 
 
 @pytest.fixture(scope="module")

@@ -222,12 +222,12 @@ def test_resume_after_a_kill_and_shards(tmp_path, capsys, monkeypatch):
     (["--shard", "a/b"], "--shard"),
     (["--backend", "bullet"], "--backend"),
     (["--chunk-size", "-1"], "--chunk-size"),
-    (["--workers", "0"], "workers"),
-    (["--impl", "warp"], "--impl"),  # the CPU default backend is MuJoCo C
+    (["--backend", "mujoco", "--workers", "0"], "--workers"),
+    (["--backend", "mujoco", "--impl", "warp"], "--impl"),
     (["--backend", "mujoco", "--solver-iterations", "2"], "--solver-iterations"),
     (["--backend", "mjx", "--workers", "2"], "--workers"),
-    (["--backend", "mjx", "--impl", "bullet"], "impl"),
-    (["--backend", "mjx", "--ls-iterations", "0"], "ls_iterations"),
+    (["--backend", "mjx", "--impl", "bullet"], "--impl"),
+    (["--backend", "mjx", "--ls-iterations", "0"], "--ls-iterations"),
 ])
 def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, field):
     out = tmp_path / "run"
@@ -244,24 +244,27 @@ def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, c
     options (MJX's impl and solver caps) are part of the run."""
     spec = write(tmp_path, TINY.replace("chunk_size = 3\n", ""))
     one, two = tmp_path / "one", tmp_path / "two"
-    assert run_cli(capsys, "sweep", spec, "--out", one, "--chunk-size", "8")[0] == 0
+    assert run_cli(capsys, "sweep", spec, "--out", one, "--chunk-size", "8", "--backend", "mujoco")[0] == 0
     real = runner.run_frame
     monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
-    assert run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4")[0] == 130  # killed, nothing done
+    assert run_cli(capsys, "sweep", spec, "--out", two, "--chunk-size", "4", "--backend", "mujoco")[0] == 130  # killed
     seen = []
     monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (seen.append((len(a[0]), k.get("options"))),
                                                               real(*a, **k))[1])
-    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--workers", "2")
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--backend", "mjx")  # its chunks must not mix
+    assert rc == 2 and e.startswith("skinjax: error: --backend:") and "--backend mujoco" in e, e
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--workers", "2", "--backend", "mujoco")
     assert rc == 0, e
     assert seen == [(4, {"workers": 2})] * 2
     pd.testing.assert_frame_equal(pd.read_parquet(two / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
     prov = __import__("json").loads((two / "provenance.json").read_text())
     assert prov["backend_options"] == {"workers": 2} and "--workers=2" in prov["command"]
+    assert "--chunk-size 4" in prov["command"]
     # the same spec whose grid is now another run (here: another robot model) is refused before
     # its provenance or anything else in the directory is rewritten
     before = {q: q.read_bytes() for q in two.rglob("*") if q.is_file()}
     monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
-    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two)
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--backend", "mujoco")
     assert rc == 2 and e.startswith("skinjax: error: --out:") and "different run" in e, e
     assert {q: q.read_bytes() for q in two.rglob("*") if q.is_file()} == before
     monkeypatch.undo()
@@ -274,8 +277,18 @@ def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, c
     for physics in ({"impl": "warp"}, {"solver_iterations": 1}, {"ls_iterations": 4}):
         with pytest.raises(InputError, match="holds a different run"):
             runner.prepare(df, tmp_path / "a", cfg, 8, physics)
+    # the defaults given explicitly (MJX-JAX, the model's 4 / 8 caps) are the run of none
+    runner.prepare(df, tmp_path / "a", cfg, 8, {"impl": "jax", "solver_iterations": 4, "ls_iterations": 8})
     runner.prepare(df, tmp_path / "b", cfg, 8, {"solver_iterations": 1, "ls_iterations": 4})
     runner.prepare(df, tmp_path / "b", cfg, 8, {"ls_iterations": 4, "solver_iterations": 1, "workers": 3})
+    # a spec's own chunk size does not override the one a run started with
+    spec3, three = write(tmp_path, TINY, "c.toml"), tmp_path / "three"
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    assert run_cli(capsys, "sweep", spec3, "--out", three, "--chunk-size", "4", "--backend", "mujoco")[0] == 130
+    seen.clear()
+    monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (seen.append(len(a[0])), real(*a, **k))[1])
+    assert run_cli(capsys, "sweep", spec3, "--out", three, "--backend", "mujoco")[0] == 0
+    assert seen == [4, 4]
 
 
 @pytest.mark.parametrize("argv, field", [

@@ -179,7 +179,7 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
                 # worker whose caller was killed outright dies with it (_c_worker)
                 with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once
                     warnings.simplefilter("ignore", RuntimeWarning)
-                    proc = subprocess.Popen([sys.executable, "-m", "skinjax.backends._c_worker", f"{tmp}/{w}.in.pkl",
+                    proc = subprocess.Popen([sys.executable, "-m", "skinjax._c_worker", f"{tmp}/{w}.in.pkl",
                                              f"{tmp}/{w}.pkl"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                             start_new_session=True, env=env)
                 procs.append(proc)

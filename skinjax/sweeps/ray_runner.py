@@ -29,7 +29,7 @@ def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "loc
     except ImportError:
         raise InputError("--ray", "Ray is not installed; pip install 'skinjax[ray]'") from None
     # the grid file, its hash check and the chunk numbering are the single-process run's
-    df, paths = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options)
+    df, paths = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options, backend)
     todo = [c for c, p in enumerate(paths) if not p.exists()]
     started = not ray.is_initialized()
     if started:

@@ -7,6 +7,7 @@ grid in the same directory is refused rather than mixed in.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import pathlib
 import tempfile
@@ -93,6 +94,8 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
         # for most of its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
         opts["slots"] = max(1, -(-len(df) // 4))
     opts.update(options or {})
+    if opts.get("impl") == "warp":
+        opts.setdefault("devices", 1)  # MJX-Warp runs on one device
     res = backends.run(prm, cfg, backend=backend, **opts)
     return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
 
@@ -114,18 +117,36 @@ def chunk_paths(out_dir: pathlib.Path, n_rows: int, chunk_size: int) -> list[pat
     return [pathlib.Path(out_dir) / "chunks" / f"{c:05d}.parquet" for c in range(-(-n_rows // chunk_size))]
 
 
+def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
+    """The options in ``RESULT_OPTIONS`` that differ from the default physics (MJX-JAX, the model's
+    solver caps): giving a default explicitly is the same run."""
+    phys = {k: v for k, v in sorted((options or {}).items()) if k in RESULT_OPTIONS and v is not None}
+    if phys.get("impl") == "jax":
+        del phys["impl"]
+    if "solver_iterations" in phys or "ls_iterations" in phys:
+        from skinjax.model import load_model
+
+        opt = load_model(cfg.mass_set, cfg.robot_key)[0].opt
+        for k, model_v in (("solver_iterations", opt.iterations), ("ls_iterations", opt.ls_iterations)):
+            if phys.get(k) == model_v:
+                del phys[k]
+    return phys
+
+
 def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
-            options: dict | None = None) -> tuple[pd.DataFrame, list[pathlib.Path]]:
+            options: dict | None = None, backend: str | None = None) -> tuple[pd.DataFrame, list[pathlib.Path]]:
     """Validate ``df``, check ``out_dir`` holds this run or none, write its grid; returns the frame as
     it will run and the chunk paths. Nothing is simulated. ``options``: the backend options, of which
-    those in ``RESULT_OPTIONS`` are part of the run (a resume with others is refused)."""
+    those in ``RESULT_OPTIONS`` are part of the run (a resume with others is refused); ``backend``
+    (default: this host's) is recorded, and a resume on the other one is refused."""
+    backend = backend or backends.default_backend()
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
     df = P.table(df).reset_index(drop=True)
     P.to_params(df)  # validate everything before any compile or simulation
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
-    physics = {k: v for k, v in sorted((options or {}).items()) if k in RESULT_OPTIONS and v is not None}
+    physics = _physics_options(options, cfg)
     h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size, _model=model_digest(cfg.mass_set, cfg.robot_key),
                             **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
     grid_path = out_dir / "grid.parquet"
@@ -136,8 +157,11 @@ def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chu
             raise InputError("--out", f"cannot read {grid_path}: {type(e).__name__}") from None
         if old is None or old["grid_hash"].iloc[0] != h:  # no hash: an unknown run, refused too
             raise InputError("--out", f"{str(out_dir)!r} holds a different run; choose another directory or remove it")
+        ran_on = _run_backend(out_dir)
+        if ran_on not in (None, backend):  # the other physics: its chunks must not mix with these
+            raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
     else:
-        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size), grid_path)
+        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
     return df, chunk_paths(out_dir, len(df), chunk_size)
 
 
@@ -151,7 +175,7 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
     ``options``: the backend's keyword options (``run_frame``).
     """
     i_shard, n_shards = shard
-    df, paths = prepare(df, out_dir, cfg, chunk_size, options)
+    df, paths = prepare(df, out_dir, cfg, chunk_size, options, backend)
     mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
     total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
@@ -185,6 +209,18 @@ def _schema(path: pathlib.Path) -> list[str]:
 
 def _has_hash(path: pathlib.Path) -> bool:
     return "grid_hash" in _schema(path)
+
+
+def _run_backend(out_dir: pathlib.Path) -> str | None:
+    """The backend of the run in ``out_dir``: its grid's, else (older runs) its provenance's."""
+    try:
+        return str(pd.read_parquet(out_dir / "grid.parquet", columns=["backend"])["backend"].iloc[0])
+    except Exception:
+        pass
+    try:
+        return str(json.loads((out_dir / "provenance.json").read_text())["backend"])
+    except Exception:
+        return None
 
 
 def run_chunk_size(out_dir: pathlib.Path) -> int | None:

@@ -7,6 +7,7 @@ refused; a killed run resumes at its first missing chunk.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import pathlib
@@ -21,7 +22,7 @@ from skinjax.sweeps.spec import Spec
 DEFAULT_ROOT = pathlib.Path("runs")
 # rows per resumable chunk; a chunk is one backend call whose slots are a quarter of its rows, and
 # MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores:
-# 255 s at chunks of 256 rows, 216 s at 864; docs/method.md §11)
+# 255 s at chunks of 256 rows, 216 s at 864, 213 s at 1,024; docs/method.md §11)
 CHUNK = {"mujoco": 1024, "mjx": 262_144}
 TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
@@ -77,7 +78,10 @@ def _options(backend: str, options: dict | None) -> dict:
             takes = [b for b in backends.BACKENDS if k in backends.options(b)]
             raise InputError("--" + k.replace("_", "-"), f"the {backend} backend does not take it "
                              f"({' and '.join(takes) or 'no backend'} does)")
-    backends.CHECKS[backend](**given)
+    try:
+        backends.CHECKS[backend](**given)
+    except InputError as e:  # named by the flag the user typed
+        raise InputError("--" + e.field.replace("_", "-") if e.field in given else e.field, e.reason) from None
     return given
 
 
@@ -92,8 +96,9 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     opts = _options(b, options)
     i, n = runner.parse_shard(shard)
     out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / sp.name
-    # asked for, else the spec's, else the run's being resumed, else the backend's
-    chunk = chunk_size or sp.chunk_size or runner.run_chunk_size(out_dir) or min(CHUNK[b], len(sp.frame))
+    # asked for, else the run's being resumed (its spec is this one: _check_dir), else the spec's,
+    # else the backend's
+    chunk = chunk_size or runner.run_chunk_size(out_dir) or sp.chunk_size or min(CHUNK[b], len(sp.frame))
     if chunk < 1:
         raise InputError("--chunk-size", f"must be >= 1 (got {chunk})")
     n_chunks = -(-len(sp.frame) // chunk)
@@ -105,9 +110,11 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
               f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
               f" results would go to {out_dir}")
         return None
+    if ray is not None and importlib.util.find_spec("ray") is None:
+        raise InputError("--ray", "Ray is not installed; pip install 'skinjax[ray]'")
     runner.check_writable(out_dir)
     _check_dir(out_dir, sp)
-    runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts)  # another run there is refused before anything is written
+    runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts, b)  # another run there is refused before anything is written
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
@@ -124,6 +131,7 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     prov["wall_s"] = round(time.perf_counter() - t0, 1)
     prov["command"] = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
                                + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
+                               + ["--chunk-size", str(chunk)] + (["--ray", ray] if ray is not None else [])
                                + [f"--{k.replace('_', '-')}={v}" for k, v in opts.items()])
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)

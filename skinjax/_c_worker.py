@@ -1,6 +1,6 @@
 """A MuJoCo C backend worker process (``mujoco_c.run(..., workers=N)``).
 
-Started as ``python -m skinjax.backends._c_worker ARGS_PATH RESULT_PATH``, not through ``multiprocessing``:
+Started as ``python -m skinjax._c_worker ARGS_PATH RESULT_PATH``, not through ``multiprocessing``:
 its spawn start method re-runs the caller's ``__main__``, and a sweep script without a
 ``if __name__ == "__main__"`` guard would then start its sweep again in every worker. Protocol: the
 arguments of ``mujoco_c.run`` are pickled in ARGS_PATH; stdout carries one line per finished
@@ -8,7 +8,8 @@ rollout count; the result (``Records``, stage seconds) or the ``InputError`` is 
 RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other workers at once). Anything
 else a library prints goes to stderr. A worker whose caller dies (even by SIGKILL, which no
 ``finally`` sees) is killed with it: on Linux by the kernel (``PR_SET_PDEATHSIG``), elsewhere by a
-thread that polls the parent pid, which may wait while a compile holds the GIL.
+thread that polls the parent pid, which may wait while a compile holds the GIL. The module lives
+outside ``skinjax.backends`` so that ``-m`` imports nothing heavy before the signal is armed.
 """
 from __future__ import annotations
 
