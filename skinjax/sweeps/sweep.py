@@ -21,8 +21,8 @@ from skinjax.sweeps.spec import Spec
 
 DEFAULT_ROOT = pathlib.Path("runs")
 # rows per resumable chunk; a chunk is one backend call whose slots are a quarter of its rows, and
-# MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores:
-# 255 s at chunks of 256 rows, 216 s at 864, 213 s at 1,024; docs/method.md §11)
+# MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores, back
+# to back: 211 s in chunks of 256 rows, 160 s in chunks of 1,024; docs/method.md §11)
 CHUNK = {"mujoco": 1024, "mjx": 262_144}
 TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
