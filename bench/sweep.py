@@ -186,19 +186,16 @@ def main() -> None:
         out["refill_mjx"] = refill_mjx(rows, args.slots, args.chunk_ticks, impl, keep=kept)
         print("refill mjx", out["refill_mjx"], flush=True)
         write_section(args.out, info["platform"], out)  # each part as it ends: a time limit keeps what ran
-        for other in other_impls:
-            r = refill_mjx(rows, args.slots, args.chunk_ticks, other, keep=kept)
-            r["over_first_impl"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
-            r["rows_vs_first_impl"] = agreement(kept[0], kept[-1])
-            out.setdefault("refill_mjx_impls", []).append(r)
-            print("refill mjx, impl", other, r, flush=True)
-            write_section(args.out, info["platform"], out)
-        for solver in [x for x in args.solvers.split(",") if x]:
-            r = refill_mjx(rows, args.slots, args.chunk_ticks, impl, solver, keep=kept)
-            r["over_model_solver"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
-            r["rows_vs_model_solver"] = agreement(kept[0], kept[-1])
-            out.setdefault("refill_mjx_solvers", []).append(r)
-            print("refill mjx, solver", solver, r, flush=True)
+        # what-if runs of (a): each with its rate over (a)'s and its rows against (a)'s
+        what_ifs = [("impls", "first_impl", f"impl {x}", dict(impl=x)) for x in other_impls]
+        what_ifs += [("solvers", "model_solver", f"solver {x}", dict(impl=impl, solver=x))
+                     for x in args.solvers.split(",") if x]
+        for section, vs, label, kw in what_ifs:
+            r = refill_mjx(rows, args.slots, args.chunk_ticks, keep=kept, **kw)
+            r[f"over_{vs}"] = r["useful_env_steps_per_s"] / out["refill_mjx"]["useful_env_steps_per_s"]
+            r[f"rows_vs_{vs}"] = agreement(kept[0], kept[-1])
+            out.setdefault(f"refill_mjx_{section}", []).append(r)
+            print("refill mjx,", label, r, flush=True)
             write_section(args.out, info["platform"], out)
     if "b" not in skip:
         from throughput import pipeline_mjx

@@ -22,14 +22,21 @@ def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str, options: dict |
     return len(part)
 
 
-def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "local",
-        options: dict | None = None) -> pd.DataFrame:
+def require_ray():
+    """The ``ray`` module, or the one-line error that it is not installed."""
     try:
         import ray
     except ImportError:
         raise InputError("--ray", "Ray is not installed; pip install 'skinjax[ray]'") from None
+    return ray
+
+
+def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "local",
+        options: dict | None = None, prepared: tuple | None = None) -> pd.DataFrame:
+    """``prepared``: what ``runner.prepare`` returned for this run, when the caller has already run it."""
+    ray = require_ray()
     # the grid file, its hash check and the chunk numbering are the single-process run's
-    df, paths = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options, backend)
+    df, paths = prepared or runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options, backend)
     todo = [c for c, p in enumerate(paths) if not p.exists()]
     started = not ray.is_initialized()
     if started:

@@ -167,15 +167,17 @@ def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chu
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
                   backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts",
-                  shard: tuple[int, int] = (0, 1), options: dict | None = None) -> pd.DataFrame:
+                  shard: tuple[int, int] = (0, 1), options: dict | None = None,
+                  prepared: tuple[pd.DataFrame, list[pathlib.Path]] | None = None) -> pd.DataFrame:
     """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns the rows of
     this shard's chunks (chunk c belongs to shard c mod N), in frame order.
 
     N processes with shards 0/N .. N-1/N on one directory split the work without overlap.
-    ``options``: the backend's keyword options (``run_frame``).
+    ``options``: the backend's keyword options (``run_frame``). ``prepared``: what ``prepare``
+    returned for these arguments, when the caller has already run it.
     """
     i_shard, n_shards = shard
-    df, paths = prepare(df, out_dir, cfg, chunk_size, options, backend)
+    df, paths = prepared or prepare(df, out_dir, cfg, chunk_size, options, backend)
     mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
     total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
@@ -211,12 +213,20 @@ def _has_hash(path: pathlib.Path) -> bool:
     return "grid_hash" in _schema(path)
 
 
+def _grid_value(out_dir: pathlib.Path, column: str):
+    """One value the run in ``out_dir`` recorded in its grid; None where there is no grid, an older
+    one without the column, or a damaged one (``prepare`` names that)."""
+    try:
+        return pd.read_parquet(pathlib.Path(out_dir) / "grid.parquet", columns=[column])[column].iloc[0]
+    except Exception:
+        return None
+
+
 def _run_backend(out_dir: pathlib.Path) -> str | None:
     """The backend of the run in ``out_dir``: its grid's, else (older runs) its provenance's."""
-    try:
-        return str(pd.read_parquet(out_dir / "grid.parquet", columns=["backend"])["backend"].iloc[0])
-    except Exception:
-        pass
+    ran_on = _grid_value(out_dir, "backend")
+    if ran_on is not None:
+        return str(ran_on)
     try:
         return str(json.loads((out_dir / "provenance.json").read_text())["backend"])
     except Exception:
@@ -226,11 +236,8 @@ def _run_backend(out_dir: pathlib.Path) -> str | None:
 def run_chunk_size(out_dir: pathlib.Path) -> int | None:
     """The chunk size of the run already in ``out_dir`` (None: no run, or one that did not record it),
     so a resume keeps the chunking it started with when none is asked for."""
-    grid_path = pathlib.Path(out_dir) / "grid.parquet"
-    try:
-        return int(pd.read_parquet(grid_path, columns=["chunk_size"])["chunk_size"].iloc[0])
-    except Exception:  # none there, an older one, or a damaged one (prepare() names that)
-        return None
+    size = _grid_value(out_dir, "chunk_size")
+    return None if size is None else int(size)
 
 
 def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:

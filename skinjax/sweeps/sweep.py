@@ -7,7 +7,6 @@ refused; a killed run resumes at its first missing chunk.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import pathlib
@@ -67,6 +66,10 @@ def _check_dir(out: pathlib.Path, sp: Spec) -> None:
             raise InputError("--out", f"{str(out)!r} holds a different sweep; choose another directory or remove it")
 
 
+def _flag(option: str) -> str:
+    return "--" + option.replace("_", "-")
+
+
 def _options(backend: str, options: dict | None) -> dict:
     """The backend options given (None values dropped), each one the backend takes, checked before
     anything is written."""
@@ -76,12 +79,12 @@ def _options(backend: str, options: dict | None) -> dict:
     for k in given:
         if k not in backends.options(backend):
             takes = [b for b in backends.BACKENDS if k in backends.options(b)]
-            raise InputError("--" + k.replace("_", "-"), f"the {backend} backend does not take it "
+            raise InputError(_flag(k), f"the {backend} backend does not take it "
                              f"({' and '.join(takes) or 'no backend'} does)")
     try:
         backends.CHECKS[backend](**given)
     except InputError as e:  # named by the flag the user typed
-        raise InputError("--" + e.field.replace("_", "-") if e.field in given else e.field, e.reason) from None
+        raise InputError(_flag(e.field) if e.field in given else e.field, e.reason) from None
     return given
 
 
@@ -110,29 +113,30 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
               f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
               f" results would go to {out_dir}")
         return None
-    if ray is not None and importlib.util.find_spec("ray") is None:
-        raise InputError("--ray", "Ray is not installed; pip install 'skinjax[ray]'")
+    if ray is not None:
+        from skinjax.sweeps import ray_runner
+
+        ray_runner.require_ray()
     runner.check_writable(out_dir)
     _check_dir(out_dir, sp)
-    runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts, b)  # another run there is refused before anything is written
+    # another run there is refused before anything is written
+    prepared = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts, b)
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     t0 = time.perf_counter()
     if ray is not None:
-        from skinjax.sweeps import ray_runner
-
-        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts)
+        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts, prepared=prepared)
     else:
         rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n),
-                                    options=opts)
+                                    options=opts, prepared=prepared)
     # this invocation's wall time (a resumed run counts only what it ran), for the report
     prov["wall_s"] = round(time.perf_counter() - t0, 1)
     prov["command"] = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
                                + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
                                + ["--chunk-size", str(chunk)] + (["--ray", ray] if ray is not None else [])
-                               + [f"--{k.replace('_', '-')}={v}" for k, v in opts.items()])
+                               + [f"{_flag(k)}={v}" for k, v in opts.items()])
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)
     return rows
