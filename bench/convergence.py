@@ -20,8 +20,15 @@ passes when the worst case of every metric is <= 2 % and it has no flip.
 Speed: env-steps/s and simulated rollout-seconds per wall second of the C backend on the workload
 (compile excluded), and raw ``mujoco.rollout`` steps/s of the bare model at that setting.
 
+MJX (``--mjx``): the same rows through ``mjx.run`` (float32, the default 0.5 ms step) at the given
+Newton / line-search caps, each compared with the float64 reference by the same criterion. The
+reference rows are stored in the JSON (``reference_rows``), so a GPU host can reuse them with
+``--reference-from`` instead of recomputing the 0.1 ms runs.
+
     python bench/convergence.py                         # full study (about 15 min on 2 cores)
     python bench/convergence.py --corner-rows 2 --settings default,dt1.0   # quick look
+    python bench/convergence.py --reference-from results/bench/convergence.json --settings none \
+        --mjx 4/8,2/4,1/4 --out results/bench/convergence_mjx.json      # MJX against it (a GPU)
 """
 from __future__ import annotations
 
@@ -159,6 +166,46 @@ def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]
     return met, timing
 
 
+def run_mjx(caps: str, df: pd.DataFrame, impl: str = "jax") -> tuple[dict, dict]:
+    """The workload through ``mjx.run`` at the default step with Newton / line-search caps ``caps``
+    ("it/ls"; "model" = the model's own)."""
+    from skinjax.backends import mjx as mjx_backend
+
+    solver = {} if caps == "model" else dict(zip(("solver_iterations", "ls_iterations"),
+                                                  (int(x) for x in caps.split("/"))))
+    prm = P.to_params(df.drop(columns=["set"]))
+    cfg = rollout.SimConfig()
+    COMPILE_S[0] = 0.0
+    t = time.perf_counter()
+    res = mjx_backend.run(prm, cfg, impl=impl, **solver)
+    jax.block_until_ready(res.state)
+    wall = time.perf_counter() - t
+    met = rollout.results(res.state, prm)
+    met["detected"] = np.asarray(res.state.detected)
+    ticks = np.asarray(res.state.ticks).astype(np.int64)
+    return met, {"wall_s": wall, "compile_s": COMPILE_S[0], "run_s": wall - COMPILE_S[0],
+                 "env_steps": int(ticks.sum()) * cfg.substeps, "impl": impl, "caps": caps}
+
+
+def reference_rows(met: dict) -> dict:
+    """The reference's per-row values, JSON-ready (NaN as None)."""
+    return {k: [None if isinstance(v, float) and not np.isfinite(v) else v
+                for v in np.asarray(met[k]).tolist()] for k in FLOAT_METRICS + EXTRA_METRICS + OUTCOMES}
+
+
+def load_reference(path: str, df: pd.DataFrame) -> tuple[dict, dict]:
+    """Reference rows and options stored by an earlier run; its workload must be this one."""
+    old = json.loads(pathlib.Path(path).read_text())
+    if "reference_rows" not in old:
+        sys.exit(f"skinjax: error: --reference-from: {path} has no reference_rows (rerun bench/convergence.py)")
+    mine = df[["policy", "reaction", "scenario", "seed", "rep"]].to_dict("list")
+    if {k: old["workload"][k][:len(df)] for k in mine} != mine:  # --rows takes a prefix
+        sys.exit(f"skinjax: error: --reference-from: {path} was made on another workload")
+    ref = {k: np.asarray([np.nan if v is None else v for v in vals[:len(df)]])
+           for k, vals in old["reference_rows"].items()}
+    return ref, old["reference"]
+
+
 def raw_rollout(s: Setting, nthread: int, batch: int = 64, sim_s: float = 1.0, repeats: int = 3) -> dict:
     """Bare ``mujoco.rollout`` of the model at ``s`` (no controller, no contact): best of ``repeats``."""
     from mujoco import rollout as mj_rollout
@@ -294,12 +341,12 @@ def markdown(out: dict) -> str:
         "time allowed max(2 %, dt + 0.1 ms), its onset resolution; pass (paper rows) = the criterion on the 72 "
         "paper-grid rows only; speed-up = C-backend run time of the default / "
         "this setting (compile excluded).", "",
-        "| setting | dt (ms) | it | ls | jac | integrator | peak force | spring force | reaction time "
-        "(worst abs, ms) | total time | flips | pass | pass (res.) | pass (paper rows) | C env-steps/s | C sim-s/s "
-        "| raw steps/s | speed-up |",
+        "| setting | dt (ms) | it | ls | jac | integrator | contact-sensor force | spring force (peak_force_n) "
+        "| reaction time (worst abs, ms) | total time | flips | pass | pass (res.) | pass (paper rows) "
+        "| C env-steps/s | C sim-s/s | raw steps/s | speed-up |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    base = out["settings"]["default"]["timing"]["run_s"]
+    base = out["settings"]["default"]["timing"]["run_s"] if "default" in out["settings"] else None
     for name, r in out["settings"].items():
         o, e, t = r["option"], r.get("errors"), r["timing"]
         cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" if e else "ref"
@@ -313,9 +360,26 @@ def markdown(out: dict) -> str:
             f"{('yes' if e['passes_resolution_aware'] else 'no') if e else '—'} | "
             f"{('yes' if e['passes_by_set']['paper'] else 'no') if e else '—'} | {t['env_steps_per_s']:.3g} | "
             f"{t['sim_s_per_wall_s']:.3g} | {r['raw']['steps_per_s']:.3g} | {base / t['run_s']:.2f} |")
-    lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
-              f"(worst within max(2 %, 1.1 x default's), no more flips): {out.get('as_good_as_default') or 'none'}.",
-              "", f"Chosen: {out.get('chosen')}", ""]
+    if out["settings"]:
+        lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
+                  f"(worst within max(2 %, 1.1 x default's), no more flips): "
+                  f"{out.get('as_good_as_default') or 'none'}.", "", f"Chosen: {out.get('chosen')}", ""]
+    if out.get("mjx"):
+        lines += ["## MJX (float32, 0.5 ms) against the same reference", "",
+                  f"Device: {out['machine'].get('device')}.", "",
+                  "| caps (it / ls) | impl | contact-sensor force | spring force (peak_force_n) | reaction time "
+                  "(worst abs, ms) | total time | flips | pass | pass (res.) | pass (paper rows) | wall s (compile) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for caps, r in out["mjx"].items():
+            e, t = r["errors"], r["timing"]
+            cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" for k in FLOAT_METRICS]
+            if e["metrics"]["reaction_time_s"].get("worst_abs") is not None:
+                cells[2] += f" ({1e3 * e['metrics']['reaction_time_s']['worst_abs']:.2f})"
+            lines.append(f"| {caps} | {t['impl']} | " + " | ".join(cells) + f" | {e['flips']} | "
+                         f"{'yes' if e['passes'] else 'no'} | {'yes' if e['passes_resolution_aware'] else 'no'} | "
+                         f"{'yes' if e['passes_by_set']['paper'] else 'no'} | "
+                         f"{t['wall_s']:.0f} ({t['compile_s']:.0f}) |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -326,20 +390,46 @@ def main() -> None:
     ap.add_argument("--max-combos", type=int, default=3)
     ap.add_argument("--nthread", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=str(RESULTS / "convergence.json"))
+    ap.add_argument("--reference-from", default="", help="reuse the reference rows of this earlier JSON")
+    ap.add_argument("--mjx", default="", help="comma list of MJX Newton/line-search caps (e.g. 4/8,1/4; "
+                    "'model' = the model's), each run on MJX and compared with the reference")
+    ap.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"))
+    ap.add_argument("--rows", type=int, default=0, help="only the first N rows (a quick look; 0 = all)")
     args = ap.parse_args()
     df = workload(args.corner_rows)
+    if args.rows > 0:
+        df = df.iloc[:args.rows].reset_index(drop=True)
     out = {"command": " ".join(["python bench/convergence.py"] + sys.argv[1:]), "machine": machine(),
            "rows": len(df), "rows_paper": int((df["set"] == "paper").sum()), "tolerance": TOL,
            "metrics": list(FLOAT_METRICS), "extra_metrics": list(EXTRA_METRICS), "outcomes": list(OUTCOMES),
            "workload": df[["set", "policy", "reaction", "scenario", "v_max_m_s", "human_mass_kg", "stiffness_n_m",
                            "seed", "rep"]].to_dict("list")}
     wanted = [s for s in args.settings.split(",") if s]
-    ref, t = run_setting(REFERENCE, df, args.nthread)
-    out["reference"] = {"option": REFERENCE.option(), "timing": t, "raw": raw_rollout(REFERENCE, args.nthread),
-                        "contacts": int(np.sum(ref["contact"])), "detected": int(np.sum(ref["detected"])),
-                        "reacted": int(np.sum(ref["reacted"]))}
-    print("reference", out["reference"]["timing"], flush=True)
+    if args.reference_from:
+        ref, out["reference"] = load_reference(args.reference_from, df)
+        out["reference"]["from"] = args.reference_from
+    else:
+        ref, t = run_setting(REFERENCE, df, args.nthread)
+        out["reference"] = {"option": REFERENCE.option(), "timing": t, "raw": raw_rollout(REFERENCE, args.nthread),
+                            "contacts": int(np.sum(ref["contact"])), "detected": int(np.sum(ref["detected"])),
+                            "reacted": int(np.sum(ref["reacted"]))}
+        print("reference", out["reference"]["timing"], flush=True)
+    out["reference_rows"] = reference_rows(ref)
     out["settings"] = {}
+    out["mjx"] = {}
+    for caps in [c for c in args.mjx.split(",") if c]:
+        met, timing = run_mjx(caps, df, args.mjx_impl)
+        e = compare(ref, met, df, AXES[0].timestep_s)
+        out["mjx"][caps] = {"timing": timing, "errors": e}
+        print("mjx", caps, {k: (pct(v["worst"]), pct(v["p95"])) for k, v in e["metrics"].items()}, "flips",
+              e["flips"], "pass", e["passes"], f"{timing['wall_s']:.1f}s", flush=True)
+    if wanted == ["none"]:  # MJX only
+        path = pathlib.Path(args.out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=1, default=float))
+        path.with_suffix(".md").write_text(markdown(out))
+        print(markdown(out))
+        return
 
     def one(s: Setting) -> dict:
         met, timing = run_setting(s, df, args.nthread)
