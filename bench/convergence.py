@@ -195,7 +195,10 @@ def reference_rows(met: dict) -> dict:
 
 def load_reference(path: str, df: pd.DataFrame) -> tuple[dict, dict]:
     """Reference rows and options stored by an earlier run; its workload must be this one."""
-    old = json.loads(pathlib.Path(path).read_text())
+    try:
+        old = json.loads(pathlib.Path(path).read_text())
+    except (OSError, ValueError) as e:
+        sys.exit(f"skinjax: error: --reference-from: cannot read {path} ({e.__class__.__name__})")
     if "reference_rows" not in old:
         sys.exit(f"skinjax: error: --reference-from: {path} has no reference_rows (rerun bench/convergence.py)")
     mine = df[["policy", "reaction", "scenario", "seed", "rep"]].to_dict("list")
