@@ -140,6 +140,13 @@ def workload(corner_rows: int, pool: int = 4000, seed: int = 0) -> pd.DataFrame:
     return out
 
 
+def _rows(res, prm) -> tuple[dict, int]:
+    """A run's per-row metrics (with ``detected``) and its control ticks in all."""
+    met = rollout.results(res.state, prm)
+    met["detected"] = np.asarray(res.state.detected)
+    return met, int(np.asarray(res.state.ticks).astype(np.int64).sum())
+
+
 def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]:
     cfg = rollout.SimConfig(substeps=s.substeps)
     prm = P.to_params(df.drop(columns=["set"]))
@@ -156,14 +163,21 @@ def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]
         wall = time.perf_counter() - t
     finally:
         mujoco_c._compiled = orig
-    met = rollout.results(res.state, prm)
-    met["detected"] = np.asarray(res.state.detected)
-    ticks = np.asarray(res.state.ticks).astype(np.int64)
+    met, ticks = _rows(res, prm)
     run_s = wall - COMPILE_S[0]
     timing = {"wall_s": wall, "compile_s": COMPILE_S[0], "run_s": run_s,
-              "env_steps_per_s": int(ticks.sum()) * s.substeps / run_s,
-              "sim_s_per_wall_s": int(ticks.sum()) * CONTROL_DT_S / run_s}
+              "env_steps_per_s": ticks * s.substeps / run_s, "sim_s_per_wall_s": ticks * CONTROL_DT_S / run_s}
     return met, timing
+
+
+def parse_caps(text: str) -> list[str]:
+    """``--mjx``: a comma list of "it/ls" (positive integers) or "model"."""
+    caps = [c.strip() for c in text.split(",") if c.strip()]
+    for c in caps:
+        parts = c.split("/")
+        if c != "model" and not (len(parts) == 2 and all(x.isdigit() and int(x) >= 1 for x in parts)):
+            raise argparse.ArgumentTypeError(f"{c!r} is not it/ls (two integers >= 1) or 'model'")
+    return caps
 
 
 def run_mjx(caps: str, df: pd.DataFrame, impl: str = "jax") -> tuple[dict, dict]:
@@ -172,19 +186,16 @@ def run_mjx(caps: str, df: pd.DataFrame, impl: str = "jax") -> tuple[dict, dict]
     from skinjax.backends import mjx as mjx_backend
 
     solver = {} if caps == "model" else dict(zip(("solver_iterations", "ls_iterations"),
-                                                  (int(x) for x in caps.split("/"))))
+                                                  map(int, caps.split("/"))))
     prm = P.to_params(df.drop(columns=["set"]))
     cfg = rollout.SimConfig()
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
     res = mjx_backend.run(prm, cfg, impl=impl, **solver)
-    jax.block_until_ready(res.state)
     wall = time.perf_counter() - t
-    met = rollout.results(res.state, prm)
-    met["detected"] = np.asarray(res.state.detected)
-    ticks = np.asarray(res.state.ticks).astype(np.int64)
+    met, ticks = _rows(res, prm)
     return met, {"wall_s": wall, "compile_s": COMPILE_S[0], "run_s": wall - COMPILE_S[0],
-                 "env_steps": int(ticks.sum()) * cfg.substeps, "impl": impl, "caps": caps}
+                 "env_steps": ticks * cfg.substeps, "impl": impl, "caps": caps}
 
 
 def reference_rows(met: dict) -> dict:
@@ -333,6 +344,22 @@ def pct(x) -> str:
     return "—" if x is None else f"{100 * x:.2f}"
 
 
+def _error_cells(e: dict) -> list[str]:
+    """Worst / p95 of each criterion metric (reaction time with its worst absolute error, ms), then
+    flips and the three pass columns."""
+    cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" for k in FLOAT_METRICS]
+    if e["metrics"]["reaction_time_s"].get("worst_abs") is not None:
+        cells[2] += f" ({1e3 * e['metrics']['reaction_time_s']['worst_abs']:.2f})"
+    yes = lambda b: "yes" if b else "no"
+    return cells + [str(e["flips"]), yes(e["passes"]), yes(e["passes_resolution_aware"]),
+                    yes(e["passes_by_set"]["paper"])]
+
+
+def _summary(name: str, e: dict, seconds: float) -> str:
+    return (f"{name} {({k: (pct(v['worst']), pct(v['p95'])) for k, v in e['metrics'].items()})} flips {e['flips']} "
+            f"pass {e['passes']} pass(res.) {e['passes_resolution_aware']} {seconds:.1f}s")
+
+
 def markdown(out: dict) -> str:
     lines = [
         "# Physics convergence (bench/convergence.py)", "",
@@ -352,16 +379,10 @@ def markdown(out: dict) -> str:
     base = out["settings"]["default"]["timing"]["run_s"] if "default" in out["settings"] else None
     for name, r in out["settings"].items():
         o, e, t = r["option"], r.get("errors"), r["timing"]
-        cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" if e else "ref"
-                 for k in FLOAT_METRICS]
-        if e and e["metrics"]["reaction_time_s"].get("worst_abs") is not None:
-            cells[2] += f" ({1e3 * e['metrics']['reaction_time_s']['worst_abs']:.2f})"
+        cells = _error_cells(e) if e else ["ref"] * len(FLOAT_METRICS) + ["—"] * 4
         lines.append(
             f"| {name} | {o['timestep'] * 1e3:g} | {o['iterations']} | {o['ls_iterations']} | {o['jacobian']} | "
-            f"{o['integrator']} | " + " | ".join(cells) + f" | {e['flips'] if e else '—'} | "
-            f"{('yes' if e['passes'] else 'no') if e else '—'} | "
-            f"{('yes' if e['passes_resolution_aware'] else 'no') if e else '—'} | "
-            f"{('yes' if e['passes_by_set']['paper'] else 'no') if e else '—'} | {t['env_steps_per_s']:.3g} | "
+            f"{o['integrator']} | " + " | ".join(cells) + f" | {t['env_steps_per_s']:.3g} | "
             f"{t['sim_s_per_wall_s']:.3g} | {r['raw']['steps_per_s']:.3g} | {base / t['run_s']:.2f} |")
     if out["settings"]:
         lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
@@ -374,16 +395,21 @@ def markdown(out: dict) -> str:
                   "(worst abs, ms) | total time | flips | pass | pass (res.) | pass (paper rows) | wall s (compile) |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for caps, r in out["mjx"].items():
-            e, t = r["errors"], r["timing"]
-            cells = [f"{pct(e['metrics'][k]['worst'])} / {pct(e['metrics'][k]['p95'])}" for k in FLOAT_METRICS]
-            if e["metrics"]["reaction_time_s"].get("worst_abs") is not None:
-                cells[2] += f" ({1e3 * e['metrics']['reaction_time_s']['worst_abs']:.2f})"
-            lines.append(f"| {caps} | {t['impl']} | " + " | ".join(cells) + f" | {e['flips']} | "
-                         f"{'yes' if e['passes'] else 'no'} | {'yes' if e['passes_resolution_aware'] else 'no'} | "
-                         f"{'yes' if e['passes_by_set']['paper'] else 'no'} | "
-                         f"{t['wall_s']:.0f} ({t['compile_s']:.0f}) |")
+            t = r["timing"]
+            lines.append(f"| {caps} | {t['impl']} | " + " | ".join(_error_cells(r["errors"]))
+                         + f" | {t['wall_s']:.0f} ({t['compile_s']:.0f}) |")
         lines.append("")
     return "\n".join(lines)
+
+
+def write(out: dict, path: str) -> None:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1, default=float))
+    md = markdown(out)
+    path.with_suffix(".md").write_text(md)
+    print(md)
+    print(path)
 
 
 def main() -> None:
@@ -394,8 +420,9 @@ def main() -> None:
     ap.add_argument("--nthread", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", default=str(RESULTS / "convergence.json"))
     ap.add_argument("--reference-from", default="", help="reuse the reference rows of this earlier JSON")
-    ap.add_argument("--mjx", default="", help="comma list of MJX Newton/line-search caps (e.g. 4/8,1/4; "
-                    "'model' = the model's), each run on MJX and compared with the reference")
+    ap.add_argument("--mjx", type=parse_caps, default=[],
+                    help="comma list of MJX Newton/line-search caps (e.g. 4/8,1/4; 'model' = the model's), each run "
+                    "on MJX and compared with the reference")
     ap.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"))
     ap.add_argument("--rows", type=int, default=0, help="only the first N rows (a quick look; 0 = all)")
     args = ap.parse_args()
@@ -420,18 +447,13 @@ def main() -> None:
     out["reference_rows"] = reference_rows(ref)
     out["settings"] = {}
     out["mjx"] = {}
-    for caps in [c for c in args.mjx.split(",") if c]:
+    for caps in args.mjx:
         met, timing = run_mjx(caps, df, args.mjx_impl)
         e = compare(ref, met, df, AXES[0].timestep_s)
         out["mjx"][caps] = {"timing": timing, "errors": e}
-        print("mjx", caps, {k: (pct(v["worst"]), pct(v["p95"])) for k, v in e["metrics"].items()}, "flips",
-              e["flips"], "pass", e["passes"], f"{timing['wall_s']:.1f}s", flush=True)
+        print(_summary(f"mjx {caps}", e, timing["wall_s"]), flush=True)
     if wanted == ["none"]:  # MJX only
-        path = pathlib.Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(out, indent=1, default=float))
-        path.with_suffix(".md").write_text(markdown(out))
-        print(markdown(out))
+        write(out, args.out)
         return
 
     def one(s: Setting) -> dict:
@@ -439,9 +461,7 @@ def main() -> None:
         r = {"axis": s.axis, "option": s.option(), "timing": timing, "raw": raw_rollout(s, args.nthread),
              "errors": compare(ref, met, df, s.timestep_s)}
         out["settings"][s.name] = r
-        e = r["errors"]
-        print(s.name, {k: (pct(v["worst"]), pct(v["p95"])) for k, v in e["metrics"].items()}, "flips", e["flips"],
-              "pass", e["passes"], "pass(res.)", e["passes_resolution_aware"], f"{timing['run_s']:.1f}s", flush=True)
+        print(_summary(s.name, r["errors"], timing["run_s"]), flush=True)
         return r
 
     settings = [s for s in AXES if not wanted or s.name in wanted]
@@ -469,13 +489,7 @@ def main() -> None:
     out["as_good_as_default"] = [n for n, r in out["settings"].items()
                                  if n != "default" and as_good_as(r["errors"], base)]
     out["chosen"] = (min(cheaper, key=key)[0] if cheaper else "default (nothing cheaper passes)")
-    md = markdown(out)
-    path = pathlib.Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1, default=float))
-    path.with_suffix(".md").write_text(md)
-    print(md)
-    print(path)
+    write(out, args.out)
 
 
 if __name__ == "__main__":
