@@ -1,11 +1,21 @@
+import atexit
 import os
-import pathlib
+import shutil
+import tempfile
 
 import pytest
 
-# One persistent compilation cache for the whole suite keeps repeated jit compiles cheap.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+# One persistent compilation cache per test session, set before anything imports JAX: a function
+# compiled again (a new jit of the same step, a worker or CLI subprocess, which inherit the
+# variable) loads it instead of compiling, and no run's timing rests on a cache an earlier run
+# left behind. SKINJAX_TEST_COMPILE_CACHE=DIR keeps one across runs (local iteration only).
+if os.environ.get("SKINJAX_TEST_COMPILE_CACHE"):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["SKINJAX_TEST_COMPILE_CACHE"]
+else:
+    _cache = tempfile.mkdtemp(prefix="skinjax-test-jax-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
 
 import numpy as np
 

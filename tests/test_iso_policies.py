@@ -119,6 +119,28 @@ def test_fail_safe_defaults(model, name):
     assert np.all(np.asarray(policies.thresholds(pid, slow, meta, pp, stale=True).levels) == 0)
 
 
+@pytest.mark.parametrize("name", list(policies.POLICIES))
+@pytest.mark.parametrize("paper_compat", [False, True])
+def test_fail_safe_guard_on_every_policy(model, name, paper_compat):
+    """The guard in ``policies.evaluate``, not each policy's own check: a non-finite pad velocity
+    or a stale state gives that pad level 0 in every policy and mode. BODY_PARTS alone never
+    looks at the velocity, so only the guard can put its upper-arm pads (level 1) at 0."""
+    _, meta = model
+    pid, pp = policies.policy_id(name), policies.policy_params(paper_compat=paper_compat)
+    inp = policies.make_inputs(fake_kin([0.3, 0, 0, 0, 0, 0], meta), meta, paper_compat)
+    fine = np.asarray(policies.evaluate(pid, inp, pp).levels)
+    for bad in (np.nan, np.inf, -np.inf):
+        vel = np.asarray(inp.pad_vel_m_s).copy()
+        vel[[0, 4], 1] = bad  # pad 0 on the upper arm, pad 4 on the lower arm
+        out = np.asarray(policies.evaluate(pid, dataclasses.replace(inp, pad_vel_m_s=vel), pp).levels)
+        assert out[[0, 4]].tolist() == [0, 0], bad
+        np.testing.assert_array_equal(np.delete(out, [0, 4]), np.delete(fine, [0, 4]))
+    stale = np.asarray(policies.evaluate(pid, dataclasses.replace(inp, stale=jnp.asarray(True)), pp).levels)
+    assert stale.tolist() == [0] * meta.n_pads
+    if name == "body_parts":
+        assert fine[0] == 1  # so the 0 above is the guard's
+
+
 def test_paper_quirks_only_under_paper_compat(model):
     _, meta = model
     pid = policies.policy_id("effective_mass")

@@ -11,6 +11,7 @@ import pytest
 
 from skinjax import params as P, rollout
 from skinjax.backends import mjx, mujoco_c
+from skinjax.backends.common import EngineStalled, ProgressGuard
 from skinjax.errors import InputError
 
 
@@ -121,6 +122,53 @@ def test_mjx_refill_equals_lockstep(mjx_rows, mjx_refill):
     np.testing.assert_array_equal(mjx_refill.state.ticks, [20, 1, 20, 20])
     assert mjx_refill.state.nonfinite.tolist() == [False, True, False, False]
     _same(lock, mjx_refill, prm, rtol=1e-5)
+
+
+def test_a_refill_that_stops_handing_out_rows_raises_naming_them(mjx_rows, mjx_refill, monkeypatch):
+    """An off-by-one in the queue (one row never handed out): the loop would wait forever for it;
+    the progress guard raises within the time limit's worth of chunks and names the row. The same
+    compiled functions as ``mjx_refill`` (the queue sizes are an argument)."""
+    prm, cfg = mjx_rows
+    order, _, _ = mjx.device_queues(prm.task.v_max_m_s, 4, 1)
+    real = mjx._device_rows
+    monkeypatch.setattr(mjx, "_device_rows", lambda B, n: real(B, n) - 1)
+    with pytest.raises(EngineStalled) as e:
+        mjx.run(prm, cfg, slots=2, chunk_ticks=4)
+    assert e.value.rows.tolist() == [int(order[-1])]  # the queue's last (shortest) row
+    # the C backend's queue one row short: its slots run dry and the row is named, not left as zeros
+    monkeypatch.setattr(mujoco_c, "longest_first", lambda v, n: np.arange(n)[:-1])
+    with pytest.raises(EngineStalled) as e:
+        mujoco_c.run(prm, cfg, slots=2)
+    assert e.value.rows.tolist() == [3]
+
+
+def test_progress_guard_counts_ticks_since_a_row_last_finished():
+    g = ProgressGuard(n_ticks=10, slack_ticks=2)
+    g.update(0, 4, lambda: [7])
+    for _ in range(3):  # 12 ticks with no row finished: the limit, not past it
+        g.update(0, 4, lambda: [7])
+    g.update(1, 4, lambda: [7])  # a row finished: counting starts again
+    for _ in range(3):
+        g.update(1, 4, lambda: [7])
+    with pytest.raises(EngineStalled, match="no progress for 16 ticks; 2 rows not finished: 7, 9"):
+        g.update(1, 4, lambda: [7, 9])
+
+
+@pytest.mark.parametrize("B, n_dev", [(1, 1), (4, 1), (5, 4), (8, 4), (11, 3)])
+def test_device_queues_hand_every_row_to_one_device_longest_first(B, n_dev):
+    """What sharding adds to the one-device engine (its 4-device run is in the slow tier): each row
+    in exactly one queue, queues within one row of each other, longest first within each, real rows
+    before the padding, and the table back in row order."""
+    v = np.random.default_rng(B).uniform(0.1, 2.0, B)
+    order, n_rows, rows = mjx.device_queues(v, B, n_dev)
+    assert order.shape == (n_dev * rows,) and n_rows.sum() == B and n_rows.max() - n_rows.min() <= 1
+    q = order.reshape(n_dev, rows)
+    assert sorted(order[order < B].tolist()) == list(range(B))
+    for k in range(n_dev):
+        real = q[k, :n_rows[k]]
+        assert (real < B).all() and (q[k, n_rows[k]:] >= B).all()
+        assert np.all(np.diff(v[real]) >= 0)  # slowest (longest) first
+    np.testing.assert_array_equal(order[mjx.row_positions(order, B)], np.arange(B))
 
 
 SHARDED = """

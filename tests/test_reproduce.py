@@ -161,3 +161,64 @@ def test_paper_compat_report_puts_the_default_run_beside(small_run, tmp_path, ca
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and why in err[0], err
     assert "--beside" in report.splitlines()[2]  # the report's command repeats the run
+
+
+def test_tables_on_hand_made_rows():
+    """The tables' maths on eight rows whose answers are written out by hand, independent of the
+    functions under test (the end-to-end test above only checks that the CSVs are what they make)."""
+    nan = np.nan
+    rows = pd.DataFrame(
+        [("uniform", "stop", "+y:hand", 10.0, True, True, 0, 0.02, nan, 100.0, False),
+         ("uniform", "stop", "-x:lower", 12.0, True, True, 0, 0.04, nan, 200.0, False),
+         ("uniform", "avoid", "+y:hand", 9.0, True, True, 0, 0.03, 0.10, 150.0, False),
+         ("uniform", "avoid", "-x:lower", 9.0, True, True, 0, 0.03, 0.20, 250.0, False),
+         ("effective_mass", "stop", "+y:hand", 6.0, True, True, 1, 0.05, nan, 300.0, True),
+         ("effective_mass", "stop", "-x:lower", 8.0, True, False, 2, nan, nan, 320.0, True),
+         ("effective_mass", "avoid", "+y:hand", 7.0, True, True, 2, 0.07, 0.05, 50.0, False),
+         ("effective_mass", "avoid", "-x:lower", 7.0, True, False, 2, nan, 0.0, 60.0, False)],
+        columns=["policy", "reaction", "scenario", "total_time_s", "contact", "reacted", "level_at_impact",
+                 "reaction_time_s", "avoid_distance_m", "peak_force_n", "exceeded_limit"])
+    rows = rows.assign(iso_lv_force_at_impact_n=1.0, iso_em_force_at_impact_n=100.0, energy_j=0.5,
+                       force_est_at_impact_n=[nan, nan, nan, nan, 150.0, 200.0, 250.0, 300.0])
+    r2 = np.sqrt(2.0)
+
+    tt = tables.total_time_table(rows)
+    assert tt[["policy", "reaction"]].values.tolist() == [["UNIFORM", "STOP"], ["UNIFORM", "AVOID"],
+                                                         ["EFFECTIVE_MASS", "STOP"], ["EFFECTIVE_MASS", "AVOID"]]
+    np.testing.assert_allclose(tt["mean_s"], [11.0, 9.0, 7.0, 7.0], rtol=1e-15)
+    np.testing.assert_allclose(tt["sd_s"], [r2, 0.0, r2, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(tt["diff_s"], [11.0 - 10.81, 9.0 - 11.07, 7.0 - 7.78, 7.0 - 7.75], rtol=1e-12)
+    assert tt["n"].tolist() == [2, 2, 2, 2]
+
+    rc = tables.reacted_table(rows).set_index("policy")
+    assert rc.loc["UNIFORM", ["hand_pct", "lower_arm_pct"]].tolist() == [100.0, 100.0]
+    assert rc.loc["EFFECTIVE_MASS", ["hand_pct", "lower_arm_pct"]].tolist() == [100.0, 0.0]
+    assert rc["upper_arm_pct"].isna().all()  # never hit
+    assert rc.loc["EFFECTIVE_MASS", "hand_diff_pct"] == pytest.approx(100.0 - 63.3)
+
+    lv = tables.level_share_table(rows).set_index("policy")
+    assert lv.loc["UNIFORM", ["n_contacts", "level0_pct", "level1_pct", "level2_pct"]].tolist() == [4, 100, 0, 0]
+    assert lv.loc["EFFECTIVE_MASS", ["level0_pct", "level1_pct", "level2_pct"]].tolist() == [0.0, 25.0, 75.0]
+
+    rt = tables.reaction_time_table(rows)
+    assert rt["n_reacted"].tolist() == [2, 2, 1, 1]
+    np.testing.assert_allclose(rt["mean_s"], [0.03, 0.03, 0.05, 0.07], rtol=1e-12)
+    np.testing.assert_allclose(rt["max_s"], [0.04, 0.03, 0.05, 0.07], rtol=1e-15)
+    np.testing.assert_allclose(rt["sd_s"][:2], [0.01 * r2, 0.0], atol=1e-15)
+    assert rt["sd_s"][2:].isna().all()  # one reacted row: no spread
+
+    av = tables.avoid_distance_table(rows)
+    np.testing.assert_allclose(av["mean_m"], [0.15, 0.025], rtol=1e-12)
+    np.testing.assert_allclose(av["sd_m"], [0.05 * r2, 0.025 * r2], rtol=1e-12)
+    np.testing.assert_allclose(av["max_m"], [0.20, 0.05], rtol=1e-15)
+
+    mf = tables.measured_force_table(rows)  # run order: policy, then scenario as first seen
+    assert mf[["policy", "scenario"]].values.tolist() == [["UNIFORM", "+y:hand"], ["UNIFORM", "-x:lower"],
+                                                         ["EFFECTIVE_MASS", "+y:hand"],
+                                                         ["EFFECTIVE_MASS", "-x:lower"]]
+    np.testing.assert_allclose(mf["peak_force_n"], [125.0, 225.0, 175.0, 190.0], rtol=1e-15)
+    np.testing.assert_allclose(mf["peak_force_max_n"], [150.0, 250.0, 300.0, 320.0], rtol=1e-15)
+    np.testing.assert_allclose(mf["reacted_pct"], [100.0, 100.0, 100.0, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(mf["exceeded_pct"], [0.0, 0.0, 50.0, 50.0], rtol=1e-15)
+    np.testing.assert_allclose(mf["peak_over_iso_em"], [1.25, 2.25, 1.75, 1.90], rtol=1e-12)
+    assert np.isnan(tables.reaction_force_correlation(rows))  # 2 reacted dynamic-policy rows: too few

@@ -135,9 +135,10 @@ def test_avoid_after_a_noise_detection_finishes():
     assert (mode == rollout.Mode.AVOID_RETURN).sum() <= 5  # no return runs into its timeout
 
 
-def test_a_stalled_task_ends_the_rollout_as_timed_out():
-    """The whole step with the arm frozen at its start pose (no physics): the task makes no
-    progress, and the stall guard ends the rollout after 2 s, as a time-out (20 s)."""
+@pytest.fixture(scope="module")
+def frozen_arm():
+    """The whole jitted ``rollout.step`` of one rollout with no physics: the arm frozen at its start
+    pose, the sensors given by hand. Returns (cfg, meta, kin, prm, sens, step)."""
     import functools
 
     import jax
@@ -153,12 +154,19 @@ def test_a_stalled_task_ends_the_rollout_as_timed_out():
     d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
     mujoco.mj_forward(m, d)
     kin = kinematics.from_mujoco(m, d, meta)
-    prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], P.to_params(P.grid(scenario="none")))
+    prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0],
+                                 P.to_params(P.grid(scenario="none", policy="effective_mass")))
     z = np.float32(0.0)
     sens = TickSensors(pad_force_max_n=np.zeros(meta.n_pads, np.float32), contact_force_max_n=z,
                        contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s),
                        human_pos_m=np.array([0.0, 0.0, -5.0], np.float32))
-    step = jax.jit(functools.partial(rollout.step, cfg=cfg, meta=meta))
+    return cfg, meta, kin, prm, sens, jax.jit(functools.partial(rollout.step, cfg=cfg, meta=meta))
+
+
+def test_a_stalled_task_ends_the_rollout_as_timed_out(frozen_arm):
+    """The whole step with the arm frozen at its start pose (no physics): the task makes no
+    progress, and the stall guard ends the rollout after 2 s, as a time-out (20 s)."""
+    cfg, meta, kin, prm, sens, step = frozen_arm
     s = rollout.init(kin, meta.n_pads)
     for _ in range(250):
         s = step(s, kin, sens, prm)
@@ -166,6 +174,34 @@ def test_a_stalled_task_ends_the_rollout_as_timed_out():
     assert int(s.tick) == round(controller.STALL_TIME_S / cfg.dt_s)  # frozen since it stalled
     assert float(s.total_time_s) == pytest.approx(cfg.max_time_s)
     np.testing.assert_allclose(s.qd_cmd, 0.0)
+
+
+def test_the_step_reads_the_skin_at_30_hz_through_its_lag_and_the_policy_at_25_hz(frozen_arm):
+    """The rates ``rollout.step`` itself passes to the stages (the stage tests drive them with
+    their own): over 1 s at 100 Hz the noisy readout takes 30 new samples, the pad pressure follows
+    the first-order lag of the row's time constant, and the thresholds are recomputed 25 times plus
+    once at the start (the joint speeds change every tick, so every update changes the estimate)."""
+    import dataclasses
+
+    cfg, meta, kin, prm, sens, step = frozen_arm
+    assert (cfg.skin_hz, cfg.policy_hz, cfg.control_hz) == (30.0, 25.0, 100.0)
+    sens = dataclasses.replace(sens, pad_force_max_n=np.full(meta.n_pads, 40.0, np.float32))
+    s = rollout.init(kin, meta.n_pads)
+    samples, forces, pressure = [np.asarray(s.detection.sample)], [np.asarray(s.thresholds.force_n)], []
+    for k in range(100):
+        moving = dataclasses.replace(kin, qd=np.asarray(kin.qd) + 0.05 * (k + 1))
+        s = step(s, moving, sens, prm)
+        samples.append(np.asarray(s.detection.sample))
+        forces.append(np.asarray(s.thresholds.force_n))
+        pressure.append(float(s.detection.pressure[0]))
+    new_sample = [not np.array_equal(a, b) for a, b in zip(samples[1:], samples[:-1])]
+    assert sum(new_sample) == 30 and new_sample.index(True) == 3  # the first period ends at 33 ms, in tick 4
+    new_levels = [not np.array_equal(a, b, equal_nan=True) for a, b in zip(forces[1:], forces[:-1])]
+    assert sum(new_levels) == 26 and np.flatnonzero(new_levels)[:3].tolist() == [0, 3, 7]  # t = 0, 40, 80 ms
+    k = np.arange(1, 101)
+    frac = 40.0 / float(prm.skin.pressure_range_n)
+    np.testing.assert_allclose(pressure, frac * (1 - np.exp(-k * cfg.dt_s / float(prm.skin.pressure_tau_s))),
+                               rtol=1e-5)
 
 
 def test_paper_compat_timing_on_the_c_backend():

@@ -215,7 +215,10 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
     assert stats["malformed_by_reason"] == reasons
     assert stats["malformed"] == len(BAD_MESSAGES)
     assert stats["fresh"] >= len(BAD_MESSAGES) + 1 and stats["stopped"] == "SIGTERM"
-    assert stats["latency_us"]["n"] == stats["fresh"] and stats["latency_us"]["p99"] > 0
+    lat = stats["latency_us"]
+    # microseconds from arrival to reply: the median above the 1 us a clock read takes and below the
+    # 200 ms output period (a value in seconds or ns, or replies held to the next tick, fail)
+    assert lat["n"] == stats["fresh"] and 1.0 < lat["p50"] < 0.2e6 and lat["p50"] <= lat["p99"] <= lat["max"]
     err = "".join(udp.err)
     assert err.count("malformed message (not valid JSON)") == 1  # reported once, then counted
 
@@ -303,12 +306,17 @@ def test_run_agrees_with_the_batch_backend(run_once):
     summary = stdout.splitlines()[0]
     total = float(summary.split("total")[1].split()[0])
     reacted = "reacted in" in summary
+    reaction_ms = float(summary.split("reacted in")[1].split()[0])
+    peak_n = float(summary.split("F_peak")[1].split()[0])
     df = P.grid(policy="effective_mass", reaction="stop", scenario="+y:hand", rep=[1, 0])
     prm = P.to_params(df)
     res = backends.run(prm, rollout.SimConfig(), backend="mujoco", slots=1)  # two rows through one slot
     want = rollout.results(res.state, prm)
     assert reacted == bool(want["reacted"][1]) is True
-    assert total == pytest.approx(float(want["total_time_s"][1]), rel=0.02)
+    # the same code path (one slot, one row at a time): equal up to the summary line's rounding
+    assert abs(total - float(want["total_time_s"][1])) <= 0.005 + 1e-9
+    assert abs(reaction_ms - 1e3 * float(want["reaction_time_s"][1])) <= 0.5 + 1e-6
+    assert abs(peak_n - float(want["peak_force_n"][1])) <= 0.05 + 1e-4
 
 
 def test_replay_of_a_run_trace_reproduces_its_levels(run_once, tmp_path, capsys):

@@ -252,6 +252,17 @@ def test_each_level_fires_above_its_fraction(level, fires_at_n):
     assert int(above[-1][0].n_detections) == 1 and bool(above[-1][0].detected)
 
 
+def test_first_detection_time_is_the_first_rising_edge():
+    # fires, falls silent, fires again: two detections, and the time kept is the first one's
+    forces = [[10.0, 0.0]] * 6 + [[0.0, 0.0]] * 20 + [[10.0, 0.0]] * 10
+    out = _detect(forces, [0, 0])
+    rising = [k for k, (_, ev) in enumerate(out) if bool(ev.rising)]
+    assert len(rising) == 2 and int(out[-1][0].n_detections) == 2
+    first = (rising[0] + 1) * CFG.dt_s  # the end of the tick it began in
+    assert float(out[-1][0].first_t_s) == pytest.approx(first, abs=1e-6)
+    assert float(out[rising[1]][0].first_t_s) == pytest.approx(first, abs=1e-6)
+
+
 # ----------------------------------------------------------------------------- contact
 def _sens(pads, force, defl=0.0, onset=0.01):
     return TickSensors(f32(pads), f32(force), f32(force * 0.01), f32(defl), f32(onset), f32([0, 0, -5]))
@@ -491,6 +502,46 @@ def test_metrics_definitions():
     assert r["energy_j"] == pytest.approx(150.0**2 / (2 * 75e3))
     assert r["avoid_distance_m"] == pytest.approx(0.02)
     assert np.isnan(_results(kind=Reaction.STOP)["avoid_distance_m"])
+
+
+def _metrics_inputs(mode_before, speed_m_s, n_pads=3, **over):
+    """``metrics.Inputs`` for one tick of a hand-made rollout: pad 1 hit, no body part present."""
+    z = f32(0.0)
+    pads = jnp.zeros((n_pads, 3, 6), jnp.float32)
+    inp = dict(
+        sensors=TickSensors(jnp.zeros(n_pads), z, z, z, f32(CFG.dt_s), f32([0, 0, -5])), live=jnp.asarray(False),
+        new_contact=jnp.asarray(False), contact_pad=jnp.asarray(1),
+        pads=metrics.policies.PolicyInputs(jnp.zeros((n_pads, 3)), pads, jnp.eye(6), jnp.ones(n_pads),
+                                           jnp.zeros(n_pads, jnp.int32), jnp.asarray(False)),
+        policy=metrics.policies.policy_params(), levels_before=jnp.zeros(n_pads, jnp.int32),
+        force_est_before_n=jnp.zeros(n_pads), mass_est_before_kg=jnp.zeros(n_pads), hit_speed_m_s=f32(speed_m_s),
+        mode_before=jnp.asarray(mode_before), dt_s=f32(CFG.dt_s), point_vel_m_s=jnp.zeros((n_pads, 3)),
+        point_jacp=pads, mass_matrix=jnp.eye(6), mode_after=jnp.asarray(mode_before), continued=jnp.asarray(False))
+    inp.update(over)
+    return metrics.Inputs(**inp)
+
+
+def test_avoid_distance_is_the_hit_pads_travel_while_moving_away():
+    # 3 ticks away at 0.4 m/s, 2 at 0.2 m/s, then returning and stopped: 3 x 4 mm + 2 x 2 mm = 16 mm
+    prm = HumanParams(*([f32(0.0)] * 10))
+    prm = types_ns(human=dataclasses.replace(prm, stiffness_n_m=f32(75e3), pad_stiffness_n_m=f32(25e3)))
+    ms = metrics.init(3)
+    seq = [(Mode.AVOID_AWAY, 0.4)] * 3 + [(Mode.AVOID_AWAY, 0.2)] * 2 + [(Mode.AVOID_RETURN, 0.5),
+                                                                       (Mode.STOPPED, 0.5), (Mode.TASK, 0.5)]
+    for mode, v in seq:
+        ms, _ = metrics.update(ms, _metrics_inputs(mode, v), prm)
+    assert float(ms.avoid_distance_m) == pytest.approx(0.016, abs=1e-7)
+    assert int(ms.n_interruptions) == 0  # the mode never changed within one tick (mode_after = mode_before)
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.STOPPED)), prm)
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.STOPPED, 0.0), prm)  # still stopped: not a new one
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.AVOID_AWAY)), prm)
+    assert int(ms.n_interruptions) == 2
+
+
+def types_ns(**kw):
+    import types
+
+    return types.SimpleNamespace(**kw)
 
 
 def test_reacted_needs_a_detection_after_the_contact():

@@ -57,3 +57,32 @@ def apply_human(qpos, qvel, cmd, pose, meta: ModelMeta, xp=np):
     at_rest = ((dof >= v) & (dof < v + 6)) | (dof == meta.spring_dof_adr)
     change = cmd != HumanCmd.NONE
     return xp.where(change, placed, qpos), xp.where(change & at_rest, 0.0, qvel)
+
+
+class EngineStalled(RuntimeError):
+    """A slot engine had rows left and none finished for longer than any rollout can last: a bug in
+    the engine (every rollout ends by its time limit), raised with the rows it left unfinished."""
+
+    def __init__(self, rows, ticks: int):
+        self.rows = np.asarray(rows, np.int64)
+        shown = ", ".join(map(str, self.rows[:10])) + (" ..." if self.rows.size > 10 else "")
+        super().__init__(f"the slot engine made no progress for {ticks} ticks; {self.rows.size} rows not finished: "
+                         f"{shown}")
+
+
+class ProgressGuard:
+    """Ticks run since a row last finished. A slot engine that runs longer than ``n_ticks`` (the time
+    limit, after which every rollout is done) plus ``slack_ticks`` with rows left and none finishing
+    is stuck: ``update`` raises ``EngineStalled`` instead of letting it spin."""
+
+    def __init__(self, n_ticks: int, slack_ticks: int = 1):
+        self.limit, self.done, self.since = n_ticks + slack_ticks, -1, 0
+
+    def update(self, n_done: int, ticks: int, unfinished) -> None:
+        """After ``ticks`` more ticks with ``n_done`` rows finished; ``unfinished()`` names the rest."""
+        if n_done > self.done:
+            self.done, self.since = n_done, 0
+            return
+        self.since += ticks
+        if self.since > self.limit:
+            raise EngineStalled(unfinished(), self.since)

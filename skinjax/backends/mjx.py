@@ -14,7 +14,7 @@ import numpy as np
 
 from skinjax import kinematics, rollout
 from skinjax._mjx import mjx as _mjx
-from skinjax.backends.common import apply_human, longest_first, reduce_sensors, sensing_torques
+from skinjax.backends.common import ProgressGuard, apply_human, longest_first, reduce_sensors, sensing_torques
 from skinjax.backends.mujoco_c import Result
 from skinjax.model import ModelMeta, human_body, load_model, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
@@ -150,10 +150,10 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
             return kinematics.from_mjx(kin_mx, dj, meta)
         return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
-    def tick_one(mxi, d, cs, p):
+    def tick_one(mxi, d, cs, p, limit):
         d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits)
         kin = kin_of(mxi, d)
-        cs = rollout.step(cs, kin, sens, p, cfg, meta)
+        cs = rollout.step(cs, kin, sens, p, cfg, meta, limit)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
         return d.replace(qpos=qpos, qvel=qvel), cs, rollout.trace_row(cs, kin)
 
@@ -170,25 +170,27 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
     return mx, meta, tick_one, initial
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
 def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
-    """Lock-step: the whole batch from start to the end of its slowest rollout."""
+    """Lock-step: the whole batch from start to the end of its slowest rollout. Without traces one
+    compiled function serves every time limit (``run_batch(params, limit)``); a trace's horizon is
+    its scan's length."""
     mx, meta, tick_one, initial = _stages(cfg, impl, solver)
 
     @jax.jit
-    def run_batch(params):
+    def run_batch(params, limit):
         mxb, axes = batched_model(mx, meta, params)
         d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=params.policy_id.shape[0]), in_axes=(axes,))(mxb)
-        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0))
+        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
 
         def tick(c, _):
-            d, cs, row = vtick(mxb, c[0], c[1], params)
+            d, cs, row = vtick(mxb, c[0], c[1], params, limit)
             return (d, cs), (row if trace else None)
 
         if trace:  # every tick is recorded, so the horizon is fixed (done rollouts stay frozen)
             (_, cs), rows = jax.lax.scan(tick, (d0, cs0), None, length=cfg.n_ticks)
             return cs, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rows)
-        n_chunks = -(-cfg.n_ticks // chunk_ticks)
+        n_chunks = -(-limit[0] // chunk_ticks)
 
         def chunk(carry):
             d, cs, i = carry
@@ -234,7 +236,7 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
         out = jax.tree_util.tree_map(lambda o, r: o.at[idx].set(r, mode="drop"), out, rollout.record(cs))
         return d, cs, jnp.where(finished, -1, slot_row), next_row, out, n_done + finished.sum(dtype=jnp.int32)
 
-    def chunk(carry, table, n_rows):
+    def chunk(carry, table, n_rows, limit):
         d, cs, slot_row, next_row, out, n_done = bank(carry)
         free = slot_row < 0
         cand = next_row + jnp.cumsum(free, dtype=jnp.int32) - 1
@@ -250,16 +252,18 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
 
         d, cs = jax.lax.cond(jnp.any(take), reset, lambda dc: dc, (d, cs))
         cs = dataclasses.replace(cs, done=cs.done | (slot_row < 0))  # idle slots stay frozen
-        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0))
-        (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], p)[:2], None), (d, cs), None,
+        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
+        (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], p, limit)[:2], None), (d, cs), None,
                                   length=chunk_ticks)
         finished = n_done + (cs.done & (slot_row >= 0)).sum(dtype=jnp.int32)
         return (d, cs, slot_row, next_row, out, n_done), finished
 
-    smap = lambda f, n_in, out_specs: jax.shard_map(f, mesh=mesh, in_specs=(D,) * n_in, out_specs=out_specs,
-                                                    check_vma=False)
-    return (mesh, jax.jit(smap(start, 1, D)), jax.jit(smap(chunk, 3, (D, D)), donate_argnums=0),
-            jax.jit(smap(bank, 1, D), donate_argnums=0))
+    smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                                                        check_vma=False)
+    # the time limit is replicated: every device's slots run to the same one
+    return (mesh, jax.jit(smap(start, (D,), D)),
+            jax.jit(smap(chunk, (D, D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
+            jax.jit(smap(bank, (D,), D), donate_argnums=0))
 
 
 def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: int, slots: int | None,
@@ -269,30 +273,59 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: i
     local = jax.local_devices()
     n_dev = devices or len(local)
     B = int(np.asarray(params.policy_id).shape[0])
-    rows = -(-B // n_dev)  # per device
-    # longest first (common.longest_first); the j-th longest row goes to device j mod n_dev: every
-    # device gets a like mix
-    by_len = longest_first(params.task.v_max_m_s, B)
-    ids = np.concatenate([by_len, np.arange(B, rows * n_dev)])
-    order = ids.reshape(rows, n_dev).T.reshape(-1)  # device-major global row ids
-    n_rows = np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
+    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
     n_slots = int(min(slots or DEFAULT_SLOTS, rows))
-    mesh, start, chunk, bank = _refill_fns(cfg, impl, chunk_ticks, n_slots, tuple(local[:n_dev]), solver)
+    mesh, start, chunk, bank = _refill_fns(cfg.without_time_limit(), impl, chunk_ticks, n_slots, tuple(local[:n_dev]),
+                                           solver)
+    limit = rollout.time_limit(cfg)
     put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     n_rows_d = put(n_rows)
-    pending = chunk(start(table), table, n_rows_d)
+    guard = ProgressGuard(cfg.n_ticks, slack_ticks=2 * chunk_ticks)
+    pending = chunk(start(table), table, n_rows_d, limit)
     while True:  # one call queued behind the one we wait for: the devices never idle between chunks
-        queued = chunk(pending[0], table, n_rows_d)
+        queued = chunk(pending[0], table, n_rows_d, limit)
         done = int(np.asarray(pending[1]).sum())
         if progress is not None:
             progress(done)
         if done >= B:
             break
+        guard.update(done, chunk_ticks, lambda q=queued: _unfinished(bank(q[0]), order, rows, B))
         pending = queued
     out = jax.tree_util.tree_map(np.asarray, bank(queued[0])[4])
-    pos = np.argsort(np.where(order < B, order, np.iinfo(np.int64).max), kind="stable")[:B]
-    return Result(jax.tree_util.tree_map(lambda x: x[pos], out), params, None)
+    return Result(jax.tree_util.tree_map(lambda x: x[row_positions(order, B)], out), params, None)
+
+
+def device_queues(v_max_m_s, B: int, n_dev: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Each device's queue of rows: longest first (``common.longest_first``), the j-th longest row to
+    device j mod n_dev, so every device gets a like mix. Returns ``order`` (n_dev * rows,) the
+    device-major table's row ids (ids >= B pad a short queue at its end), ``n_rows`` (n_dev,) the
+    real rows of each queue (``_device_rows``) and ``rows`` the queue length."""
+    rows = -(-B // n_dev)
+    ids = np.concatenate([longest_first(v_max_m_s, B), np.arange(B, rows * n_dev)])
+    return ids.reshape(rows, n_dev).T.reshape(-1), _device_rows(B, n_dev), rows
+
+
+def row_positions(order: np.ndarray, B: int) -> np.ndarray:
+    """(B,) the table position of each row id 0..B-1: the device-major table back in row order."""
+    return np.argsort(np.where(order < B, order, np.iinfo(np.int64).max), kind="stable")[:B]
+
+
+def _device_rows(B: int, n_dev: int) -> np.ndarray:
+    """(n_dev,) real rows in each device's queue: the k-th device takes rows k, k + n_dev, ... of the order."""
+    return np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
+
+
+def _unfinished(carry, order: np.ndarray, rows: int, B: int) -> np.ndarray:
+    """The caller's row ids a banked refill ``carry`` has not finished: those in its slots and those
+    its devices' queues have not handed out (``order``: device-major table position -> row id)."""
+    slot_row, next_row = np.asarray(carry[2]), np.asarray(carry[3])
+    n_dev = next_row.size
+    local = [slot_row.reshape(n_dev, -1)[k] for k in range(n_dev)]
+    pos = np.concatenate([k * rows + np.concatenate([r[r >= 0], np.arange(next_row[k], rows)])
+                          for k, r in enumerate(local)]).astype(np.int64)
+    ids = order[pos]
+    return np.sort(ids[ids < B])
 
 
 DEFAULT_SLOTS = 65_536
@@ -352,6 +385,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax
         raise InputError("passive_arm", "the passive-arm validation runs on the mujoco backend only")
     if refill and not trace:
         return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress, solver)
-    cs, traces = _compiled(cfg, impl, chunk_ticks, trace, solver)(jax.tree_util.tree_map(jnp.asarray, params))
+    key = cfg if trace else cfg.without_time_limit()
+    cs, traces = _compiled(key, impl, chunk_ticks, trace, solver)(jax.tree_util.tree_map(jnp.asarray, params),
+                                                                  rollout.time_limit(cfg))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if trace else None)

@@ -19,7 +19,14 @@ import mujoco
 import numpy as np
 
 from skinjax import kinematics, rollout
-from skinjax.backends.common import apply_human, longest_first, reduce_sensors, sensing_torques
+from skinjax.backends.common import (
+    EngineStalled,
+    ProgressGuard,
+    apply_human,
+    longest_first,
+    reduce_sensors,
+    sensing_torques,
+)
 from skinjax.model import load_model, set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 from skinjax.rollout.types import ContactType
@@ -62,11 +69,19 @@ def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
     return d, s0
 
 
-@functools.lru_cache(maxsize=8)
 def _compiled(cfg: SimConfig):
+    """The model and the jitted per-tick functions of ``cfg``; one set for every time limit (the
+    limit is an argument of ``step``), kept for the process: the tests and a sweep's chunks run
+    a few configs many times, and a config evicted would compile again."""
+    return _compiled_for(cfg.without_time_limit())
+
+
+@functools.cache
+def _compiled_for(cfg: SimConfig):
     m, meta = load_model(cfg.mass_set, cfg.robot_key)
     chain = kinematics.ArmChain(m, meta)
-    step = jax.jit(jax.vmap(functools.partial(rollout.step, cfg=cfg, meta=meta)))
+    step = jax.jit(jax.vmap(lambda s, kin, sens, p, limit: rollout.step(s, kin, sens, p, cfg, meta, limit),
+                            in_axes=(0, 0, 0, 0, None)))
     init = jax.jit(jax.vmap(functools.partial(rollout.init, n_pads=meta.n_pads, cfg=cfg)))
 
     def kin_update(kin, qpos, qvel, stepped, unstable):
@@ -309,6 +324,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     # rows in the order slots take them; with a slot per row (traces too: slot = row) in row order
     queue = longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B)
     next_row = n_done = 0  # next_row: position in the queue
+    banked = np.zeros(B, bool)
     lock = threading.Lock()  # the row queue, ``out`` and ``progress``
     stop = threading.Event()  # another group failed or the caller was interrupted
     dt_phys = m.opt.timestep
@@ -316,6 +332,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     ctrl_spec = mujoco.mjtState.mjSTATE_CTRL.value
     full_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     torques = sensing_torques(meta)  # no skin: the joint torques of each tick (docs/method.md §15.3)
+    limit = rollout.time_limit(cfg)
 
     def bank_and_refill(g: _Slots) -> None:
         nonlocal out, next_row, n_done
@@ -324,11 +341,12 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             if finished.any():  # bank finished rows, free their slots
                 rec = jax.tree_util.tree_map(np.asarray, rollout.record(g.cs))
                 out = _put_rows(out, rec, g.row[finished], B, finished)
+                banked[g.row[finished]] = True
                 n_done += int(finished.sum())
                 g.row[finished] = -1
                 if progress is not None:
                     progress(n_done)
-            free = np.nonzero(g.row < 0)[0][:B - next_row]
+            free = np.nonzero(g.row < 0)[0][:len(queue) - next_row]
             new_rows = queue[next_row:next_row + free.size]
             next_row += free.size
         if free.size:  # refill from the queue
@@ -373,7 +391,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
         stepped[active], bad[active[unstable]] = True, True
         with jax.enable_x64(True):  # kinematics of all stepped rollouts at once, jitted
             g.kin = kin_update(g.kin, g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], stepped, bad)
-        g.cs = step(g.cs, g.kin, sens, g.p)
+        g.cs = step(g.cs, g.kin, sens, g.p, limit)
         cmd, pose = jax.device_get((g.cs.human.cmd, g.cs.human.pose))
         g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv] = apply_human(
             g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], cmd, pose.astype(np.float64), meta)
@@ -390,9 +408,11 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
     def work(g: _Slots) -> None:
         clock = time.perf_counter
         acc = dict.fromkeys(stage_s, 0.0)
+        guard = ProgressGuard(cfg.n_ticks)
         with mj_rollout.Rollout(nthread=g.nthread) as runner:
             bank_and_refill(g)
             while (g.row >= 0).any() and not stop.is_set():
+                guard.update(n_done, 1, lambda: np.flatnonzero(~banked))
                 t0 = clock()
                 physics(g, runner)
                 t1 = clock()
@@ -417,5 +437,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
                     f.result()  # the first failure, at once
             finally:
                 stop.set()
+    if not banked.all():  # the slots ran dry with rows the queue never handed out
+        raise EngineStalled(np.flatnonzero(~banked), stage_s["ticks"])
     traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None
     return Result(out, params, traces, stage_s)

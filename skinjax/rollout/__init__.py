@@ -5,7 +5,7 @@ stage (``task``, ``contact``, ``thresholds``, ``detection``, ``reaction``, ``hum
 has ``init`` and ``update(sub, inputs, params, cfg) -> (sub, events)``; ``step`` composes them.
 """
 from skinjax.rollout.metrics import METRIC_COLUMNS, Record, record, results
-from skinjax.rollout.step import TRACE_FIELDS, init, step, trace_row
+from skinjax.rollout.step import TRACE_FIELDS, init, step, time_limit, trace_row
 from skinjax.rollout.types import (
     PAPER_REACTIONS,
     REACTIONS,
@@ -19,4 +19,5 @@ from skinjax.rollout.types import (
 )
 
 __all__ = ["METRIC_COLUMNS", "PAPER_REACTIONS", "REACTIONS", "TRACE_FIELDS", "HumanCmd", "Mode", "Reaction", "Record",
-           "RolloutParams", "SimConfig", "State", "TickSensors", "init", "record", "results", "step", "trace_row"]
+           "RolloutParams", "SimConfig", "State", "TickSensors", "init", "record", "results", "step", "time_limit",
+           "trace_row"]

@@ -12,6 +12,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax.kinematics import Kinematics
@@ -36,8 +37,16 @@ def init(kin: Kinematics, n_pads: int, cfg: SimConfig | None = None) -> State:
     )
 
 
-def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: SimConfig, meta: ModelMeta) -> State:
-    """Advance one control tick."""
+def time_limit(cfg: SimConfig) -> tuple[np.int32, np.float32]:
+    """The time limit as ``step`` takes it: (ticks, seconds), the seconds rounded once from float64."""
+    return np.int32(cfg.n_ticks), np.float32(cfg.n_ticks * cfg.dt_s)
+
+
+def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: SimConfig, meta: ModelMeta,
+         limit=None) -> State:
+    """Advance one control tick. ``limit``: the time limit, ``time_limit(cfg)`` if None; the backends
+    pass it traced, so a new limit does not compile the step again."""
+    n_ticks, limit_s = time_limit(cfg) if limit is None else limit
     kin = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), kin)
     t = (s.tick + 1).astype(jnp.float32) * jnp.float32(cfg.dt_s)  # from the tick count: no float32 drift
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((kin, sens))]))
@@ -82,7 +91,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
                               con.ended, con.end_t_s, tev.phase_time_s), p.human, cfg, meta)
 
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
-    timed_out = ((s.tick + 1 >= cfg.n_ticks) | tev.stalled) & ~tev.done
+    timed_out = ((s.tick + 1 >= n_ticks) | tev.stalled) & ~tev.done
     done = tev.done | timed_out
     chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
     chain = (kin.pad_frame_jacp[rea.pad], kin.body_jacr[chain_len - 1], jnp.minimum(chain_len, meta.n_joints),
@@ -96,7 +105,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
         jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix, rea.mode,
         dev.rising & (p.reaction.kind == Reaction.DECIDE) & ~stop), p)
 
-    end_t = jnp.where(timed_out, jnp.float32(cfg.n_ticks * cfg.dt_s), t)  # a time-out counts the full limit
+    end_t = jnp.where(timed_out, jnp.asarray(limit_s, jnp.float32), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,
                 total_time_s=jnp.where(done, end_t, s.total_time_s), qd_cmd=qd_cmd, task=tsk, contact=con,
                 thresholds=thr, detection=det, reaction=rea, human=hum, metrics=met)

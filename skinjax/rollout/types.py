@@ -138,6 +138,11 @@ class SimConfig:
     def n_ticks(self) -> int:
         return int(math.ceil(self.max_time_s * self.control_hz))
 
+    def without_time_limit(self) -> SimConfig:
+        """This config at the default time limit: what compiled code is keyed on. The limit reaches
+        ``rollout.step`` traced instead (``rollout.time_limit``), so one compiled step serves every limit."""
+        return dataclasses.replace(self, max_time_s=D.MAX_TIME_S)
+
 
 # ----------------------------------------------------------------------------- parameters
 @pytree_dataclass
