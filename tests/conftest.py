@@ -9,15 +9,27 @@ import pytest
 # compiled again (a new jit of the same step, a worker or CLI subprocess, which inherit the
 # variable) loads it instead of compiling, and no run's timing rests on a cache an earlier run
 # left behind. SKINJAX_TEST_COMPILE_CACHE=DIR keeps one across runs (local iteration only).
-if os.environ.get("SKINJAX_TEST_COMPILE_CACHE"):
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["SKINJAX_TEST_COMPILE_CACHE"]
-else:
+# The xdist workers inherit the variable from the controlling process and share its directory.
+if not os.environ.get("SKINJAX_TEST_COMPILE_CACHE"):
     _cache = tempfile.mkdtemp(prefix="skinjax-test-jax-")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ["SKINJAX_TEST_COMPILE_CACHE"] = _cache
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["SKINJAX_TEST_COMPILE_CACHE"]
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
 
 import numpy as np
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Work units of ``--dist loadgroup`` (pytest-xdist): a test file's tests run on one worker, so
+    its module and session fixtures are made once; tests marked ``xdist_group("mjx")`` run on one
+    worker, which compiles the small MJX batches they share once."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+    # the MJX group first: its worker is busy longest, so it starts before the others' files
+    items.sort(key=lambda item: item.get_closest_marker("xdist_group").args[0] != "mjx")
 
 
 @pytest.fixture(scope="session")
@@ -51,3 +63,4 @@ def impulse_mass(m, meta, q, body, point, u, impulse_ns=1e-3):
     mujoco.mj_applyFT(m2, d, u * impulse_ns / m2.opt.timestep, np.zeros(3), point, body, d.qfrc_applied)
     mujoco.mj_step(m2, d)
     return impulse_ns / float(jp @ d.qvel @ u)
+

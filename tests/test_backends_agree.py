@@ -1,11 +1,14 @@
 """MJX (float32) and MuJoCo C (float64) run the same rollouts and must agree.
 
-On the CPU, MJX steps this model at a few hundred env-steps/s, so CI runs three rollouts to the end
-of the task (-x:hand with STOP; -x:lower with AVOID and another body mass and spring; +y:hand
-clamped against a support, quasi-static, with STOP) and, in the paper-compatible mode (the authors'
-robot, skin, AVOID and timing), two (-x:lower with AVOID, -x:hand with EFFECTIVE_MASS and STOP, both
-against the static obstacle); ``SKINJAX_FULL_AGREEMENT=1`` (or a GPU) runs all 9 scenarios x 2
-reactions x 2 policies x both contact types, in both modes.
+Default tier: four rollouts to 0.45 s, past their contact (at 0.31 s), detection, reaction and peak (the body part
+comes at 20 % of the +y phase): STOP on the hand, AVOID on the lower arm with another body mass and
+spring (MJX's in_axes model tree), a quasi-static clamp with STOP, EFFECTIVE_MASS with AVOID; on MJX
+in lock-step, the compiled batch ``test_refill`` shares. Slow tier (``-m slow``; on the CPU MJX steps
+this model at a few hundred env-steps/s): three rollouts to the end of the task (-x:hand with STOP;
+-x:lower with AVOID, another mass and spring; +y:hand clamped, STOP) and, in the paper-compatible mode
+(the authors' robot, skin, AVOID and timing), two (-x:lower with AVOID, -x:hand with EFFECTIVE_MASS and
+STOP, both against the static obstacle), and those modes' levels tick by tick; ``SKINJAX_FULL_AGREEMENT=1``
+(or a GPU) runs all 9 scenarios x 2 reactions x 2 policies x both contact types, in both modes.
 
 Tolerances: on an H100 the peak forces agreed to 0.03 % and, but for two clamps, every time to the
 tick (``results/bench/agreement_gpu.md``), so forces are held to 0.2 % and times to one tick.
@@ -52,13 +55,40 @@ def both_backends(request):
     return runner.run_frame(df, cfg, backend="mujoco"), runner.run_frame(df, cfg, backend="mjx")
 
 
+# four rows of the default tier: one MJX batch shape with test_refill's (4 rows, lock-step, 4-tick chunks)
+SHORT = pd.concat([P.grid(policy="uniform", reaction="stop", scenario="+y:hand"),
+                   P.grid(policy="uniform", reaction="avoid", scenario="+y:lower", human_mass_kg=2.0,
+                          stiffness_n_m=40e3),
+                   P.grid(policy="uniform", reaction="stop", scenario="+y:hand", contact_type="quasi_static"),
+                   P.grid(policy="effective_mass", reaction="avoid", scenario="+y:hand")],
+                  ignore_index=True).assign(trigger_progress=0.2, trigger_jitter=0.0)
+
+
+@pytest.mark.xdist_group("mjx")
+def test_short_rollouts_agree_through_contact_and_reaction():
+    from skinjax import backends
+
+    prm, cfg = P.to_params(SHORT), rollout.SimConfig(max_time_s=0.45)
+    frame = lambda res: SHORT.assign(**rollout.results(res.state, prm))
+    c = frame(backends.run(prm, cfg, backend="mujoco"))
+    x = frame(backends.run(prm, cfg, backend="mjx", refill=False, chunk_ticks=4))
+    assert c["timed_out"].all()  # the horizon ends before the task: every row is compared mid-task
+    assert c["level_at_impact"].tolist() == [0, 0, 0, 1] and (c["avoid_distance_m"][[1, 3]] > 0.005).all()
+    _assert_agree(c, x)
+
+
+@pytest.mark.slow
 def test_same_reactions_times_and_forces(both_backends):
     c, x = both_backends
+    assert not c["timed_out"].any()
+    _assert_agree(c, x)
+
+
+def _assert_agree(c, x):
     print("\nMuJoCo C:\n", c[SHOW].round(4).to_string(), "\nMJX:\n", x[SHOW].round(4).to_string())
     assert not c["nonfinite"].any() and not x["nonfinite"].any()
     assert c["contact"].all(), "every scenario must hit the body part"
     assert c.loc[c.policy == "uniform", "reacted"].all(), "the most sensitive skin must detect every contact"
-    assert not c["timed_out"].any()
     # A clamp (quasi-static) under STOP fires, stops, releases, presses again: how often it re-fires
     # depends on a noisy pressure hovering at a threshold, where float32 and float64 may part. On an
     # H100 (results/bench/agreement_gpu.md) 142 of 144 rows agreed exactly; 2 clamps did not (3 vs 2
@@ -115,6 +145,7 @@ def test_batched_arm_kinematics_equal_mujoco_c(mass_set, robot):
         np.testing.assert_allclose(np.asarray(v), getattr(ref, name), rtol=0, atol=1e-12, err_msg=name)
 
 
+@pytest.mark.slow
 def test_paper_compat_levels_agree_tick_by_tick():
     """The paper-compatible policies (chain-truncated inertia, frame Jacobians, base mass) on MJX
     and MuJoCo C: the same level on every pad at every tick of the task's first 0.6 s (the levels

@@ -24,11 +24,14 @@ def random_states(n, seed=0):
     return r.uniform(-np.pi, np.pi, (n, 6)), r.uniform(-1.0, 1.0, (n, 6))
 
 
-@pytest.fixture(scope="session")
-def mjx_kin(model):
+@pytest.fixture(scope="module", params=["nominal", "authors"])
+def mjx_kin(request):
+    """(model, meta, MJX kinematics of it) for our UR10e and the authors' (the paper-compatible mode
+    reads its chains: body Jacobians, inertias and pad frames; the slow tier runs its rollouts)."""
     from skinjax._mjx import mjx
+    from skinjax.model import load_model
 
-    m, meta = model
+    m, meta = load_model("paper", request.param)
     mx = mjx().put_model(m)
     d0 = mjx().make_data(m)
 
@@ -37,7 +40,7 @@ def mjx_kin(model):
         d = d0.replace(qpos=qpos, qvel=qvel)
         return kinematics.from_mjx(mx, kinematics.refresh_mjx(mx, d), meta)
 
-    return f
+    return m, meta, f
 
 
 def c_kin(m, meta, q, qd):
@@ -85,8 +88,8 @@ KIN_TOL = {
 }
 
 
-def test_mjx_matches_mujoco_c(model, mjx_kin):
-    m, meta = model
+def test_mjx_matches_mujoco_c(mjx_kin):
+    m, meta, mjx_kin = mjx_kin
     names = [f.name for f in dataclasses.fields(kinematics.Kinematics)]
     assert sorted(names) == sorted(KIN_TOL), "every Kinematics field needs a stated tolerance"
     qs, qds = random_states(8, seed=1)

@@ -25,19 +25,34 @@ def _same(a, b, prm, rtol=0.0):
             np.testing.assert_array_equal(y, x, err_msg=k)
 
 
-def test_mujoco_refill_equals_lockstep_for_rollouts_10x_apart():
-    # 0.1 m/s rollouts run the full 25 s (2.2 k ticks), 1 m/s ones end after 270-500 ticks
-    df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=["+y:hand", "-x:lower"],
-                v_max_m_s=[0.1, 1.0])
-    prm = P.to_params(df)
-    cfg = rollout.SimConfig(max_time_s=25.0)
+def _mujoco_refill_equals_lockstep(prm, cfg):
     lock = mujoco_c.run(prm, cfg)
-    ticks = np.asarray(lock.state.ticks)
-    assert ticks.max() >= 4 * ticks.min() and ticks[df.v_max_m_s.to_numpy() == 1.0].max() * 4 < ticks.max()
     _same(lock, mujoco_c.run(prm, cfg, slots=3), prm)
     # slot groups stepped by their own threads take rows from one queue in whatever order they
     # free up: the same results (3 groups of 2 slots, so the queue is shared while rows remain)
     _same(lock, mujoco_c.run(prm, cfg, slots=5, groups=3), prm)
+    return np.asarray(lock.state.ticks)
+
+
+def test_mujoco_refill_equals_lockstep_for_rollouts_of_many_lengths():
+    # the queue refilled many times, with contacts and both reactions: 0.25 m/s rows end at the
+    # time limit (300 ticks), 1.5 m/s ones after 246-258, a non-finite row in its first tick
+    df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario="+y:hand",
+                v_max_m_s=[0.25, 1.5]).assign(trigger_progress=0.2, trigger_jitter=0.0)
+    prm = P.to_params(df)
+    prm.task.v_max_m_s[2] = np.nan
+    ticks = _mujoco_refill_equals_lockstep(prm, rollout.SimConfig(max_time_s=3.0))
+    assert ticks.tolist() == [300, ticks[1], 1, ticks[3], 300, ticks[5], 300, ticks[7]]
+    assert 240 < ticks[1::2].min() and ticks[1::2].max() < 260, ticks
+
+
+@pytest.mark.slow
+def test_mujoco_refill_equals_lockstep_for_rollouts_10x_apart():
+    # 0.1 m/s rollouts run the full 25 s (2.2 k ticks), 1 m/s ones end after 270-500 ticks
+    df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop", "avoid"], scenario=["+y:hand", "-x:lower"],
+                v_max_m_s=[0.1, 1.0])
+    ticks = _mujoco_refill_equals_lockstep(P.to_params(df), rollout.SimConfig(max_time_s=25.0))
+    assert ticks.max() >= 4 * ticks.min() and ticks[df.v_max_m_s.to_numpy() == 1.0].max() * 4 < ticks.max()
 
 
 def test_mujoco_worker_processes_give_the_same_rows():
@@ -45,8 +60,10 @@ def test_mujoco_worker_processes_give_the_same_rows():
     # MuJoCo threads): the rows come back in row order, bit for bit, with progress up to all rows
     df = P.grid(policy=["uniform", "effective_mass"], reaction=["stop"], scenario=["+y:hand", "-x:lower", "none"],
                 v_max_m_s=[0.5, 1.0])
-    prm, cfg = P.to_params(df), rollout.SimConfig(max_time_s=3.0)
-    one, seen = mujoco_c.run(prm, cfg, slots=4), []
+    prm, cfg = P.to_params(df), rollout.SimConfig(max_time_s=1.5)
+    # the reference at each worker's slot count (2): the workers load its compiled step from the
+    # session's compile cache instead of compiling it again
+    one, seen = mujoco_c.run(prm, cfg, slots=2), []
     two = mujoco_c.run(prm, cfg, slots=4, workers=2, progress=seen.append)
     _same(one, two, prm)
     assert seen == sorted(seen) and seen[-1] == len(df)
@@ -103,11 +120,12 @@ def test_workers_exit_when_their_caller_is_killed(tmp_path):
 
 @pytest.fixture(scope="module")
 def mjx_rows():
-    """Four MJX rollouts; row 1 turns non-finite in its first tick, so it ends 20x sooner than the
-    others and its slot is refilled (CPU MJX is slow: a short horizon keeps this test small)."""
+    """Four MJX rollouts; row 1 turns non-finite in its first tick, so it ends 10x sooner than the
+    others and its slot is refilled (CPU MJX is slow: a short horizon keeps this test small). The
+    batch shape of test_backends_agree's lock-step run: one compile for both."""
     prm = P.to_params(P.grid(policy=["uniform", "effective_mass"], scenario=["+y:hand", "none"]))
     prm.task.v_max_m_s[1] = np.nan
-    return prm, rollout.SimConfig(max_time_s=0.2)
+    return prm, rollout.SimConfig(max_time_s=0.1)
 
 
 @pytest.fixture(scope="module")
@@ -116,19 +134,22 @@ def mjx_refill(mjx_rows):
     return mjx.run(prm, cfg, slots=2, chunk_ticks=4)
 
 
+@pytest.mark.xdist_group("mjx")
 def test_mjx_refill_equals_lockstep(mjx_rows, mjx_refill):
     prm, cfg = mjx_rows
     lock = mjx.run(prm, cfg, refill=False, chunk_ticks=4)
-    np.testing.assert_array_equal(mjx_refill.state.ticks, [20, 1, 20, 20])
+    np.testing.assert_array_equal(mjx_refill.state.ticks, [10, 1, 10, 10])
     assert mjx_refill.state.nonfinite.tolist() == [False, True, False, False]
     _same(lock, mjx_refill, prm, rtol=1e-5)
 
 
+@pytest.mark.xdist_group("mjx")
 def test_a_refill_that_stops_handing_out_rows_raises_naming_them(mjx_rows, mjx_refill, monkeypatch):
     """An off-by-one in the queue (one row never handed out): the loop would wait forever for it;
     the progress guard raises within the time limit's worth of chunks and names the row. The same
     compiled functions as ``mjx_refill`` (the queue sizes are an argument)."""
-    prm, cfg = mjx_rows
+    prm, _ = mjx_rows
+    cfg = rollout.SimConfig(max_time_s=0.05)  # the limit is an argument: no new compile
     order, _, _ = mjx.device_queues(prm.task.v_max_m_s, 4, 1)
     real = mjx._device_rows
     monkeypatch.setattr(mjx, "_device_rows", lambda B, n: real(B, n) - 1)
@@ -179,11 +200,12 @@ import jax
 assert len(jax.local_devices()) == 4
 prm = P.to_params(P.grid(policy=["uniform", "effective_mass"], scenario=["+y:hand", "none"]))
 prm.task.v_max_m_s[1] = np.nan
-res = mjx.run(prm, rollout.SimConfig(max_time_s=0.2), slots=2, chunk_ticks=4, devices=4)
+res = mjx.run(prm, rollout.SimConfig(max_time_s=0.1), slots=2, chunk_ticks=4, devices=4)
 pd.DataFrame(rollout.results(res.state, prm)).to_parquet(sys.argv[1])
 """
 
 
+@pytest.mark.slow
 def test_mjx_sharded_over_4_devices_equals_1(mjx_rows, mjx_refill, tmp_path):
     prm, _ = mjx_rows
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")

@@ -102,6 +102,32 @@ def test_unwritable_out_fails_before_simulating(tmp_path, capsys):
     assert rc == 2 and len(err) == 1 and "--out" in err[0]
 
 
+def test_committed_rollouts_are_reproduced_row_by_row():
+    """Twelve rows of the committed default run (``results/paper/rollouts.parquet``), both contact
+    types, every policy and reaction, run again: the same integers and flags, floats to float32's
+    rounding (the slow tier reruns all 720 transient rows into the committed tables)."""
+    from skinjax import params as P
+    from skinjax.rollout import METRIC_COLUMNS
+    from skinjax.sweeps import runner
+
+    committed = pd.read_parquet(RESULTS / "rollouts.parquet")
+    pick = (committed.groupby(["contact_type", "policy", "reaction"], sort=False).sample(1, random_state=3)
+            .sort_index().head(12))
+    assert set(pick.contact_type) == {"transient", "quasi_static"} and pick.policy.nunique() == 4
+    again = runner.run_frame(pick[list(P.DEFAULTS) + ["rep"]].reset_index(drop=True))
+    want = pick.reset_index(drop=True)
+    assert want["contact"].any() and want["reacted"].any()
+    cols = [c for c in METRIC_COLUMNS if c in want]  # columns newer than the committed run are not in it
+    assert len(cols) >= len(METRIC_COLUMNS) - 2
+    for col in cols:
+        a, b = again[col].to_numpy(), want[col].to_numpy()
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9, err_msg=col)  # measured: <= 2 float32 ulp
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=col)
+
+
+@pytest.mark.slow
 def test_default_run_matches_the_committed_tables(tmp_path):
     """The full default experiment (720 rollouts, ~1-3 min on 2 cores) gives the committed tables
     (results/paper/, regenerated whenever the physics changes) and keeps the paper's orderings."""
@@ -135,11 +161,12 @@ def test_paper_compat_report_puts_the_default_run_beside(small_run, tmp_path, ca
     """``--paper-compat --beside DIR``: every paper table gains the default run's values of the same
     (quasi-static) contacts as ``default_*`` columns, equal to tables computed from that run."""
     out = tmp_path / "compat"
-    rc = main(["reproduce", "--paper-compat", "--reps", "1", "--scenarios", SCEN, "--out", str(out),
+    rc = main(["reproduce", "--paper-compat", "--reps", "1", "--scenarios", "+y:lower", "--out", str(out),
                "--beside", str(small_run), "--no-figures"])
     assert rc == 0
     rows = pd.read_parquet(small_run / "rollouts.parquet")
-    want = tables.all_tables(rows[rows.contact_type == "quasi_static"])
+    # the default run's rows of the same contacts: quasi-static, the compatible run's scenario
+    want = tables.all_tables(rows[(rows.contact_type == "quasi_static") & (rows.scenario == "+y:lower")])
     tt = pd.read_csv(out / "total_time.csv")
     assert list(tt.columns) == ["policy", "reaction", "mean_s", "sd_s", "paper_mean_s", "diff_s", "n", "default_mean_s"]
     np.testing.assert_allclose(tt["default_mean_s"], want["total_time"]["mean_s"], rtol=1e-9)

@@ -28,6 +28,12 @@ CFG = SimConfig()
 f32 = lambda v: jnp.asarray(v, jnp.float32)
 
 
+@functools.cache
+def _jit(update, cfg=CFG):
+    """One compiled stage update per (stage, config) for the file: a jit made per call compiles again."""
+    return jax.jit(functools.partial(update, cfg=cfg))
+
+
 # ----------------------------------------------------------------------------- reaction
 HIT_VEL = np.array([0.3, 0.0, 0.4])  # u = (0.6, 0, 0.8)
 
@@ -35,7 +41,7 @@ HIT_VEL = np.array([0.3, 0.0, 0.4])  # u = (0.6, 0, 0.8)
 def _reaction_run(kind, fire_seq, q_seq, cfg=CFG, pos_seq=None, present_seq=None, frame_vel=(0.0, 0.3, 0.4)):
     """Contact on tick 0 at the origin; by default the pad is then 5 cm behind it (along -u) and the
     body part stays present."""
-    upd = jax.jit(functools.partial(reaction.update, cfg=cfg))
+    upd = _jit(reaction.update, cfg)
     rs = reaction.init(np.zeros(6))
     modes = []
     for k, (fire, q) in enumerate(zip(fire_seq, q_seq)):
@@ -206,7 +212,7 @@ SKIN = SkinParams(level_fractions=f32(D.LEVEL_FRACTIONS), pressure_range_n=f32(8
 
 
 def _detect(forces_n, levels, skin=SKIN, n_pads=2, first_sample=True):
-    upd = jax.jit(functools.partial(detection.update, cfg=CFG))
+    upd = _jit(detection.update)
     ds = detection.init(n_pads)
     out = []
     for k, f in enumerate(forces_n):
@@ -269,7 +275,7 @@ def _sens(pads, force, defl=0.0, onset=0.01):
 
 
 def test_contact_bookkeeping():
-    upd = jax.jit(functools.partial(contact.update, cfg=CFG))
+    upd = _jit(contact.update)
     cs = contact.init()
     seq = [(0.0, [0, 0, 0]), (50.0, [1, 9, 3]), (20.0, [0, 20, 0]), (0.0, [0, 0, 0]), (30.0, [30, 0, 0])]
     news = []
@@ -434,7 +440,7 @@ def test_paper_compat_targets_are_absolute_and_have_no_cross_track_term():
 
 def test_task_stall_guard():
     tp = TaskParams(v_max_m_s=f32(0.5))
-    upd = jax.jit(functools.partial(task.update, cfg=CFG))
+    upd = _jit(task.update)
 
     def run(tcp_y, modes):
         ts, stalled = task.init(np.zeros(3)), []
@@ -654,8 +660,8 @@ def _pressure_trace():
     from skinjax import backends, params as P, rollout
 
     prm = P.to_params(P.grid(scenario="+y:hand", policy="uniform", reaction="stop", skin_model="distance"))
-    # the config of test_rollout's paper-compat run: one compile for both
-    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=8.0), trace=True)
+    # the first 3 s: the time limit does not change them
+    res = backends.run_mujoco(prm, cfg=rollout.SimConfig(paper_compat=True, max_time_s=3.0), trace=True)
     t = res.traces["t_s"][0][:300]  # the first 3 s
     t_old = np.concatenate([[0.0], t[:-1]]).astype(np.float32)
     due = np.asarray(crossed(jnp.asarray(t_old), jnp.asarray(t), CFG.skin_hz))
@@ -663,6 +669,16 @@ def _pressure_trace():
     warm = np.asarray(jax.random.uniform(jax.random.PRNGKey(D.ZSCORE_WARMUP_SEED), (60, x.shape[1]),
                                          jnp.float32, -1.0, 1.0))
     return x, t[due], firing, warm
+
+
+@jax.jit
+def _zscore_scan(zs, samples, thr, t_s):
+    """The detector over a whole trace in one compiled scan; its state after every sample."""
+    def one(zs, xt):
+        zs = detection.zscore_sample(zs, xt[0], thr, xt[1])
+        return zs, zs
+
+    return jax.lax.scan(one, zs, (samples, t_s))[1]
 
 
 def test_zscore_detector_equals_a_direct_numpy_implementation():
@@ -679,16 +695,15 @@ def test_zscore_detector_equals_a_direct_numpy_implementation():
         thr = np.full(x.shape[1], D.ZSCORE_THRESHOLDS[0])
         t_all = np.concatenate([np.arange(-60, 0) / 30.0, t])
         samples = np.concatenate([warm, trace])
-        zs = detection.zscore_init(samples[0])
-        step = jax.jit(detection.zscore_sample)
+        out = _zscore_scan(detection.zscore_init(samples[0]), f32(samples), f32(thr), f32(t_all))
+        out = jax.tree_util.tree_map(np.asarray, out)
         touched = []
-        for k, (xk, tk) in enumerate(zip(samples, t_all)):
+        for k, (xk, tk) in enumerate(zip(samples, t_all)):  # the detector's state after each sample
             ref(xk, thr, tk)
-            zs = step(zs, f32(xk), f32(thr), f32(tk))
-            assert bool(zs.touched) == ref.touched and int(zs.pad) == ref.pad, k
-            np.testing.assert_array_equal(np.asarray(zs.signals), ref.sig, err_msg=str(k))
-            np.testing.assert_allclose(zs.avg, ref.avg, rtol=1e-5, atol=1e-4)
-            np.testing.assert_allclose(zs.std, ref.std, rtol=1e-4, atol=1e-4)
+            assert bool(out.touched[k]) == ref.touched and int(out.pad[k]) == ref.pad, k
+            np.testing.assert_array_equal(out.signals[k], ref.sig, err_msg=str(k))
+            np.testing.assert_allclose(out.avg[k], ref.avg, rtol=1e-5, atol=1e-4)
+            np.testing.assert_allclose(out.std[k], ref.std, rtol=1e-4, atol=1e-4)
             touched.append(ref.touched)
         if check_rollout:  # the stage inside the rollout saw the same reports
             np.testing.assert_array_equal(np.array(touched[60:]), firing)

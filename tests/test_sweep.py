@@ -350,6 +350,76 @@ def test_productivity_safety_against_a_direct_computation():
         assert mask[i] == (not dom)
 
 
+class _InProcessRay:
+    """Ray's core API as ``ray_runner`` calls it, each task run at once in this process: the runner's
+    own logic (which chunks, their files, the resources asked, the progress) without a cluster,
+    whose start-up alone takes most of the real test's 15-40 s (that one is in the slow tier)."""
+
+    class Ref:
+        def __init__(self, value):
+            self.value = value
+
+    def __init__(self):
+        self.up, self.asked, self.tasks = False, [], 0
+
+    def is_initialized(self):
+        return self.up
+
+    def init(self, **kw):
+        self.up = True
+
+    def shutdown(self):
+        self.up = False
+
+    def cluster_resources(self):
+        return {"CPU": 2.0}
+
+    def remote(self, **resources):
+        self.asked.append(resources)
+        ray = self
+
+        class Task:
+            def remote(self, *args):
+                ray.tasks += 1
+                return ray.Ref(task(*args))
+
+        task = None
+
+        def wrap(fn):
+            nonlocal task
+            task = fn
+            return Task()
+
+        return wrap
+
+    def wait(self, refs, num_returns=1):
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        return ref.value
+
+
+def test_ray_runner_runs_the_missing_chunks_as_tasks(tmp_path, capsys, monkeypatch):
+    from skinjax.sweeps import ray_runner
+
+    spec = write(tmp_path, TINY)
+    one, many = tmp_path / "one", tmp_path / "ray"
+    assert run_cli(capsys, "sweep", spec, "--out", one)[0] == 0
+    fake = _InProcessRay()
+    monkeypatch.setattr(ray_runner, "require_ray", lambda: fake)
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", many, "--ray", "local")
+    assert rc == 0, e
+    pd.testing.assert_frame_equal(pd.read_parquet(many / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
+    assert fake.tasks == 3 and fake.asked == [dict(num_gpus=0, num_cpus=1, max_retries=2)] and not fake.up
+    (many / "chunks" / "00001.parquet").unlink()  # as if killed before its second chunk was written
+    (many / "rollouts.parquet").unlink()
+    fake.tasks = 0
+    assert run_cli(capsys, "sweep", spec, "--out", many, "--ray", "local")[0] == 0
+    assert fake.tasks == 1  # only the missing chunk
+    pd.testing.assert_frame_equal(pd.read_parquet(many / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
+
+
+@pytest.mark.slow
 def test_ray_runs_the_same_rows_as_one_process(tmp_path, capsys):
     pytest.importorskip("ray", reason="the optional extra skinjax[ray] is not installed")
     spec = write(tmp_path, TINY)

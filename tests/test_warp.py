@@ -1,5 +1,7 @@
 """MJX-Warp physics (``mjx.run(impl="warp")``) against MJX-JAX on the same rows (CPU; Warp's CPU
-device runs the same kernels as its CUDA one, compiled for the host)."""
+device runs the same kernels as its CUDA one, compiled for the host). The runs are in the slow tier:
+three MJX compiles of 80-100 s each on 2 cores, whatever the batch; the capacity bound that keeps
+Warp from dropping a contact is checked in the default tier."""
 import numpy as np
 import pytest
 
@@ -12,6 +14,7 @@ pytest.importorskip("warp")
 RTOL = 1e-4
 
 
+@pytest.mark.slow
 def test_warp_physics_agrees_with_jax_through_contact_and_reaction():
     # two contacts at 1 m/s, a STOP and an AVOID; one slot for two rows, so the second row starts
     # from a refilled slot (Warp's contact buffer is shared by all worlds: mjx._select)
