@@ -28,8 +28,16 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
-    # the MJX group first: its worker is busy longest, so it starts before the others' files
-    items.sort(key=lambda item: item.get_closest_marker("xdist_group").args[0] != "mjx")
+    # longest first (with --no-loadscope-reorder the workers take groups in this order), so no
+    # long group starts last and runs alone: the default tier's slowest groups, measured
+    slow = {g: i for i, g in enumerate(LONGEST_GROUPS)}
+    items.sort(key=lambda item: slow.get(item.get_closest_marker("xdist_group").args[0], len(slow)))
+
+
+# the default tier's groups by their time on 2 cores, longest first (``--durations``); the rest follow
+LONGEST_GROUPS = ("mjx", "test_sweep", "test_refill", "test_reproduce", "test_iiwa_rollouts", "test_rollout",
+                  "test_stages", "test_joint_torque", "test_contact_physics", "test_effective_mass", "test_serve",
+                  "test_decide", "test_cli")
 
 
 @pytest.fixture(scope="session")
