@@ -26,18 +26,23 @@ def pytest_collection_modifyitems(config, items):
     its module and session fixtures are made once; tests marked ``xdist_group("mjx")`` run on one
     worker, which compiles the small MJX batches they share once."""
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+        if item.get_closest_marker("xdist_group") is None:  # a slow test is a unit of its own
+            item.add_marker(pytest.mark.xdist_group(item.name if item.get_closest_marker("slow") else item.path.stem))
     # longest first (with --no-loadscope-reorder the workers take groups in this order), so no
     # long group starts last and runs alone: the default tier's slowest groups, measured
     slow = {g: i for i, g in enumerate(LONGEST_GROUPS)}
     items.sort(key=lambda item: slow.get(item.get_closest_marker("xdist_group").args[0], len(slow)))
 
 
-# the default tier's groups by their time on 2 cores, longest first (``--durations``); the rest follow
+# each tier's groups by their time on 2 cores, longest first (``--durations``); the rest follow
 LONGEST_GROUPS = ("mjx", "test_sweep", "test_refill", "test_reproduce", "test_iiwa_rollouts", "test_rollout",
                   "test_stages", "test_joint_torque", "test_contact_physics", "test_effective_mass", "test_serve",
-                  "test_decide", "test_cli")
+                  "test_decide", "test_cli",
+                  "test_warp_physics_agrees_with_jax_through_contact_and_reaction",
+                  "test_same_reactions_times_and_forces[default]", "test_mjx_sharded_over_4_devices_equals_1",
+                  "test_same_reactions_times_and_forces[paper_compat]", "test_paper_compat_levels_agree_tick_by_tick",
+                  "test_default_run_matches_the_committed_tables",
+                  "test_mujoco_refill_equals_lockstep_for_rollouts_10x_apart")
 
 
 @pytest.fixture(scope="session")

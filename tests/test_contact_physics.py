@@ -54,15 +54,27 @@ def test_passive_peak_spring_force_matches_the_closed_form(passive):
 
 def test_the_approach_is_measured_before_the_contact(passive):
     # the pad is slowed during the first contact tick; the closed form needs the speed before it
-    assert (passive["speed_before_contact_m_s"] > passive["speed_at_impact_m_s"]).all()
-    assert passive["effective_mass_before_contact_kg"].between(0.1, 100).all()
+    df = passive
+    assert (df["speed_before_contact_m_s"] > df["speed_at_impact_m_s"]).all()
+    # head-on: the hit pad moves with the TCP at the task's 0.5 m/s (measured 0.496-0.501)
+    np.testing.assert_allclose(df["speed_before_contact_m_s"], 0.5, atol=0.006)
+    for _, g in df.groupby("scenario"):  # before the contact the body part cannot change the arm's state
+        np.testing.assert_allclose(g["effective_mass_before_contact_kg"], g["effective_mass_before_contact_kg"].iloc[0],
+                                   rtol=1e-6)
+    # the Khatib mass a tick later, at impact, computed by the policy's function: within 15 % (measured <= 14 %)
+    np.testing.assert_allclose(df["effective_mass_before_contact_kg"], df["effective_mass_at_impact_kg"], rtol=0.15)
 
 
-def test_the_servo_is_what_moves_the_peak_off_the_closed_form():
-    """The same rows with the servos on: a heavier body part loads the arm long enough for the
-    servo to push back (measured up to 1.35 on pad 6 with 40 kg); the passive arm above stays within 5 %."""
+def test_the_servo_is_what_moves_the_peak_off_the_closed_form(passive):
+    """The same rows with the servos on: a heavier body part loads the arm longer, and the servo
+    pushes back for longer (measured 1.03 / 1.23 / 1.59 on pad 9 with 0.6 / 5.6 / 40 kg); the passive
+    arm above stays within 5 %."""
     df = _run(False)
-    assert df["ratio"].max() > 1.2
+    assert (df["ratio"] > passive["ratio"] - 0.005).all()  # the servo only adds
+    for _, g in df.groupby("scenario"):
+        assert g.sort_values("human_mass_kg")["ratio"].is_monotonic_increasing, g
+    heavy = df["human_mass_kg"] == 40.0
+    assert (df.loc[heavy, "ratio"] > 1.2).all() and df["ratio"].max() > 1.5
 
 
 def test_passive_arm_is_mujoco_only():

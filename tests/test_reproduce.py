@@ -23,14 +23,16 @@ def small_run(tmp_path_factory):
 
 def test_files_and_schema(small_run):
     out = small_run
-    for name in ("rollouts.parquet", "report.md", "total_time.csv", "reacted.csv", "levels.csv", "reaction_time.csv",
-                 "avoid.csv", "estimated_force.csv", "measured_force.csv", "total_time.png", "reaction_times.png",
-                 "avoid_distance.png", "thresholds_over_time.png"):
-        assert (out / name).stat().st_size > 0, name
+    for name in ("total_time.csv", "reacted.csv", "levels.csv", "reaction_time.csv", "avoid.csv",
+                 "estimated_force.csv", "measured_force.csv", "reacted_quasi_static.csv"):
+        assert len(pd.read_csv(out / name)) >= 2, name  # a row per policy (or case) at least
+    for name in ("total_time.png", "reaction_times.png", "avoid_distance.png", "thresholds_over_time.png"):
+        head = (out / name).read_bytes()[:24]  # a PNG whose IHDR gives a real figure's size
+        width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        assert head[:8] == b"\x89PNG\r\n\x1a\n" and width >= 400 and height >= 250, (name, width, height)
     rows = pd.read_parquet(out / "rollouts.parquet")
     assert len(rows) == 2 * 4 * 2 * 2  # both contact types x policies x reactions x scenarios
     assert rows.groupby("contact_type").size().to_dict() == {"quasi_static": 16, "transient": 16}
-    assert (out / "reacted_quasi_static.csv").stat().st_size > 0
     assert "## quasi_static" in (out / "report.md").read_text()
     assert {"policy", "reaction", "scenario", "rep", "total_time_s", "reacted", "peak_force_n"} <= set(rows.columns)
     tt = pd.read_csv(out / "total_time.csv")

@@ -59,9 +59,11 @@ def test_undetected_peak_force_vs_iso_and_monotone(stiffness_mass_sweep):
     ratio = df["peak_force_n"].to_numpy() / closed
     print("\npeak / closed form:\n", df.assign(ratio=ratio)[
         ["stiffness_n_m", "human_mass_kg", "peak_force_n", "ratio"]].round(3).to_string())
-    light = (df["human_mass_kg"] == 2.0).to_numpy()
-    np.testing.assert_allclose(ratio[light], 1.17, atol=0.03)
-    assert np.all((ratio >= 1.0) & (ratio <= 2.0))
+    m_h = df["human_mass_kg"].to_numpy()
+    # measured: 1.166-1.180 at 2 kg, 1.327-1.339 at 5.6 kg, 1.592-1.679 at 20 kg (softer springs higher)
+    np.testing.assert_allclose(ratio[m_h == 2.0], 1.17, atol=0.03)
+    np.testing.assert_allclose(ratio[m_h == 5.6], 1.333, atol=0.02)
+    assert np.all((ratio[m_h == 20.0] > 1.57) & (ratio[m_h == 20.0] < 1.70))
     for _, g in df.assign(ratio=ratio).groupby("stiffness_n_m"):  # the servo's share grows with m_H
         assert g.sort_values("human_mass_kg")["ratio"].is_monotonic_increasing
     for _, g in df.groupby("human_mass_kg"):

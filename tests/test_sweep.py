@@ -166,7 +166,12 @@ def test_tiny_sweep_end_to_end_and_pareto(tmp_path, capsys):
         assert s.tasks_per_hour == pytest.approx(3600 / g.total_time_s.mean(), rel=1e-6)
         assert s.peak_over_limit_max == pytest.approx((g.peak_force_n / g.region_force_limit_n).max(), rel=1e-6)
     front = pd.read_csv(out / "pareto" / "front.csv")
-    assert 1 <= len(front) <= 4
+    # the front, by hand: the settings no other beats in tasks per hour without more contacts over the limit
+    tph, over = summary.tasks_per_hour.to_numpy(), summary.over_limit_pct.to_numpy()
+    beaten = [((tph >= tph[i]) & (over <= over[i]) & ((tph > tph[i]) | (over < over[i]))).any() for i in range(4)]
+    want = summary[~np.array(beaten)].sort_values("tasks_per_hour")
+    assert len(want) >= 1
+    assert front[["policy", "v_max_m_s"]].values.tolist() == want[["policy", "v_max_m_s"]].values.tolist()
     # a different spec in the same directory is refused and nothing there changes
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY.replace("reps = 2", "reps = 3"), "b.toml"), "--out", out)
