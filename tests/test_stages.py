@@ -529,8 +529,10 @@ def _metrics_inputs(mode_before, speed_m_s, n_pads=3, **over):
 
 def test_avoid_distance_is_the_hit_pads_travel_while_moving_away():
     # 3 ticks away at 0.4 m/s, 2 at 0.2 m/s, then returning and stopped: 3 x 4 mm + 2 x 2 mm = 16 mm
-    prm = HumanParams(*([f32(0.0)] * 10))
-    prm = types_ns(human=dataclasses.replace(prm, stiffness_n_m=f32(75e3), pad_stiffness_n_m=f32(25e3)))
+    import types
+
+    # metrics.update reads the series spring of the row's tissue and pad
+    prm = types.SimpleNamespace(human=types.SimpleNamespace(stiffness_n_m=f32(75e3), pad_stiffness_n_m=f32(25e3)))
     ms = metrics.init(3)
     seq = [(Mode.AVOID_AWAY, 0.4)] * 3 + [(Mode.AVOID_AWAY, 0.2)] * 2 + [(Mode.AVOID_RETURN, 0.5),
                                                                        (Mode.STOPPED, 0.5), (Mode.TASK, 0.5)]
@@ -542,12 +544,6 @@ def test_avoid_distance_is_the_hit_pads_travel_while_moving_away():
     ms, _ = metrics.update(ms, _metrics_inputs(Mode.STOPPED, 0.0), prm)  # still stopped: not a new one
     ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.AVOID_AWAY)), prm)
     assert int(ms.n_interruptions) == 2
-
-
-def types_ns(**kw):
-    import types
-
-    return types.SimpleNamespace(**kw)
 
 
 def test_reacted_needs_a_detection_after_the_contact():

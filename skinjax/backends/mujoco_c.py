@@ -405,6 +405,9 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
 
     stage_s = {"physics": 0.0, "post": 0.0, "refill": 0.0, "ticks": 0}
 
+    def unbanked() -> np.ndarray:
+        return np.flatnonzero(~banked)
+
     def work(g: _Slots) -> None:
         clock = time.perf_counter
         acc = dict.fromkeys(stage_s, 0.0)
@@ -412,7 +415,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
         with mj_rollout.Rollout(nthread=g.nthread) as runner:
             bank_and_refill(g)
             while (g.row >= 0).any() and not stop.is_set():
-                guard.update(n_done, 1, lambda: np.flatnonzero(~banked))
+                guard.update(n_done, 1, unbanked)
                 t0 = clock()
                 physics(g, runner)
                 t1 = clock()
@@ -438,6 +441,6 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
             finally:
                 stop.set()
     if not banked.all():  # the slots ran dry with rows the queue never handed out
-        raise EngineStalled(np.flatnonzero(~banked), stage_s["ticks"])
+        raise EngineStalled(unbanked(), stage_s["ticks"])
     traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None
     return Result(out, params, traces, stage_s)
