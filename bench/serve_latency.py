@@ -2,7 +2,7 @@
 
 1. The single-robot update alone (``ThresholdEstimator.update``, the numpy path ``skinjax serve``
    runs) against the plain per-pad MuJoCo C + numpy loop of ``bench/thresholds.py`` and the jitted
-   path it replaced, interleaved in the same run so that they share the machine's load.
+   path (what a policy without a numpy twin runs), interleaved in the same run so that they share the machine's load.
 2. ``skinjax serve`` as a subprocess on loopback UDP, one datagram at a time: from sending a joint
    state to receiving its reply (p50 / p99 / max), and the server's own arrival-to-reply figures.
 
@@ -48,9 +48,10 @@ def update_section(n: int, rounds: int = 5) -> dict:
     d = mujoco.MjData(m)
     q, qd = np.asarray(START_POSE_RAD, float), np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
 
-    def jitted():  # the estimator's update before this numpy path: MuJoCo C Jacobians + the jitted policy
-        jac, mm = est._pad_jacobians_and_inertia(q)
-        return jax.block_until_ready(est._lean_step(qd.astype(np.float32), jac, mm, est.params, np.asarray(False)))
+    jit_est = ThresholdEstimator("effective_mass", use_twin=False)
+
+    def jitted():  # the path of a policy without a numpy twin: MuJoCo C kinematics + the jitted batch function
+        return jax.block_until_ready(jit_est.update(q, qd).levels)
 
     cases = {"update": lambda: est.update(q, qd), "reference_loop": lambda: reference_loop(m, d, meta, q, qd),
              "jitted_update": jitted}
@@ -72,7 +73,8 @@ def update_section(n: int, rounds: int = 5) -> dict:
         "levels": levels.tolist(), "iterations_each": n,
         "note": "median of n calls each, interleaved in 5 blocks; update = ThresholdEstimator.update "
                 "(EFFECTIVE_MASS, 11 pads, input checks included); reference_loop = bench/thresholds.py's "
-                "per-pad MuJoCo C + numpy loop; jitted_update = MuJoCo C Jacobians + the jitted policy",
+                "per-pad MuJoCo C + numpy loop; jitted_update = ThresholdEstimator(use_twin=False).update: MuJoCo C "
+                "kinematics + the jitted policies.thresholds (a policy without a numpy twin)",
     }
 
 

@@ -64,13 +64,17 @@ def cpu_section(n: int) -> dict:
 
     est = ThresholdEstimator("effective_mass")
     q, qd = START_POSE_RAD, np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
-    jac, mm = est._pad_jacobians_and_inertia(q)
+    m, meta = est.m, est.meta
+    kin = est.kinematics(q, qd)
+    jac, mm = np.asarray(kin.pad_jacp, np.float32), np.asarray(kin.mass_matrix, np.float32)
     stale = np.asarray(False)
     qd32 = qd.astype(np.float32)
-    jax.block_until_ready(est._lean_step(qd32, jac, mm, est.params, stale))
-    policy_only = _median_time(lambda: jax.block_until_ready(est._lean_step(qd32, jac, mm, est.params, stale)), n)
+    pid = est.policy_id
+    step = jax.jit(lambda qd, jac, mm, pp, stale: policies.evaluate(
+        pid, policies.pad_inputs(qd, jac, mm, meta, stale), pp))
+    jax.block_until_ready(step(qd32, jac, mm, est.params, stale))
+    policy_only = _median_time(lambda: jax.block_until_ready(step(qd32, jac, mm, est.params, stale)), n)
     full_update = _median_time(lambda: est.update(q, qd), n)
-    m, meta = load_model()
     d = mujoco.MjData(m)
     ref = _median_time(lambda: reference_loop(m, d, meta, q, qd), n)
     ref_levels = reference_loop(m, d, meta, q, qd)

@@ -3,13 +3,14 @@
 Started as ``python -m skinjax._c_worker ARGS_PATH RESULT_PATH``, not through ``multiprocessing``:
 its spawn start method re-runs the caller's ``__main__``, and a sweep script without a
 ``if __name__ == "__main__"`` guard would then start its sweep again in every worker. Protocol: the
-arguments of ``mujoco_c.run`` are pickled in ARGS_PATH; stdout carries one line per finished
-rollout count; the result (``Records``, stage seconds) or the ``InputError`` is pickled to
-RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other workers at once). Anything
-else a library prints goes to stderr. A worker whose caller dies (even by SIGKILL, which no
-``finally`` sees) is killed with it: on Linux by the kernel (``PR_SET_PDEATHSIG``), elsewhere by a
-thread that polls the parent pid, which may wait while a compile holds the GIL. The module lives
-outside ``skinjax.backends`` so that ``-m`` imports nothing heavy before the signal is armed.
+arguments of ``mujoco_c.run`` (params, cfg and its ``MujocoOptions``) are pickled in ARGS_PATH;
+stdout carries one line per finished rollout count; the result (``Records``, stage seconds) or the
+``InputError`` is pickled to RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other
+workers at once). Anything else a library prints goes to stderr. A worker whose caller dies (even
+by SIGKILL, which no ``finally`` sees) is killed with it: on Linux by the kernel
+(``PR_SET_PDEATHSIG``), elsewhere by a thread that polls the parent pid, which may wait while a
+compile holds the GIL. The module lives outside ``skinjax.backends`` so that ``-m`` imports nothing
+heavy before the signal is armed.
 """
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ def main() -> int:
     from skinjax.errors import InputError
 
     try:
-        res = mujoco_c.run(**args, progress=lambda n: print(n, file=proto))
+        res = mujoco_c.run(args["params"], args["cfg"], args["options"], progress=lambda n: print(n, file=proto))
         out, rc = (res.state, res.stage_s), 0
     except InputError as e:
         out, rc = e, 2

@@ -223,7 +223,8 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--policy", required=True, help="uniform | body_parts | link_velocity | effective_mass")
     sp.add_argument("--reaction", required=True, help="stop | avoid | decide (docs/method.md §15.4)")
     sp.add_argument("--scenario", required=True,
-                    help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; or none")
+                    help="PHASE:PART, PHASE a segment of the task (the UR10e's: +y,-z,-x); PART upper,lower,hand; "
+                    "or none")
     sp.add_argument("--reps", type=int, default=1)
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sp.add_argument("--out", default=None, help="write every rollout to this parquet file")
@@ -232,14 +233,16 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--stiffness", type=float, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
     sp.add_argument("--pad-stiffness", type=float, default=D.PAD_STIFFNESS_N_M, help="pad, N/m")
     sp.add_argument("--force-limit", type=float, default=D.FORCE_LIMIT_N, help="policy force limit, N")
-    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
+    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k, m_H and the limits)")
     sp.add_argument("--contact-type", default=D.CONTACT_TYPE,
                     help="transient (a free body part) | quasi_static (clamped against a fixed support)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--max-time", type=float, default=D.MAX_TIME_S, help="s of simulated time per rollout")
     sp.add_argument("--paper-compat", action="store_true")
     sp.add_argument("--robot", default="nominal", help="nominal (the UR10e, default) | iiwa14 (KUKA LBR iiwa 14, "
-                    "joint-torque sensing: docs/method.md §15.5)")
+                    "joint-torque sensing: docs/method.md §15.5) | FILE.toml (a robot description)")
+    sp.add_argument("--task", default="", help="FILE.toml: the task's waypoints (default: the robot's own; "
+                    "docs/method.md §2); the scenarios' phases are its segments")
     sp.set_defaults(fn=cmd_simulate)
 
 
@@ -263,14 +266,15 @@ def _run_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help="kg")
     sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
     sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help="policy force limit, N")
-    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k and the limits)")
+    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k, m_H and the limits)")
     sp.add_argument("--max-time", type=_num, default=D.MAX_TIME_S, help="s of simulated time")
     sp.add_argument("--paper-compat", action="store_true")
     sp.set_defaults(fn=cmd_run)
 
 
 def _serve_arguments(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--stdin", action="store_true", help='JSON lines {"t": s, "name": [6], "q": [6], "qd": [6]}')
+    sp.add_argument("--stdin", action="store_true", help='JSON lines {"t": s, "name": [n], "q": [n], "qd": [n]} '
+                    '(n joints: 6 on the UR10e)')
     sp.add_argument("--udp", default=None, help="[HOST:]PORT: the same JSON, one datagram per message")
     sp.add_argument("--rtde", default=None, help="HOST: a UR controller through ur_rtde (pip install 'skinjax[ur]')")
     sp.add_argument("--replay", default=None, help="a trace of skinjax run --trace (parquet or CSV)")
@@ -280,12 +284,16 @@ def _serve_arguments(sp: argparse.ArgumentParser) -> None:
                     help=f"output rate, Hz (default {D.SERVE_RATE_HZ:g}); the watchdog allows "
                          f"{D.WATCHDOG_PERIODS} periods")
     sp.add_argument("--per-message", action="store_true", help="also answer every fresh message at once")
-    sp.add_argument("--policy", default="effective_mass")
+    sp.add_argument("--policy", default="effective_mass", help="a registered policy (docs/method.md §5): uniform | "
+                    "body_parts | link_velocity | effective_mass (default) | one a module registers")
+    sp.add_argument("--robot", default="nominal", help="nominal (the UR10e, default) | iiwa14 | FILE.toml "
+                    "(a robot description, docs/method.md §15.1)")
     sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
     sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help=f"N/m (default {D.STIFFNESS_N_M:g})")
     sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help=f"N (default {D.FORCE_LIMIT_N:g})")
-    sp.add_argument("--mass-set", default="paper", choices=("paper", "ur"))
-    sp.add_argument("--paper-compat", action="store_true")
+    sp.add_argument("--mass-set", default=None, help="one of the robot's mass sets (default its first: the "
+                    "UR10e's paper; or ur)")
+    sp.add_argument("--paper-compat", action="store_true", help="the authors' UR10e and quirks (robot nominal)")
     sp.add_argument("--stamp-max-age", type=_num, default=None,
                     help="s: also refuse messages whose epoch stamp (ROS) is older than this on the host clock")
     sp.add_argument("--max-bytes", type=int, default=D.MAX_MESSAGE_BYTES, help="largest datagram or line")

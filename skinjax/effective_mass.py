@@ -8,24 +8,6 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 
-def inverse_inertia_linear(mass_matrix, jacp):
-    """A = J_p M^-1 J_p^T.
-
-    mass_matrix: (nv, nv) joint-space inertia (SPD) shared by all points, or (..., nv, nv) one
-    per point; jacp: (..., 3, nv) linear Jacobians. Returns (..., 3, 3) in 1/kg. A shared M is
-    factored once for all points.
-    """
-    if mass_matrix.ndim == 2:
-        nv = mass_matrix.shape[-1]
-        lead = jacp.shape[:-2]
-        rhs = jnp.reshape(jacp, (-1, nv)).T  # (nv, 3 * points)
-        x = jsl.cho_solve((jnp.linalg.cholesky(mass_matrix), True), rhs).T.reshape(lead + (3, nv))
-        return jacp @ jnp.swapaxes(x, -1, -2)
-    chol = jnp.linalg.cholesky(mass_matrix)
-    x = jsl.cho_solve((chol, True), jnp.swapaxes(jacp, -1, -2))  # (..., nv, 3)
-    return jacp @ x
-
-
 def effective_mass_kg(mass_matrix, jacp, direction):
     """Effective mass (kg) along ``direction`` (..., 3), normalised here; NaN for a zero direction.
 

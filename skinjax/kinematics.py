@@ -46,10 +46,21 @@ def empty_batch(meta: ModelMeta, batch: int) -> Kinematics:
                       mass_matrix=z(n, n), body_jacp=z(nb, 3, n), body_jacr=z(nb, 3, n), body_inertia=z(nb, 3, 3))
 
 
+def mujoco_inertia(m: mujoco.MjModel, d: mujoco.MjData, factor: bool = False) -> None:
+    """MuJoCo C's position stage for ``d.qpos``, as far as Jacobians and M need it: kinematics,
+    COM positions, composite-rigid-body inertia (M in ``d.qM``); ``factor`` also M's sparse factor
+    (``mj_factorM``) for ``mj_solveM``. The one place this sequence is written."""
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_crb(m, d)
+    if factor:
+        mujoco.mj_factorM(m, d)
+
+
 def pad_jacobians_and_mass(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, jac_out: np.ndarray,
                            mass_out: np.ndarray, scratch: dict) -> None:
     """Pad-point Jacobians (P, 3, n) and the arm's M (n, n) into the given arrays (any float dtype),
-    from data whose kinematics, comPos and CRB are current: what a full-arm policy needs, no more."""
+    from data whose ``mujoco_inertia`` is current: what a full-arm policy needs, no more."""
     jp = scratch.setdefault("jp", np.zeros((3, m.nv)))
     full = scratch.setdefault("full", np.zeros((m.nv, m.nv)))
     dof = meta.joint_dof_adr
@@ -64,14 +75,12 @@ def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: 
                      chains: bool = True, compute: bool = True, scratch: dict | None = None) -> None:
     """Write row ``i`` of a batched numpy ``Kinematics`` from MuJoCo C (float64).
 
-    ``compute`` runs kinematics, comPos and CRB first. ``chains`` also fills the URDF pad frames
+    ``compute`` runs ``mujoco_inertia`` first. ``chains`` also fills the URDF pad frames
     and the per-body Jacobians and inertias that only the paper-compatible policies read; without
     it those rows are left as they are, which saves 18 of 30 Jacobians on the hot path.
     """
     if compute:
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_crb(m, d)
+        mujoco_inertia(m, d)
     if scratch is None:
         scratch = {}
     pad_jacobians_and_mass(m, d, meta, out.pad_jacp[i], out.mass_matrix[i], scratch)

@@ -238,8 +238,9 @@ class Pacer:
 
 
 def main(args) -> int:
-    from skinjax import backends, params as P, rollout, simulate
-    from skinjax.model import load_model
+    import copy
+
+    from skinjax import backends, params as P, rollout, simulate, system
     from skinjax.rollout import SimConfig
 
     if not (math.isfinite(args.speed) and 0 <= args.speed <= 1000):
@@ -265,9 +266,10 @@ def main(args) -> int:
     df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
                 region=args.region, seed=args.seed, rep=args.rep)
-    prm = P.to_params(df)  # validates every value before anything runs
     cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat)
-    m, meta = load_model(cfg.mass_set, cfg.robot_key)
+    prm = P.to_params(df, cfg)  # validates every value before anything runs
+    sys_ = system.build(cfg)
+    m, meta = copy.copy(sys_.model), sys_.meta  # the viewer colours the pads in its own copy
 
     pacer = Pacer(args.speed)
     hooks: list = [pacer]

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 import pandas as pd
 
-from skinjax import defaults as D, iso, policies
+from skinjax import contacts, defaults as D, iso, policies, system
 from skinjax.errors import InputError
-from skinjax.model import BODY_PARTS
-from skinjax.rollout.task import TASK_SEGMENTS
 from skinjax.rollout.types import (
     CONTACT_TYPES,
     REACTIONS,
@@ -25,10 +24,6 @@ from skinjax.rollout.types import (
     TaskParams,
 )
 
-SCENARIO_PHASES = {"+y": 0, "-z": 1, "-x": 3}
-PART_ALIASES = {"upper": "upper_arm", "upper_arm": "upper_arm", "lower": "lower_arm", "lower_arm": "lower_arm",
-                "hand": "hand"}
-
 DEFAULTS = dict(
     policy="uniform", reaction="stop", scenario="+y:hand", v_max_m_s=D.V_MAX_M_S, human_mass_kg=D.HUMAN_MASS_KG,
     stiffness_n_m=D.STIFFNESS_N_M, pad_stiffness_n_m=D.PAD_STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
@@ -39,22 +34,12 @@ DEFAULTS = dict(
     obstacle_lifetime_s=float("nan"), trigger_delay_s=float("nan"), seed=0, region="", skin_model="force",
     contact_type=D.CONTACT_TYPE,
 )
-SCENARIOS = tuple(f"{ph}:{pt}" for ph in SCENARIO_PHASES for pt in ("upper", "lower", "hand"))
+SCENARIOS = system.of().scenarios  # the default System's (the UR10e's task); ``System.scenarios`` in general
 
 
-def parse_scenario(text: str) -> tuple[int, int]:
-    """'+y:hand' -> (task phase, body part index); 'none' -> (-1, -1)."""
-    if str(text).strip().lower() == "none":
-        return -1, -1
-    try:
-        ph, part = str(text).split(":")
-    except ValueError:
-        raise InputError("scenario", f"{text!r} is not PHASE:PART (e.g. +y:hand)") from None
-    if ph not in SCENARIO_PHASES:
-        raise InputError("scenario", f"unknown phase {ph!r}; choose one of {', '.join(SCENARIO_PHASES)}")
-    if part not in PART_ALIASES:
-        raise InputError("scenario", f"unknown body part {part!r}; choose upper, lower or hand")
-    return SCENARIO_PHASES[ph], BODY_PARTS.index(PART_ALIASES[part])
+def parse_scenario(text: str, sys: system.System | None = None) -> tuple[int, int]:
+    """'+y:hand' -> (task phase, body part index) of ``sys`` (None: the default); 'none' -> (-1, -1)."""
+    return system.of(sys).parse_scenario(text)
 
 
 def _skin_model_id(name: str) -> int:
@@ -72,10 +57,7 @@ def _reaction_id(name: str) -> int:
 
 
 def _contact_type_id(name: str) -> int:
-    key = str(name).lower()
-    if key not in CONTACT_TYPES:
-        raise InputError("contact_type", f"unknown {name!r}; choose one of {', '.join(CONTACT_TYPES)}")
-    return CONTACT_TYPES.index(key)
+    return int(contacts.get(str(name)).id)
 
 
 def _numeric(df: pd.DataFrame, col: str) -> np.ndarray:
@@ -132,13 +114,15 @@ def _columns() -> dict[str, Column]:
     regions = ("",) + tuple(iso.BODY_REGIONS)
     C = Column
     cols = (
-        C("policy", "", "threshold policy (docs/method.md §5)", choices=tuple(policies.POLICIES)),
+        # the live registry's names, not a copy: a policy registered after import is a choice too
+        C("policy", "", "threshold policy (docs/method.md §5)", choices=policies.POLICIES),
         C("reaction", "", "what the robot does when a pad fires (§6); decide: stop only if the policy's force "
           "estimate reaches force_limit_n (§15.4)", choices=REACTIONS),
         C("scenario", "", "task phase and body part of the contact, or none (§3)", choices=SCENARIOS + ("none",)),
-        C("region", "", "ISO/TS 15066 body region: sets k and the limits (§8); empty = none", choices=regions),
-        C("contact_type", "", "transient (a free body part) or quasi_static (backed by a fixed support: "
-          "clamping, judged against the quasi-static limit) (§3)", choices=CONTACT_TYPES),
+        C("region", "", "ISO/TS 15066 body region: sets k, m_H and the contact type's limit together (§8); "
+          "empty = none", choices=regions),
+        C("contact_type", "", "how the body part meets the robot (§3): " + "; ".join(
+            f"{c.name}: {c.doc}" for c in contacts.CONTACTS.values()), choices=CONTACT_TYPES),
         C("v_max_m_s", "m/s", "TCP speed of the task (§2)", positive=True, hi=D.V_MAX_LIMIT_M_S),
         C("human_mass_kg", "kg", "mass of the body part, m_H (§1)", positive=True, hi=D.HUMAN_MASS_LIMIT_KG),
         C("stiffness_n_m", "N/m", "tissue spring of the body part, k (§1)", positive=True, hi=D.STIFFNESS_LIMIT_N_M),
@@ -192,18 +176,31 @@ def with_defaults(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+# the columns a row's ISO/TS 15066 body region sets, together from its Annex A row (docs/method.md §8)
+REGION_SET = ("stiffness_n_m", "human_mass_kg", "force_limit_n", "region_force_limit_n")
+
+
 def apply_regions(df: pd.DataFrame) -> pd.DataFrame:
-    """Rows naming an ISO/TS 15066 region take its stiffness and transient limit (docs/method.md §8)."""
+    """Rows naming an ISO/TS 15066 body region take its Annex A row together (docs/method.md §8):
+    k, m_H, and the limit of the row's contact type (``contacts.Contact.limit``) as both the limit
+    it is judged against and its ISO policies' F_lim, as a risk assessment that found that hazard
+    would set them. The one place a region is applied (``skinjax simulate``, sweeps, ``table``)."""
     df = df.copy()
     for name in pd.unique(df["region"]):
         if isinstance(name, str) and name:
             r = iso.body_region(name)
             sel = (df["region"] == name).to_numpy()
-            # a clamping row is judged, and its ISO policies plan, against the quasi-static limit (1x
-            # Annex A), as a risk assessment that found the clamping hazard would set them
-            qs = sel & (df["contact_type"].astype(str).str.lower() == "quasi_static").to_numpy()
-            lim = np.where(qs, r.quasi_static_force_n, r.transient_force_limit_n)[sel]
+            types = df.loc[sel, "contact_type"].astype(str)
+            lim = np.empty(int(sel.sum()))
+            for t in pd.unique(types):
+                c = contacts.get(t)
+                if c.limit_n(r) <= 0:  # the face and skull allow no transient contact (limit 0 N)
+                    ok = " or ".join(repr(o.name) for o in contacts.CONTACTS.values() if o.limit_n(r) > 0)
+                    raise InputError("region", f"{name!r} allows no {c.name} contact (limit 0 N); "
+                                               f"use contact_type = {ok} there")
+                lim[(types == t).to_numpy()] = c.limit_n(r)
             df.loc[sel, "stiffness_n_m"] = r.stiffness_n_m
+            df.loc[sel, "human_mass_kg"] = r.mass_kg
             df.loc[sel, "region_force_limit_n"] = lim
             df.loc[sel, "force_limit_n"] = lim
     return df
@@ -215,16 +212,45 @@ def _per_value(col: pd.Series, fn) -> np.ndarray:
     return np.asarray([fn(u) for u in uniq])[codes]
 
 
-def to_params(df: pd.DataFrame) -> RolloutParams:
-    """Validate a parameter frame and turn it into batched ``RolloutParams`` (numpy arrays)."""
-    df = apply_regions(with_defaults(df))
+def to_params(df: pd.DataFrame, sys: system.System | None = None) -> RolloutParams:
+    """Validate a parameter frame and turn it into batched ``RolloutParams`` (numpy arrays) for the
+    rollouts of ``sys`` (a ``System`` or a ``SimConfig``; None: the default), whose task and robot
+    name the scenarios."""
+    return _params_of(table(df), sys)
+
+
+@dataclasses.dataclass(frozen=True)
+class Validated:
+    """A parameter frame as it runs (``table``, index 0..n-1) and its batched ``RolloutParams``,
+    checked once (``validate``): a sweep carries it from its spec to its chunks (``rows``)."""
+
+    frame: pd.DataFrame
+    params: RolloutParams
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def rows(self, start: int, stop: int) -> Validated:
+        """Rows ``start:stop``; every parameter is per row, so they are what those rows validate to."""
+        return Validated(self.frame.iloc[start:stop], jax.tree_util.tree_map(lambda x: x[start:stop], self.params))
+
+
+def validate(df: pd.DataFrame, sys: system.System | None = None) -> Validated:
+    """``table`` and ``to_params`` of a frame at once."""
+    frame = table(df).reset_index(drop=True)
+    return Validated(frame, _params_of(frame, sys))
+
+
+def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
+    """``to_params`` of a ``table`` (defaults and regions applied)."""
+    sys = system.of(sys)
     n = len(df)
     if n == 0:
         raise InputError("rollouts", "no rollouts to run")
     pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
     rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
     skin_model = _per_value(df["skin_model"], _skin_model_id).astype(np.int32)
-    sc = _per_value(df["scenario"], parse_scenario).astype(np.int32).reshape(n, 2)
+    sc = _per_value(df["scenario"], sys.parse_scenario).astype(np.int32).reshape(n, 2)
     ct = _per_value(df["contact_type"], _contact_type_id).astype(np.int32)
     if np.any((ct == ContactType.QUASI_STATIC) & (sc[:, 0] < 0)):
         raise InputError("contact_type", "quasi_static needs a scenario with a body part to clamp (got 'none')")
@@ -254,8 +280,9 @@ def to_params(df: pd.DataFrame) -> RolloutParams:
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
     # the authors' delays (their data/configs) are unpublished: by default the time the phase's
     # trigger_progress point is reached at the task speed, unjittered (docs/method.md §3)
-    seg_m = np.abs(np.array([seg[1] for seg in TASK_SEGMENTS]))[np.clip(sc[:, 0], 0, len(TASK_SEGMENTS) - 1)]
-    delay = np.where(np.isnan(delay), num["trigger_progress"] * seg_m / num["v_max_m_s"], delay)
+    k = np.clip(sc[:, 0], 0, sys.task.n_phases - 1)
+    seg_m, seg_speed = sys.nominal_lengths_m()[k], sys.task_arrays["speed"].astype(np.float64)[k]
+    delay = np.where(np.isnan(delay), num["trigger_progress"] * seg_m / (num["v_max_m_s"] * seg_speed), delay)
     f = lambda x: np.asarray(x, np.float32)
     seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)
     return RolloutParams(

@@ -1,15 +1,21 @@
 """Threshold policies: pad state -> per-pad threshold level (0 most .. 2 least sensitive).
 
-Every policy is a pure function ``(PolicyInputs, PolicyParams) -> PolicyOutput`` over one
-robot's P pads; ``vmap`` batches rollouts. ``POLICIES`` is the open registry: append a
-function with the same signature and it is selectable by name and by integer id
-(``evaluate`` dispatches with ``lax.switch``, so the policy can be a batched parameter).
-Fail safe: stale or non-finite input gives level 0 in every mode; unless ``paper_compat`` (the authors'
-quirks), an undefined or non-finite estimate gives level 0 too.
+A policy is one registry entry, ``Policy(name, fn, live, doc)``: ``fn`` is a pure JAX function
+``(PolicyInputs, PolicyParams) -> PolicyOutput`` over one robot's P pads (``vmap`` batches
+rollouts); ``live`` is its optional float64 numpy twin for the real-time path (``realtime``), or
+None, and the real-time path calls the jitted ``thresholds`` instead. ``register`` adds one; it is
+then selectable by name and integer id (registry order) in sweeps, ``skinjax simulate`` and
+``skinjax serve`` (``evaluate`` dispatches with ``lax.switch``, so the policy can be a batched
+parameter). ``POLICIES`` is the registry, read-only: its names in order. Fail safe: stale or
+non-finite input gives level 0 in every mode; unless ``paper_compat`` (the authors' quirks), an
+undefined or non-finite estimate gives level 0 too. docs/method.md §5, §13.
 """
 from __future__ import annotations
 
+import dataclasses
+import types
 from collections.abc import Callable
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
@@ -46,8 +52,8 @@ class PolicyInputs:
     """Per-robot quantities the policies read (built by ``make_inputs`` from ``Kinematics``)."""
 
     pad_vel_m_s: jax.Array  # (P, 3) pad point velocity
-    pad_jacp: jax.Array  # (P, 3, 6)
-    pad_mass_matrix: jax.Array  # (6, 6) the arm's M shared by all pads, or (P, 6, 6) chain-truncated
+    pad_jacp: jax.Array  # (P, 3, n), n arm joints
+    pad_mass_matrix: jax.Array  # (n, n) the arm's M shared by all pads, or (P, n, n) chain-truncated
     moving_mass_kg: jax.Array  # (P,) mass of the chain from the base up to the pad
     pad_body_part: jax.Array  # (P,) int
     stale: jax.Array  # () bool: estimate older than allowed
@@ -123,41 +129,177 @@ def effective_mass(inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
 
 
 PolicyFn = Callable[[PolicyInputs, PolicyParams], PolicyOutput]
-POLICIES: dict[str, PolicyFn] = {
-    "uniform": uniform,
-    "body_parts": body_parts,
-    "link_velocity": link_velocity,
-    "effective_mass": effective_mass,
-}
+
+
+class LiveInputs(Protocol):
+    """What a live twin reads for one message (``realtime.PadKinematics``; numpy float64)."""
+
+    pad_vel_m_s: np.ndarray  # (P, 3)
+    speed_m_s: np.ndarray  # (P,)
+    moving_mass_kg: np.ndarray  # (P,) as ``PolicyInputs.moving_mass_kg``
+    pad_body_part: np.ndarray  # (P,) int
+
+    def effective_mass_kg(self) -> np.ndarray:
+        """(P,) Khatib mass along each pad's velocity (along (1, 1, 1) at rest), computed on demand:
+        the M solve is the costly part of a message, and only some policies need it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LiveParams:
+    """``PolicyParams`` of the default mode as Python floats and numpy (the live twins' params)."""
+
+    human_mass_kg: float
+    stiffness_n_m: float
+    force_limit_n: float
+    body_part_levels: np.ndarray  # (3,) int32
+
+
+LiveFn = Callable[[LiveInputs, LiveParams], PolicyOutput]
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """One threshold policy: what the batch path and the live path both run.
+
+    name: registry key (lower case, ``_`` between words). fn: the JAX function. live: a float64
+    numpy twin giving the same levels as ``fn`` in the default mode (held equal by
+    tests/test_policy_registry.py), or None: the live path then calls the jitted ``thresholds`` (slower,
+    same answer). doc: one line for people. The fail-safe guard of ``evaluate`` (stale or
+    non-finite input -> level 0) is applied after either; a policy need not repeat it."""
+
+    name: str
+    fn: PolicyFn
+    live: LiveFn | None = None
+    doc: str = ""
+
+
+def levels_from_force(force_n, speed_m_s, force_limit_n: float) -> np.ndarray:
+    """``iso.force_to_level`` with the default mode's at-rest rule of ``_iso_levels``, in numpy:
+    F >= F_lim -> 0, >= F_lim/2 -> 1, else 2; a non-finite F (every comparison false) or a pad
+    slower than ``UNDEFINED_SPEED_M_S`` -> 0 (docs/method.md §5.5). Few ufunc calls: this is per message."""
+    levels = np.add(force_n < force_limit_n, force_n < 0.5 * force_limit_n, dtype=np.int32)
+    return levels * (speed_m_s >= D.UNDEFINED_SPEED_M_S)
+
+
+def _nan_np(inp: LiveInputs) -> np.ndarray:
+    return np.full(inp.speed_m_s.shape, np.nan)
+
+
+def _uniform_live(inp: LiveInputs, lp: LiveParams) -> PolicyOutput:
+    return PolicyOutput(np.zeros(inp.speed_m_s.shape, np.int32), _nan_np(inp), _nan_np(inp), inp.speed_m_s)
+
+
+def _body_parts_live(inp: LiveInputs, lp: LiveParams) -> PolicyOutput:
+    return PolicyOutput(lp.body_part_levels[inp.pad_body_part], _nan_np(inp), _nan_np(inp), inp.speed_m_s)
+
+
+def iso_live(mass_kg: np.ndarray, inp: LiveInputs, lp: LiveParams) -> PolicyOutput:
+    """``_iso_levels`` of the default mode in numpy: the ISO force for robot mass ``mass_kg`` (P,)
+    and its levels (``levels_from_force``); a non-finite mass gives a non-finite F, so level 0."""
+    speed, hm = inp.speed_m_s, lp.human_mass_kg
+    force = speed * np.sqrt(lp.stiffness_n_m * (mass_kg * hm / (mass_kg + hm)))  # iso.transient_force_n
+    return PolicyOutput(levels_from_force(force, speed, lp.force_limit_n), force, mass_kg, speed)
+
+
+def _link_velocity_live(inp: LiveInputs, lp: LiveParams) -> PolicyOutput:
+    return iso_live(0.5 * inp.moving_mass_kg, inp, lp)
+
+
+def _effective_mass_live(inp: LiveInputs, lp: LiveParams) -> PolicyOutput:
+    return iso_live(inp.effective_mass_kg(), inp, lp)
+
+
+_REGISTRY: dict[str, Policy] = {}
+POLICIES = types.MappingProxyType(_REGISTRY)  # name -> Policy in registry order; ``register`` adds
+
+
+def _key(name) -> str:
+    return str(name).strip().lower().replace("-", "_").replace(" ", "_")
+
+
+def register(policy: Policy) -> Policy:
+    """Add a policy at the end of the registry (its id is the next integer). Refuses a name that
+    is taken or malformed, or an entry that is not a ``Policy`` with callables."""
+    if not isinstance(policy, Policy):
+        raise InputError("policy", f"register takes a policies.Policy, got {type(policy).__name__}")
+    if not (isinstance(policy.name, str) and policy.name == _key(policy.name) and policy.name.isidentifier()):
+        raise InputError("policy", f"name {policy.name!r} must be lower case with _ between words")
+    if policy.name in _REGISTRY:
+        raise InputError("policy", f"{policy.name!r} is already registered")
+    if not callable(policy.fn) or not (policy.live is None or callable(policy.live)):
+        raise InputError("policy", f"{policy.name!r}: fn (and live, if given) must be functions")
+    _REGISTRY[policy.name] = policy
+    return policy
+
+
+def unregister(name: str) -> None:
+    """Remove a registered policy (for tests). The built-ins stay: their ids are part of every
+    sweep's results. The ids of policies registered after it shift down by one."""
+    key = _key(name)
+    if key in BUILTIN:
+        raise InputError("policy", f"{key!r} is built in and stays registered")
+    if key not in _REGISTRY:
+        raise InputError("policy", f"{name!r} is not registered")
+    del _REGISTRY[key]
+
+
+def get(name) -> Policy:
+    """The registry entry of a policy name (case, ``-`` and spaces as ``policy_id``)."""
+    key = _key(name)
+    if key not in _REGISTRY:
+        raise InputError("policy", f"unknown {name!r}; choose one of {', '.join(_REGISTRY)}")
+    return _REGISTRY[key]
+
+
+for _p in (
+    Policy("uniform", uniform, _uniform_live, "every pad at the most sensitive level (§5.1)"),
+    Policy("body_parts", body_parts, _body_parts_live, "a fixed level per body part (§5.2)"),
+    Policy("link_velocity", link_velocity, _link_velocity_live, "ISO estimate, half the moving mass (§5.3)"),
+    Policy("effective_mass", effective_mass, _effective_mass_live, "ISO estimate, Khatib's mass (§5.4)"),
+):
+    register(_p)
+BUILTIN = tuple(_REGISTRY)  # ids 0..3, fixed
 
 
 def policy_id(name: str) -> int:
-    key = name.lower().replace("-", "_").replace(" ", "_")
-    if key not in POLICIES:
-        raise InputError("policy", f"unknown {name!r}; choose one of {', '.join(POLICIES)}")
-    return list(POLICIES).index(key)
+    return list(_REGISTRY).index(get(name).name)
 
 
 def evaluate(pid, inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
-    """Run policy number ``pid`` and apply the fail-safe guard. A Python int calls that policy
-    alone; a traced int (a batched parameter) dispatches with ``lax.switch``."""
-    if isinstance(pid, (int, np.integer)):
-        out = list(POLICIES.values())[int(pid)](inp, params)
+    """Run policy number ``pid`` (or the ``Policy`` entry ``pid``) and apply the fail-safe guard. A
+    Python int or an entry calls that policy alone; a traced int (a batched parameter) dispatches
+    with ``lax.switch`` over the registry as it is when traced."""
+    fns = [p.fn for p in _REGISTRY.values()]
+    unknown = False
+    if isinstance(pid, Policy):
+        out = pid.fn(inp, params)
+    elif isinstance(pid, (int, np.integer)):
+        if not 0 <= int(pid) < len(fns):
+            raise InputError("policy", f"id {int(pid)} is not registered (0..{len(fns) - 1})")
+        out = fns[int(pid)](inp, params)
     else:
-        out = jax.lax.switch(jnp.asarray(pid, jnp.int32), list(POLICIES.values()), inp, params)
+        pid = jnp.asarray(pid, jnp.int32)
+        out = jax.lax.switch(pid, fns, inp, params)
+        # lax.switch clamps an id out of range to a registered policy: an id from a process whose
+        # registry is larger (a policy module not imported here) gets level 0 and no estimate instead
+        unknown = (pid < 0) | (pid >= len(fns))
+        none = lambda x: jnp.where(unknown, jnp.nan, x)
+        out = PolicyOutput(out.levels, none(out.force_n), none(out.effective_mass_kg), out.speed_m_s)
     # stale or non-finite input is level 0 in every mode: the paper's quirks change estimates, not safety
-    bad_input = ~jnp.all(jnp.isfinite(inp.pad_vel_m_s), axis=-1) | inp.stale
+    bad_input = ~jnp.all(jnp.isfinite(inp.pad_vel_m_s), axis=-1) | inp.stale | unknown
     return PolicyOutput(jnp.where(bad_input, iso.LEVEL_MOST_SENSITIVE, out.levels), out.force_n,
                         out.effective_mass_kg, out.speed_m_s)
 
 
 def thresholds(pid, kin: Kinematics, meta: ModelMeta, params: PolicyParams, stale=False) -> PolicyOutput:
-    """One threshold update for one robot: kinematics -> per-pad levels and estimates."""
+    """One threshold update for one robot: kinematics -> per-pad levels and estimates. ``pid``: a
+    policy id (int, or traced), or a ``Policy`` entry (the live path's jitted fallback)."""
     return evaluate(pid, make_inputs(kin, meta, params.paper_compat, stale), params)
 
 
 def pad_inputs(qd, pad_jacp, mass_matrix, meta: ModelMeta, stale=False) -> PolicyInputs:
-    """``PolicyInputs`` from the minimum a full-arm policy needs (the real-time path)."""
+    """``PolicyInputs`` of the default mode from the minimum a full-arm policy needs (pad-point
+    Jacobians and the arm's M; ``bench/thresholds.py`` times the jitted policy on it)."""
     cum_mass = np.cumsum(meta.chain_body_mass_kg)[meta.pad_chain_len - 1]
     return PolicyInputs(jnp.sum(pad_jacp * qd, axis=-1), pad_jacp, mass_matrix,
                         jnp.asarray(cum_mass, jnp.float32), jnp.asarray(meta.pad_body_part), jnp.asarray(stale))

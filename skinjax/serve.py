@@ -7,10 +7,11 @@ fixed rate or per message. One thread, ``selectors`` for the inputs and the time
 
 Fail-safe rules: no fresh joint state for ``WATCHDOG_PERIODS`` output periods (judged on the host's
 monotonic clock at arrival) -> every pad at level 0 until states return; a malformed message
-(bad JSON, wrong lengths, unknown joint names, an oversize datagram) is counted, reported and
-skipped; a non-finite value drops the current state at once (level 0). The loop never exits on
-bad input; SIGINT/SIGTERM (or the end of stdin / the trace) stop it with a last all-level-0 line
-and the statistics on stderr.
+(bad JSON, not one value per joint of the robot, unknown joint names, an oversize datagram) is
+counted, reported and skipped; a non-finite value drops the current state at once (level 0). The
+loop never exits on bad input; SIGINT/SIGTERM (or the end of stdin / the trace) stop it with a last
+all-level-0 line and the statistics on stderr. Any robot description (``--robot``; its joint
+names and count from the description), any registered policy (``--policy``).
 """
 from __future__ import annotations
 
@@ -29,10 +30,11 @@ import numpy as np
 
 from skinjax import defaults as D
 from skinjax.errors import InputError
-from skinjax.model.build import JOINT_NAMES
 
-TRACE_Q = tuple(f"q{i}_rad" for i in range(6))
-TRACE_QD = tuple(f"qd{i}_rad_s" for i in range(6))
+
+def trace_columns(n_joints: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """A trace's joint columns (``skinjax run --trace``): q0_rad.., qd0_rad_s.."""
+    return tuple(f"q{i}_rad" for i in range(n_joints)), tuple(f"qd{i}_rad_s" for i in range(n_joints))
 
 
 class BadMessage(ValueError):
@@ -41,12 +43,18 @@ class BadMessage(ValueError):
         super().__init__(f"{reason}: {detail}")
 
 
-def joint_index(name: str) -> int | None:
-    """Model joint index of a joint name as drivers publish it: ``shoulder_pan``, ``shoulder_pan_joint``,
-    ``ur10e_shoulder_pan_joint``, ``arm/shoulder_pan_joint``; None if none matches."""
+def _base_name(name: str) -> str:
     n = name.strip().lower()
-    n = n[:-len("_joint")] if n.endswith("_joint") else n
-    for i, base in enumerate(JOINT_NAMES):
+    return n[:-len("_joint")] if n.endswith("_joint") else n
+
+
+def joint_index(name: str, joint_names) -> int | None:
+    """Index in ``joint_names`` (the model's, e.g. ``ThresholdEstimator.joint_names``) of a joint name
+    as drivers publish it: for the UR10e's ``shoulder_pan``, ``shoulder_pan_joint``,
+    ``ur10e_shoulder_pan_joint``, ``arm/shoulder_pan_joint``; None if none matches."""
+    n = _base_name(name)
+    for i, model_name in enumerate(joint_names):
+        base = _base_name(model_name)
         if n == base or n.endswith("_" + base) or n.endswith("/" + base):
             return i
     return None
@@ -56,30 +64,33 @@ class JointOrder:
     """Maps a message's joint order to the model's by name (UR's ROS driver publishes them sorted
     alphabetically); remembers each order it has seen."""
 
-    def __init__(self):
+    def __init__(self, joint_names):
+        self.joint_names = tuple(joint_names)
+        self.n = len(self.joint_names)
         self._perm: dict[tuple, list[int]] = {}
 
     def permutation(self, names) -> list[int]:
-        if not isinstance(names, list) or len(names) != 6 or not all(isinstance(n, str) for n in names):
-            raise BadMessage("name", "expected a list of 6 joint names")
+        n = self.n
+        if not isinstance(names, list) or len(names) != n or not all(isinstance(x, str) for x in names):
+            raise BadMessage("name", f"expected a list of {n} joint names")
         key = tuple(names)
         perm = self._perm.get(key)
         if perm is not None:
             return perm
-        idx = [joint_index(n) for n in key]
+        idx = [joint_index(x, self.joint_names) for x in key]
         if None in idx:
             raise BadMessage("name", f"unknown joint name {key[idx.index(None)]!r}")
-        if sorted(idx) != list(range(6)):
+        if sorted(idx) != list(range(n)):
             raise BadMessage("name", f"joint names repeat: {list(key)}")
-        perm = [idx.index(k) for k in range(6)]  # model joint k is the message's entry perm[k]
+        perm = [idx.index(k) for k in range(n)]  # model joint k is the message's entry perm[k]
         self._perm[key] = perm
         return perm
 
 
-def _vector(msg: dict, key: str) -> list[float]:
+def _vector(msg: dict, key: str, n: int) -> list[float]:
     v = msg.get(key)
-    if not isinstance(v, list) or len(v) != 6:
-        raise BadMessage(key, f"expected a list of 6 numbers, got {_describe(v)}")
+    if not isinstance(v, list) or len(v) != n:
+        raise BadMessage(key, f"expected a list of {n} numbers, got {_describe(v)}")
     return [_number(key, x) for x in v]
 
 
@@ -100,11 +111,11 @@ def _describe(v) -> str:
 
 
 def joint_state(msg, order: JointOrder) -> tuple[float | None, list[float], list[float]]:
-    """A decoded message ``{"t": s, "name": [6], "q": [6], "qd": [6]}`` -> (stamp, q, qd) in the
-    model's joint order. Raises ``BadMessage``."""
+    """A decoded message ``{"t": s, "name": [n], "q": [n], "qd": [n]}`` (n joints of ``order``'s
+    robot) -> (stamp, q, qd) in the model's joint order. Raises ``BadMessage``."""
     if not isinstance(msg, dict):
         raise BadMessage("json", "not a JSON object")
-    q, qd = _vector(msg, "q"), _vector(msg, "qd")
+    q, qd = _vector(msg, "q", order.n), _vector(msg, "qd", order.n)
     names = msg.get("name")
     if names is not None:
         perm = order.permutation(names)
@@ -145,14 +156,13 @@ class Loop:
         self.per_message, self.stamp_max_age_s, self.max_bytes = per_message, stamp_max_age_s, max_bytes
         self.clock = clock
         self.log = log or (lambda text: print(f"skinjax serve: {text}", file=sys.stderr, flush=True))
-        self.order = JointOrder()
+        self.order = JointOrder(estimator.joint_names)
         self.out = None  # latest output from a fresh state
         self.fresh_at_s: float | None = None  # host arrival time of that state
         self.stamp_s: float | None = None
         self.last_stamp_s: float | None = None
         self.stale = True  # no state yet: level 0
         self.next_tick_s: float | None = None
-        self.fast = getattr(estimator, "pads", None) is not None
         self.counts = collections.Counter()
         self.malformed = collections.Counter()
         self.latency_s = collections.deque(maxlen=D.LATENCY_WINDOW)
@@ -187,7 +197,7 @@ class Loop:
                               "a message that could not be handled")
 
     def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
-        """A well-formed state (six finite angles and velocities in the model's order)."""
+        """A well-formed state (one finite angle and velocity per joint, in the model's order)."""
         if stamp is not None:
             last = self.last_stamp_s
             if last is not None and last - D.STAMP_RESET_S < stamp <= last:
@@ -200,7 +210,7 @@ class Loop:
                 self.counts["stale_stamps"] += 1  # epoch stamps only (--stamp-max-age)
                 return
         q, qd = np.array(q, np.float64), np.array(qd, np.float64)
-        self.out = self.est.update_valid(q, qd) if self.fast else self.est.update(q, qd)
+        self.out = self.est.update_valid(q, qd)  # checked: n finite values each
         self.fresh_at_s, self.stamp_s = arrival_s, stamp
         self.counts["fresh"] += 1
         if self.stale:
@@ -474,8 +484,9 @@ def run_loop(loop: Loop, source) -> dict:
 
 
 # ----------------------------------------------------------------------------- replay
-def read_trace(path: str):
-    """A trace of ``skinjax run --trace`` (parquet or CSV); t_s, q0_rad..q5_rad, qd0_rad_s..qd5_rad_s at least."""
+def read_trace(path: str, n_joints: int = 6):
+    """A trace of ``skinjax run --trace`` (parquet or CSV); t_s, q0_rad.., qd0_rad_s.. (one each per
+    joint of the robot) at least."""
     import pandas as pd
 
     p = str(path)
@@ -486,10 +497,11 @@ def read_trace(path: str):
     except Exception as e:
         raise InputError("--replay", f"cannot read {p!r} as {'parquet' if p.endswith('.parquet') else 'CSV'}: "
                                      f"{e}") from None
-    missing = [c for c in ("t_s", *TRACE_Q, *TRACE_QD) if c not in df.columns]
+    trace_q, trace_qd = trace_columns(n_joints)
+    missing = [c for c in ("t_s", *trace_q, *trace_qd) if c not in df.columns]
     if missing:
         raise InputError("--replay", f"{p!r} lacks the columns {', '.join(missing)}")
-    for c in ("t_s", *TRACE_Q, *TRACE_QD):
+    for c in ("t_s", *trace_q, *trace_qd):
         try:
             df[c] = df[c].astype(np.float64)
         except (TypeError, ValueError):
@@ -506,7 +518,8 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
     state of the first row in it, as the rollout latches its policy (``rollout.common.crossed``);
     rows whose state is malformed go through the same checks as live messages."""
     t = df["t_s"].to_numpy(np.float64)
-    Q, QD = df[list(TRACE_Q)].to_numpy(np.float64), df[list(TRACE_QD)].to_numpy(np.float64)
+    trace_q, trace_qd = trace_columns(loop.order.n)
+    Q, QD = df[list(trace_q)].to_numpy(np.float64), df[list(trace_qd)].to_numpy(np.float64)
     clock_t = [t[0] if len(t) else 0.0]
     loop.clock = lambda: clock_t[0]
     rate = 1.0 / loop.period_s
@@ -539,8 +552,9 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
 
 # ----------------------------------------------------------------------------- command
 def main(args) -> int:
-    from skinjax import realtime
+    from skinjax import policies, realtime
 
+    policies.get(args.policy)  # an unregistered policy: InputError("policy", ...) before anything opens
     sources = [n for n in ("stdin", "udp", "rtde", "replay") if getattr(args, n) not in (None, False)]
     if len(sources) != 1:
         raise InputError("input", "give exactly one of --stdin, --udp [HOST:]PORT, --rtde HOST, --replay FILE"
@@ -564,10 +578,13 @@ def main(args) -> int:
             socket.getaddrinfo(reply[0], reply[1], type=socket.SOCK_DGRAM)
         except OSError as e:
             raise InputError("--reply", f"cannot resolve {reply[0]!r}: {e.strerror or e}") from None
-    df = read_trace(args.replay) if args.replay else None
     est = realtime.ThresholdEstimator(
         policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
-        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set)
+        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set,
+        robot=getattr(args, "robot", "nominal"))
+    if args.rtde is not None and est.n_joints != 6:
+        raise InputError("--rtde", f"reads a UR controller's 6 joints; robot {est.meta.robot!r} has {est.n_joints}")
+    df = read_trace(args.replay, est.n_joints) if args.replay else None
 
     if reply is not None:
         out_sock = socket.socket(socket.AF_INET6 if ":" in reply[0] else socket.AF_INET, socket.SOCK_DGRAM)
@@ -584,9 +601,7 @@ def main(args) -> int:
             write(line + "\n")
             sys.stdout.flush()
 
-    from skinjax.model import START_POSE_RAD
-
-    est.update(START_POSE_RAD, np.zeros(6))  # one-time costs (paper_compat compiles) before any message
+    est.update(est.start_pose_rad, np.zeros(est.n_joints))  # one-time costs (the jitted path compiles) first
     source = None
     if args.stdin:
         source = StdinSource(args.max_bytes)

@@ -32,8 +32,8 @@ def main(args) -> int:
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, pad_stiffness_n_m=args.pad_stiffness,
                 force_limit_n=args.force_limit, region=args.region, contact_type=args.contact_type, seed=args.seed,
                 rep=list(range(args.reps)))
-    P.to_params(df)
-    cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat, robot=getattr(args, "robot", "nominal"))
+    cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat, robot=args.robot, task=args.task)
+    P.to_params(df, cfg)  # the scenarios are the task's
     res = runner.run_frame(df, cfg, backend=args.backend)
     for r in res.itertuples():
         print(summary_line(r))

@@ -79,9 +79,9 @@ def test_start_pose_and_task_within_reach(iiwa):
     d.qpos[meta.joint_qpos_adr] = r.start_pose_rad
     mujoco.mj_kinematics(m, d)
     p, shoulder = d.site_xpos[meta.tcp_site_id].copy(), np.array([0.0, 0.0, 0.36])
-    for axis, dist in ((None, 0.0), *r.task_segments):
-        if axis is not None:
-            p[axis] += dist
+    for seg in (None, *r.task.segments):
+        if seg is not None:
+            p = np.asarray(seg.to_m) if seg.absolute else p + np.asarray(seg.move_m)
         assert 0.2 < np.linalg.norm(p - shoulder) < 0.42 + 0.40 + 0.126 - 0.1, p
 
 

@@ -11,11 +11,11 @@ from skinjax.rollout import rrmc
 
 def test_joint_speed_limit_scales_the_whole_command():
     qd = jnp.asarray([4.188, 1.0, 0.5, 0.0, -0.2, 0.1], jnp.float32)  # joint 0 at twice its 2.094 rad/s
-    out = np.asarray(rrmc.limit_joint_speed(qd))
+    out = np.asarray(rrmc.limit_joint_speed(qd, VELOCITY_LIMIT_RAD_S))
     np.testing.assert_allclose(out, np.asarray(qd) / 2.0, rtol=1e-6)  # direction kept
     assert np.all(np.abs(out) <= np.asarray(VELOCITY_LIMIT_RAD_S) + 1e-6)
     small = jnp.asarray([0.1] * 6, jnp.float32)
-    np.testing.assert_array_equal(rrmc.limit_joint_speed(small), small)
+    np.testing.assert_array_equal(rrmc.limit_joint_speed(small, VELOCITY_LIMIT_RAD_S), small)
 
 
 def test_joint_acceleration_limit():
@@ -30,8 +30,12 @@ def test_joint_acceleration_limit():
 def test_rrmc_tcp_follows_a_twist_on_a_regular_jacobian(rng):
     jac = jnp.asarray(rng.normal(size=(6, 6)), jnp.float32)
     v = jnp.asarray([0.01, -0.02, 0.015], jnp.float32)
-    qd = rrmc.rrmc_tcp(jac, v)
+    qd = rrmc.rrmc_tcp(jac, v, VELOCITY_LIMIT_RAD_S)
     np.testing.assert_allclose(np.asarray(jac) @ np.asarray(qd), [0.01, -0.02, 0.015, 0, 0, 0], atol=1e-4)
+    # an arm of fewer than 6 joints tracks the position only: J_p qd = v on a 3-joint Jacobian
+    jac3 = jnp.asarray(rng.normal(size=(6, 3)), jnp.float32)
+    qd3 = rrmc.rrmc_tcp(jac3, v, (10.0,) * 3, hold_orientation=False)
+    np.testing.assert_allclose(np.asarray(jac3)[:3] @ np.asarray(qd3), v, atol=1e-5)
 
 
 def test_regions_set_stiffness_and_limits():
@@ -46,13 +50,13 @@ def test_regions_set_stiffness_and_limits():
 
 
 def test_a_clamping_row_takes_the_quasi_static_limit_and_a_support():
-    from skinjax.model import human_body
+    from skinjax.contacts import body_fields
 
     df = P.table(P.grid(region="lower_arm_wrist", contact_type=["transient", "quasi_static"]))
     assert df.region_force_limit_n.tolist() == [320.0, 160.0]  # 2x and 1x the Annex A force
     prm = P.to_params(df)
     assert prm.human.contact_type.tolist() == [0, 1]
-    mass, inertia = human_body(prm.human.mass_kg, prm.human.contact_type == 1)
+    mass, inertia = body_fields(prm.human.mass_kg, prm.human.contact_type)
     assert mass[0] == pytest.approx(prm.human.mass_kg[0]) and mass[1] >= 1e7 and inertia[1] >= 1e5
 
 

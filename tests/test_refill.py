@@ -240,7 +240,7 @@ def test_bad_worker_count(workers):
 
 def test_solver_caps_reach_the_model(monkeypatch):
     seen = []
-    monkeypatch.setattr(mjx, "_run_refill", lambda *a: seen.append(a[-1]))
+    monkeypatch.setattr(mjx, "_run_refill", lambda params, cfg, opts: seen.append(opts.solver))
     prm = P.to_params(P.grid(policy=["uniform"], scenario=["none"]))
     mjx.run(prm, solver_iterations=2)
     mjx.run(prm, solver_iterations=1, ls_iterations=4)

@@ -16,7 +16,9 @@ def test_ur10e_description_is_the_models_constants():
     """The description carries what the code used before it existed (guards 'every result stays
     the same'); the UR10e's start pose written out here."""
     np.testing.assert_array_equal(START_POSE_RAD, [0.143, -1.785, 2.148, -0.338, 0.142, -0.032])
-    assert UR10E.task_segments == ((1, 0.60), (2, -0.35), (2, 0.35), (0, -0.75))
+    segs = UR10E.task.segments  # the paper's four lines (docs/method.md §2), from model/tasks/
+    assert [s.move_m for s in segs] == [(0, 0.6, 0), (0, 0, -0.35), (0, 0, 0.35), (-0.75, 0, 0)]
+    assert [s.name for s in segs if s.contacts] == ["+y", "-z", "-x"] and not any(s.dwell_s for s in segs)
     assert ROBOTS["authors"].velocity_limit_rad_s == build.AUTHORS_VELOCITY_LIMIT_RAD_S
     _, meta = load_model(None, "authors")
     np.testing.assert_allclose(meta.chain_com_local_m[1], (0.175, 0.0, 0.306), atol=1e-12)  # quirk f (§14)
@@ -57,9 +59,9 @@ BROKEN = {
     "repeated joint": (_broken(joint_names=("a", "a", "b", "c", "d", "e")), "joint_names"),
     "unknown sensing": (_broken(sensing="radar"), "sensing"),
     "skin without pads": (_broken(pads=()), "pads"),
-    "bad task axis": (_broken(task_segments=((3, 0.6),)), "task_segments"),
+    "no task": (_broken(task=((1, 0.6),)), "task"),
     "negative TCP offset": (_broken(tcp_offset_m=-0.1), "tcp_offset_m"),
-    "pad frame on an unknown body": (_broken(frame_bodies={"rg6_base": "gripper"}), "frame_bodies"),
+    "pad frame on an unknown body": (_broken(frame_bodies=(("rg6_base", "gripper"),)), "frame_bodies"),
     "pad centre not a point": (_broken(pads=(dataclasses.replace(_PADS[0], center=(0.0, "a", 0.0)), *_PADS[1:])),
                                "pads[0].center"),
     "pad axis not unit": (_broken(pads=(dataclasses.replace(_PADS[0], axis=(2.0, 0.0, 0.0)), *_PADS[1:])),
@@ -101,7 +103,7 @@ def _iiwa_toml(tmp_path, drop=None, extra=""):
                   base_body=r.base_body, joint_range_rad=list(r.joint_range_rad),
                   velocity_limit_rad_s=list(r.velocity_limit_rad_s), effort_limit_nm=list(r.effort_limit_nm),
                   servo_kv=list(r.servo_kv), start_pose_rad=list(r.start_pose_rad),
-                  task_segments=[list(s) for s in r.task_segments], tcp_offset_m=r.tcp_offset_m, sensing=r.sensing)
+                  task="pick_place_iiwa14", tcp_offset_m=r.tcp_offset_m, sensing=r.sensing)
     fields.pop(drop, None)
     lit = lambda v: repr(v) if not isinstance(v, str) else f'"{v}"'
     path = tmp_path / "robot.toml"

@@ -3,7 +3,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import backends, iso, params as P, rollout
+from skinjax import backends, iso, params as P, rollout, system
 from skinjax.errors import InputError
 from skinjax.rollout import task as controller
 from skinjax.sweeps import runner
@@ -24,7 +24,9 @@ def test_task_without_disturbance_traces_four_segments(free_run):
     assert abs(m["total_time_s"][0] - 4.90) <= 0.015  # within a tick and a half
     tcp, phase = res.traces["tcp_pos"][0], res.traces["phase"][0]
     start = tcp[0]
-    for k, (axis, dist) in enumerate(controller.TASK_SEGMENTS):
+    for k, s in enumerate(system.of().task.segments):
+        axis = int(np.flatnonzero(s.move_m)[0])  # the paper's lines are axis-aligned moves
+        dist = s.move_m[axis]
         seg = tcp[phase == k]
         # a straight line along the phase axis: the other coordinates stay within 5 mm
         off = np.delete(seg - start, axis, axis=1)
@@ -146,14 +148,14 @@ def frozen_arm():
     import jax
     import mujoco
 
-    from skinjax import kinematics
-    from skinjax.model import START_POSE_RAD, load_model
+    from skinjax import kinematics, system
     from skinjax.rollout.types import TickSensors
 
     cfg = rollout.SimConfig()
-    m, meta = load_model(cfg.mass_set)
+    sys = system.build(cfg)
+    m, meta = sys.model, sys.meta
     d = mujoco.MjData(m)
-    d.qpos[meta.joint_qpos_adr] = START_POSE_RAD
+    d.qpos[meta.joint_qpos_adr] = sys.robot.start_pose_rad
     mujoco.mj_forward(m, d)
     kin = kinematics.from_mujoco(m, d, meta)
     prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0],
@@ -162,14 +164,15 @@ def frozen_arm():
     sens = TickSensors(pad_force_max_n=np.zeros(meta.n_pads, np.float32), contact_force_max_n=z,
                        contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s),
                        human_pos_m=np.array([0.0, 0.0, -5.0], np.float32))
-    return cfg, meta, kin, prm, sens, jax.jit(functools.partial(rollout.step, cfg=cfg, meta=meta))
+    return sys, meta, kin, prm, sens, jax.jit(functools.partial(rollout.step, sys=sys))
 
 
 def test_a_stalled_task_ends_the_rollout_as_timed_out(frozen_arm):
     """The whole step with the arm frozen at its start pose (no physics): the task makes no
     progress, and the stall guard ends the rollout after 2 s, as a time-out (20 s)."""
-    cfg, meta, kin, prm, sens, step = frozen_arm
-    s = rollout.init(kin, meta.n_pads)
+    sys, meta, kin, prm, sens, step = frozen_arm
+    cfg = sys.cfg
+    s = rollout.init(kin, sys)
     for _ in range(250):
         s = step(s, kin, sens, prm)
     assert bool(s.done) and bool(s.timed_out) and not bool(s.nonfinite)
@@ -185,10 +188,11 @@ def test_the_step_reads_the_skin_at_30_hz_through_its_lag_and_the_policy_at_25_h
     once at the start (the joint speeds change every tick, so every update changes the estimate)."""
     import dataclasses
 
-    cfg, meta, kin, prm, sens, step = frozen_arm
+    sys, meta, kin, prm, sens, step = frozen_arm
+    cfg = sys.cfg
     assert (cfg.skin_hz, cfg.policy_hz, cfg.control_hz) == (30.0, 25.0, 100.0)
     sens = dataclasses.replace(sens, pad_force_max_n=np.full(meta.n_pads, 40.0, np.float32))
-    s = rollout.init(kin, meta.n_pads)
+    s = rollout.init(kin, sys)
     samples, forces, pressure = [np.asarray(s.detection.sample)], [np.asarray(s.thresholds.force_n)], []
     for k in range(100):
         moving = dataclasses.replace(kin, qd=np.asarray(kin.qd) + 0.05 * (k + 1))

@@ -1,13 +1,14 @@
 """Each rollout stage on its own, with no physics: inputs are made by hand."""
 import dataclasses
 import functools
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from skinjax import defaults as D
+from skinjax import defaults as D, system
 from skinjax.backends import common
 from skinjax.errors import InputError
 from skinjax.rollout import contact, detection, human, metrics, reaction, task
@@ -25,13 +26,14 @@ from skinjax.rollout.types import (
 )
 
 CFG = SimConfig()
+SYS = system.build(CFG)
 f32 = lambda v: jnp.asarray(v, jnp.float32)
 
 
 @functools.cache
 def _jit(update, cfg=CFG):
     """One compiled stage update per (stage, config) for the file: a jit made per call compiles again."""
-    return jax.jit(functools.partial(update, cfg=cfg))
+    return jax.jit(functools.partial(update, sys=system.build(cfg)))
 
 
 # ----------------------------------------------------------------------------- reaction
@@ -114,10 +116,10 @@ def test_paper_compat_avoid_command_is_the_chains_pseudo_inverse(n_joints, rng):
         with jax.enable_x64(True):
             f64 = lambda x: jnp.asarray(x, jnp.float64)
             rs64 = dataclasses.replace(rs, u_avoid=f64(u), speed_m_s=f64(0.02))
-            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)), fast,
+            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)), system.build(fast),
                                   (f64(jacp), f64(jacr), jnp.asarray(n_joints), f64(0.04)))
             np.testing.assert_allclose(qd, expected(v), rtol=1e-9, atol=1e-12)
-        qd32 = reaction.command(rs, f32(np.zeros(3)), f32(np.eye(6)), f32(jacp), f32(np.zeros(6)), fast,
+        qd32 = reaction.command(rs, f32(np.zeros(3)), f32(np.eye(6)), f32(jacp), f32(np.zeros(6)), system.build(fast),
                                 (f32(jacp), f32(jacr), jnp.asarray(n_joints), f32(0.04)))
         np.testing.assert_allclose(qd32, expected(v), rtol=1e-3, atol=1e-5)  # float32, the rollout path
 
@@ -181,7 +183,7 @@ def test_avoid_detection_without_the_body_part_holds_still():
     assert float(rs.speed_m_s) == pytest.approx(0.5)  # the impact speed is kept for the metrics
     away = dataclasses.replace(rs, mode=jnp.asarray(Mode.AVOID_AWAY, jnp.int32))
     qd = reaction.command(away, f32([0.5, 0, 0]), f32(np.eye(6)), f32(np.eye(3, 6)), f32(np.zeros(6)),
-                          SimConfig(max_joint_accel_rad_s2=1e6))
+                          system.build(SimConfig(max_joint_accel_rad_s2=1e6)))
     np.testing.assert_allclose(qd, 0.0)  # holds still, like STOP
     # the same detection while the body part is there (a second edge of the same contact) keeps
     # the contact's direction and impact configuration
@@ -195,7 +197,7 @@ def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
                              u_avoid=f32([0, 0, 1]), speed_m_s=f32(0.3))
     jac = f32(np.eye(3, 6))  # the pad moves with joints 0-2 along x, y, z
     fast = SimConfig(max_joint_accel_rad_s2=1e6)
-    cmd = lambda rs, cfg: reaction.command(rs, f32([0.5, 0, 0]), f32(np.eye(6)), jac, f32(np.zeros(6)), cfg)
+    cmd = lambda rs, cfg: reaction.command(rs, f32([0.5, 0, 0]), f32(np.eye(6)), jac, f32(np.zeros(6)), system.build(cfg))
     qd = cmd(rs, fast)
     np.testing.assert_allclose(qd, [0, 0, -0.3, 0, 0, 0], atol=1e-4)
     rs = dataclasses.replace(rs, mode=jnp.asarray(Mode.AVOID_RETURN, jnp.int32))
@@ -281,14 +283,14 @@ def test_contact_bookkeeping():
     news = []
     for k, (f, pads) in enumerate(seq):
         cs, ev = upd(cs, contact.Inputs(_sens(pads, f, onset=0.004), jnp.asarray(True), f32(k * 0.01),
-                                        f32((k + 1) * 0.01)))
+                                        f32((k + 1) * 0.01)), None)
         news.append(bool(ev.new))
     assert news == [False, True, False, False, False]  # one first contact, never a second
     assert int(cs.pad) == 1  # the pad with the largest force at first contact
     assert float(cs.first_t_s) == pytest.approx(0.014)
     assert bool(cs.ended) and float(cs.end_t_s) == pytest.approx(0.04)
     # a body part that is not present makes no contact
-    cs2, ev = upd(contact.init(), contact.Inputs(_sens([0, 9, 0], 50.0), jnp.asarray(False), f32(0), f32(0.01)))
+    cs2, ev = upd(contact.init(), contact.Inputs(_sens([0, 9, 0], 50.0), jnp.asarray(False), f32(0), f32(0.01)), None)
     assert not bool(ev.new) and int(cs2.pad) == -1
 
 
@@ -346,7 +348,7 @@ def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.na
     vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
     inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
                        jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t), f32(phase_t))
-    return human.update(hs, inp, hp, cfg, _Meta)[0]
+    return human.update(hs, inp, hp, types.SimpleNamespace(cfg=cfg, meta=_Meta))[0]  # a System's two fields
 
 
 def test_paper_compat_spawns_a_fixed_time_after_the_phase_began():
@@ -409,15 +411,15 @@ def test_no_disturbance_never_spawns():
 
 # ----------------------------------------------------------------------------- task
 def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
-    ts = task.init(np.zeros(3))
+    ts = task.init(np.zeros(3), SYS)
     np.testing.assert_allclose(ts.target_m, [0, 0.6, 0])
     tp = TaskParams(v_max_m_s=f32(0.5))
-    ts1, ev = task.update(ts, task.Inputs(f32([0, 0.59, 0]), jnp.asarray(Mode.TASK)), tp, CFG)
+    ts1, ev = task.update(ts, task.Inputs(f32([0, 0.59, 0]), jnp.asarray(Mode.TASK)), tp, SYS)
     assert int(ts1.phase) == 0 and float(ev.progress) == pytest.approx(0.59 / 0.6, rel=1e-5)
     np.testing.assert_allclose(ev.v_task_m_s, [0, 0.0625, 0], atol=1e-6)  # 0.5 m/s x 12.5 x 0.01 m
-    ts2, _ = task.update(ts, task.Inputs(f32([0, 0.595, 0]), jnp.asarray(Mode.STOPPED)), tp, CFG)
+    ts2, _ = task.update(ts, task.Inputs(f32([0, 0.595, 0]), jnp.asarray(Mode.STOPPED)), tp, SYS)
     assert int(ts2.phase) == 0
-    ts3, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, CFG)
+    ts3, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, SYS)
     assert int(ts3.phase) == 1
     np.testing.assert_allclose(ts3.target_m, [0.01, 0.595, -0.35], atol=1e-6)  # from where phase 0 ended
     assert not bool(ev.done)
@@ -426,15 +428,15 @@ def test_task_advances_only_at_the_end_of_a_phase_and_only_in_task_mode():
 def test_paper_compat_targets_are_absolute_and_have_no_cross_track_term():
     pc = SimConfig(paper_compat=True)
     tp = TaskParams(v_max_m_s=f32(0.5))
-    ts = task.init(np.zeros(3))
-    ts1, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, pc)
+    ts = task.init(np.zeros(3), SYS)
+    ts1, ev = task.update(ts, task.Inputs(f32([0.01, 0.595, 0]), jnp.asarray(Mode.TASK)), tp, system.build(pc))
     assert int(ts1.phase) == 1 and float(ev.phase_time_s) == 0.0
     np.testing.assert_allclose(ts1.target_m, [0, 0.6, -0.35], atol=1e-6)  # the start pose's end point + offset
     # 1 cm off the line: the command stays along -z only (the default mode would pull it back)
-    ts2, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.STOPPED)), tp, pc)
+    ts2, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.STOPPED)), tp, system.build(pc))
     np.testing.assert_allclose(ev.v_task_m_s, [0, 0, -0.5], atol=1e-6)
     assert float(ev.phase_time_s) == pytest.approx(CFG.dt_s)  # the phase's clock runs during reactions too
-    _, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.TASK)), tp, CFG)
+    _, ev = task.update(ts1, task.Inputs(f32([0.01, 0.6, -0.1]), jnp.asarray(Mode.TASK)), tp, SYS)
     np.testing.assert_allclose(ev.v_task_m_s, [-0.05, 0, -0.5], atol=1e-6)
 
 
@@ -443,7 +445,7 @@ def test_task_stall_guard():
     upd = _jit(task.update)
 
     def run(tcp_y, modes):
-        ts, stalled = task.init(np.zeros(3)), []
+        ts, stalled = task.init(np.zeros(3), SYS), []
         for y, mode in zip(tcp_y, modes):
             ts, ev = upd(ts, task.Inputs(f32([0.0, y, 0.0]), jnp.asarray(mode)), tp)
             stalled.append(bool(ev.stalled))
@@ -465,7 +467,7 @@ def test_task_stall_guard():
 
 
 def test_cross_track_term_brings_the_tcp_back_to_the_line():
-    v, remaining, direction = task.task_velocity(f32([0.02, 0.3, 0.0]), 0, f32([0, 0.6, 0]), f32(0.5))
+    v, remaining = task.task_velocity(f32([0.02, 0.3, 0.0]), f32([0, 0.6, 0]), f32([0, 1, 0]), f32(0.5))
     np.testing.assert_allclose(v, [-0.1, 0.5, 0], atol=1e-6)
     assert float(remaining) == pytest.approx(0.3)
 
@@ -479,7 +481,7 @@ def _results(**over):
                 had_contact=True, contact_t=1.0, peak=300.0, spring=150.0, avoid=0.02, kind=Reaction.AVOID)
     base.update(over)
     a = lambda v: np.asarray([v])
-    ms = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], metrics.init())
+    ms = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], metrics.init(SYS.n_pads))
     ms = ms.__class__(**{**ms.__dict__, "peak_contact_force_n": a(base["peak"]),
                          "peak_spring_force_n": a(base["spring"]),
                          "avoid_distance_m": a(base["avoid"])})
@@ -537,12 +539,12 @@ def test_avoid_distance_is_the_hit_pads_travel_while_moving_away():
     seq = [(Mode.AVOID_AWAY, 0.4)] * 3 + [(Mode.AVOID_AWAY, 0.2)] * 2 + [(Mode.AVOID_RETURN, 0.5),
                                                                        (Mode.STOPPED, 0.5), (Mode.TASK, 0.5)]
     for mode, v in seq:
-        ms, _ = metrics.update(ms, _metrics_inputs(mode, v), prm)
+        ms, _ = metrics.update(ms, _metrics_inputs(mode, v), prm, SYS)
     assert float(ms.avoid_distance_m) == pytest.approx(0.016, abs=1e-7)
     assert int(ms.n_interruptions) == 0  # the mode never changed within one tick (mode_after = mode_before)
-    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.STOPPED)), prm)
-    ms, _ = metrics.update(ms, _metrics_inputs(Mode.STOPPED, 0.0), prm)  # still stopped: not a new one
-    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.AVOID_AWAY)), prm)
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.STOPPED)), prm, SYS)
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.STOPPED, 0.0), prm, SYS)  # still stopped: not a new one
+    ms, _ = metrics.update(ms, _metrics_inputs(Mode.TASK, 0.5, mode_after=jnp.asarray(Mode.AVOID_AWAY)), prm, SYS)
     assert int(ms.n_interruptions) == 2
 
 

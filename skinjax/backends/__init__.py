@@ -6,23 +6,28 @@ policies) in JAX; ``common`` holds what they must do alike (sensor reduction, sp
 * ``mjx`` (``mjx.run``): everything in one jitted ``lax.scan`` over ticks with ``vmap`` over
   rollouts; swept model fields batched through an ``in_axes`` tree. The GPU default.
 
-Options are keyword-only and per backend; one a backend does not take is an error.
+Options are per backend, a frozen dataclass each (``OPTIONS``: ``mujoco_c.MujocoOptions``,
+``mjx.MjxOptions``), made and checked once in ``run``; one a backend does not take is an error.
+Both schedule their slots through one ``scheduler``.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
-import inspect
 import os
 
 import jax
 
 from skinjax.backends import mjx, mujoco_c
-from skinjax.backends.mujoco_c import Result
+from skinjax.backends.mjx import MjxOptions
+from skinjax.backends.mujoco_c import MujocoOptions
+from skinjax.backends.result import Result
 from skinjax.errors import InputError
 from skinjax.rollout import RolloutParams, SimConfig
 
 REGISTRY = {"mujoco": mujoco_c.run, "mjx": mjx.run}
-CHECKS = {"mujoco": mujoco_c.check_options, "mjx": mjx.check_options}  # a run's options, before it runs
+OPTIONS = {"mujoco": MujocoOptions, "mjx": MjxOptions}
+CHECKS = OPTIONS  # CHECKS[backend](**given) checks a run's options before it runs (an InputError)
 
 
 def enable_compile_cache() -> str | None:
@@ -49,9 +54,17 @@ def default_backend() -> str:
 
 
 def options(backend: str) -> tuple[str, ...]:
-    """The keyword options ``backend`` takes."""
-    sig = inspect.signature(REGISTRY[backend])
-    return tuple(n for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY)
+    """The options ``backend`` takes (its options dataclass's fields)."""
+    return tuple(f.name for f in dataclasses.fields(OPTIONS[backend]))
+
+
+def make_options(backend: str, opts: dict) -> MujocoOptions | MjxOptions:
+    """``backend``'s options from keywords, checked (``InputError`` for one it does not take or a bad value)."""
+    unknown = sorted(set(opts) - set(options(backend)))
+    if unknown:
+        takes = ", ".join(options(backend))
+        raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {takes})")
+    return OPTIONS[backend](**opts)
 
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None = None, **opts) -> Result:
@@ -59,14 +72,11 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None
     backend = backend or default_backend()
     if backend not in REGISTRY:
         raise InputError("backend", f"unknown {backend!r}; choose one of {', '.join(BACKENDS)}")
-    unknown = sorted(set(opts) - set(options(backend)))
-    if unknown:
-        takes = ", ".join(options(backend))
-        raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {takes})")
-    return REGISTRY[backend](params, cfg, **opts)
+    return REGISTRY[backend](params, cfg, make_options(backend, opts))
 
 
 run_mujoco = functools.partial(run, backend="mujoco")
 run_mjx = functools.partial(run, backend="mjx")
 
-__all__ = ["BACKENDS", "REGISTRY", "Result", "default_backend", "options", "run", "run_mjx", "run_mujoco"]
+__all__ = ["BACKENDS", "OPTIONS", "REGISTRY", "MjxOptions", "MujocoOptions", "Result", "default_backend",
+           "make_options", "options", "run", "run_mjx", "run_mujoco"]

@@ -1,20 +1,16 @@
 """What both physics backends do the same way, written once for numpy and JAX arrays (``xp``)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from skinjax.backends.scheduler import EngineStalled, ProgressGuard, longest_first  # noqa: F401 (re-exported)
 from skinjax.model import ModelMeta
 from skinjax.model.build import HUMAN_PARK_POS
 from skinjax.rollout import HumanCmd, TickSensors, joint_torque
 
 PARK_QPOS = tuple(HUMAN_PARK_POS) + (1.0, 0.0, 0.0, 0.0)  # free-joint pose of the parked body part
-
-
-def longest_first(v_max_m_s, n: int) -> np.ndarray:
-    """Row order longest first (task length ~ 1 / TCP speed): the slowest rollouts start at once and
-    the short ones fill the slots at the end, so the last slots drain quickly (LPT scheduling)."""
-    v = np.asarray(v_max_m_s, np.float64).reshape(-1)
-    return np.argsort(-1.0 / np.maximum(np.broadcast_to(v, (n,)), 1e-6), kind="stable")
 
 
 def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_threshold_n: float, xp=np,
@@ -59,30 +55,9 @@ def apply_human(qpos, qvel, cmd, pose, meta: ModelMeta, xp=np):
     return xp.where(change, placed, qpos), xp.where(change & at_rest, 0.0, qvel)
 
 
-class EngineStalled(RuntimeError):
-    """A slot engine had rows left and none finished for longer than any rollout can last: a bug in
-    the engine (every rollout ends by its time limit), raised with the rows it left unfinished."""
-
-    def __init__(self, rows, ticks: int):
-        self.rows = np.asarray(rows, np.int64)
-        shown = ", ".join(map(str, self.rows[:10])) + (" ..." if self.rows.size > 10 else "")
-        super().__init__(f"the slot engine made no progress for {ticks} ticks; {self.rows.size} rows not finished: "
-                         f"{shown}")
-
-
-class ProgressGuard:
-    """Ticks run since a row last finished. A slot engine that runs longer than ``n_ticks`` (the time
-    limit, after which every rollout is done) plus ``slack_ticks`` with rows left and none finishing
-    is stuck: ``update`` raises ``EngineStalled`` instead of letting it spin."""
-
-    def __init__(self, n_ticks: int, slack_ticks: int = 1):
-        self.limit, self.done, self.since = n_ticks + slack_ticks, -1, 0
-
-    def update(self, n_done: int, ticks: int, unfinished) -> None:
-        """After ``ticks`` more ticks with ``n_done`` rows finished; ``unfinished()`` names the rest."""
-        if n_done > self.done:
-            self.done, self.since = n_done, 0
-            return
-        self.since += ticks
-        if self.since > self.limit:
-            raise EngineStalled(unfinished(), self.since)
+def options_of(cls, opts, kw: dict):
+    """A backend's options: ``opts`` (an instance of ``cls``, checked when it was made) or, without
+    it, ``cls(**kw)``; keywords given beside ``opts`` replace its fields (and are checked)."""
+    if opts is None:
+        return cls(**kw)
+    return dataclasses.replace(opts, **kw) if kw else opts

@@ -3,6 +3,7 @@ with ``vmap`` over rollouts; the body part's mass and spring are batched model f
 ``in_axes`` tree), so a sweep over them never recompiles. The GPU default (float32)."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 from collections.abc import Callable
@@ -12,13 +13,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skinjax import kinematics, rollout
+from skinjax import contacts, kinematics, rollout, system
 from skinjax._mjx import mjx as _mjx
-from skinjax.backends.common import ProgressGuard, apply_human, longest_first, reduce_sensors, sensing_torques
-from skinjax.backends.mujoco_c import Result
-from skinjax.model import ModelMeta, human_body, load_model, series_stiffness
+from skinjax.backends import scheduler
+from skinjax.backends.common import apply_human, options_of, reduce_sensors, sensing_torques
+from skinjax.backends.result import Result
+from skinjax.backends.scheduler import row_positions  # noqa: F401 (mjx.row_positions, as before)
+from skinjax.model import ModelMeta, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
-from skinjax.rollout.types import ContactType
 
 
 def batched_model(mx, meta: ModelMeta, params: RolloutParams):
@@ -26,8 +28,7 @@ def batched_model(mx, meta: ModelMeta, params: RolloutParams):
     ``in_axes`` tree."""
     hp = params.human
     B = jnp.asarray(hp.mass_kg).shape[0]
-    clamped = jnp.asarray(hp.contact_type) == ContactType.QUASI_STATIC
-    mass, inertia = human_body(jnp.asarray(hp.mass_kg, jnp.float32), clamped, xp=jnp)
+    mass, inertia = contacts.body_fields(jnp.asarray(hp.mass_kg, jnp.float32), hp.contact_type, xp=jnp)
     body_mass = jnp.tile(jnp.asarray(mx.body_mass)[None], (B, 1)).at[:, meta.human_body_id].set(
         mass.astype(mx.body_mass.dtype))
     body_inertia = jnp.tile(jnp.asarray(mx.body_inertia)[None], (B, 1, 1)).at[:, meta.human_body_id].set(
@@ -129,8 +130,10 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
     iterations, line-search iterations) instead of the model's, either None for the model's
     (docs/method.md §12)."""
     mjx = _mjx()
-    m, meta = load_model(cfg.mass_set, cfg.robot_key)
-    if solver:
+    sys = system.build(cfg)
+    m, meta = sys.model, sys.meta
+    if solver:  # on a copy: the System's model is shared
+        m = copy.copy(m)
         m.opt.iterations = solver[0] or m.opt.iterations
         m.opt.ls_iterations = solver[1] or m.opt.ls_iterations
     drop_bits = 0
@@ -153,7 +156,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
     def tick_one(mxi, d, cs, p, limit):
         d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits)
         kin = kin_of(mxi, d)
-        cs = rollout.step(cs, kin, sens, p, cfg, meta, limit)
+        cs = rollout.step(cs, kin, sens, p, sys, limit)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
         return d.replace(qpos=qpos, qvel=qvel), cs, rollout.trace_row(cs, kin)
 
@@ -165,7 +168,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         q0 = jnp.asarray(meta.description.start_pose_rad, jnp.float32)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(q0))
         d = mjx.forward(mxi, d)
-        return d, rollout.init(kin_of(mxi, d), meta.n_pads, cfg)
+        return d, rollout.init(kin_of(mxi, d), sys)
 
     return mx, meta, tick_one, initial
 
@@ -210,39 +213,33 @@ def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: 
 def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devices: tuple,
                 solver: tuple | None = None):
     """Slot refill, per device: ``n_slots`` slots run ``chunk_ticks`` ticks per call; at each call's
-    start the slots whose rollout is done bank its ``Record`` and take the next rows of their
-    device's queue (the auto-reset pattern of Brax / EnvPool). Each device owns a disjoint slice of
-    the rows, so nothing on the hot path is collective; shapes never change, nothing recompiles."""
+    start the ``scheduler`` banks the done slots' ``Record``s and refills the free slots from the
+    device's queue; MJX resets the refilled slots and advances all of them. Each device owns a
+    disjoint slice of the rows (its ``scheduler.Queue`` over its table), so nothing on the hot path
+    is collective; shapes never change, nothing recompiles."""
     from jax.sharding import Mesh, PartitionSpec
 
     mx, meta, tick_one, initial = _stages(cfg, impl, solver)
     mesh = Mesh(np.asarray(devices), ("d",))
     D = PartitionSpec("d")
 
-    def start(table):
+    def start(table, n_rows):
         p = jax.tree_util.tree_map(lambda x: x[jnp.arange(n_slots) % x.shape[0]], table)
         mxb, axes = batched_model(mx, meta, p)
         d, cs = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
         cs = dataclasses.replace(cs, done=jnp.ones_like(cs.done))
-        rows = table.policy_id.shape[0]
-        out = jax.tree_util.tree_map(lambda x: jnp.zeros((rows,) + x.shape[1:], x.dtype), rollout.record(cs))
-        z = jnp.zeros(1, jnp.int32)
-        return d, cs, jnp.full(n_slots, -1, jnp.int32), z, out, z
+        rows = table.policy_id.shape[0]  # the device's table is in its queue's order
+        q = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs), xp=jnp)
+        return d, cs, jnp.full(n_slots, -1, jnp.int32), q
 
     def bank(carry):
-        d, cs, slot_row, next_row, out, n_done = carry
-        finished = cs.done & (slot_row >= 0)
-        idx = jnp.where(finished, slot_row, out.ticks.shape[0])  # out of range: dropped
-        out = jax.tree_util.tree_map(lambda o, r: o.at[idx].set(r, mode="drop"), out, rollout.record(cs))
-        return d, cs, jnp.where(finished, -1, slot_row), next_row, out, n_done + finished.sum(dtype=jnp.int32)
+        d, cs, slot_row, q = carry
+        q, slot_row = scheduler.bank(q, slot_row, cs.done, rollout.record(cs), xp=jnp)
+        return d, cs, slot_row, q
 
-    def chunk(carry, table, n_rows, limit):
-        d, cs, slot_row, next_row, out, n_done = bank(carry)
-        free = slot_row < 0
-        cand = next_row + jnp.cumsum(free, dtype=jnp.int32) - 1
-        take = free & (cand < n_rows)
-        slot_row = jnp.where(take, cand, slot_row)
-        next_row = next_row + take.sum(dtype=jnp.int32)
+    def chunk(carry, table, limit):
+        d, cs, slot_row, q = bank(carry)
+        q, slot_row, take = scheduler.refill(q, slot_row, xp=jnp)
         p = jax.tree_util.tree_map(lambda x: x[jnp.maximum(slot_row, 0)], table)
         mxb, axes = batched_model(mx, meta, p)
 
@@ -255,60 +252,53 @@ def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devic
         vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
         (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], p, limit)[:2], None), (d, cs), None,
                                   length=chunk_ticks)
-        finished = n_done + (cs.done & (slot_row >= 0)).sum(dtype=jnp.int32)
-        return (d, cs, slot_row, next_row, out, n_done), finished
+        return (d, cs, slot_row, q), scheduler.n_finished(q, slot_row, cs.done, xp=jnp).reshape(1)
 
     smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
                                                         check_vma=False)
     # the time limit is replicated: every device's slots run to the same one
-    return (mesh, jax.jit(smap(start, (D,), D)),
-            jax.jit(smap(chunk, (D, D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
+    return (mesh, jax.jit(smap(start, (D, D), D)),
+            jax.jit(smap(chunk, (D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
             jax.jit(smap(bank, (D,), D), donate_argnums=0))
 
 
-def _run_refill(params: RolloutParams, cfg: SimConfig, impl: str, chunk_ticks: int, slots: int | None,
-                devices: int | None, progress, solver: tuple | None) -> Result:
+def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
     from jax.sharding import NamedSharding, PartitionSpec
 
     local = jax.local_devices()
-    n_dev = devices or len(local)
+    n_dev = opts.devices or len(local)
     B = int(np.asarray(params.policy_id).shape[0])
     order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
-    n_slots = int(min(slots or DEFAULT_SLOTS, rows))
-    mesh, start, chunk, bank = _refill_fns(cfg.without_time_limit(), impl, chunk_ticks, n_slots, tuple(local[:n_dev]),
-                                           solver)
+    n_slots = int(min(opts.slots or DEFAULT_SLOTS, rows))
+    chunk_ticks = opts.chunk_ticks
+    mesh, start, chunk, bank = _refill_fns(cfg.without_time_limit(), opts.impl, chunk_ticks, n_slots,
+                                           tuple(local[:n_dev]), opts.solver)
     limit = rollout.time_limit(cfg)
     put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
-    n_rows_d = put(n_rows)
-    guard = ProgressGuard(cfg.n_ticks, slack_ticks=2 * chunk_ticks)
-    pending = chunk(start(table), table, n_rows_d, limit)
+    guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * chunk_ticks)
+    unfinished = lambda carry: scheduler.unfinished(bank(carry)[3].banked, B, order)
+    pending = chunk(start(table, put(n_rows)), table, limit)
     while True:  # one call queued behind the one we wait for: the devices never idle between chunks
-        queued = chunk(pending[0], table, n_rows_d, limit)
+        queued = chunk(pending[0], table, limit)
         done = int(np.asarray(pending[1]).sum())
-        if progress is not None:
-            progress(done)
+        if opts.progress is not None:
+            opts.progress(done)
         if done >= B:
             break
-        guard.update(done, chunk_ticks, lambda q=queued: _unfinished(bank(q[0]), order, rows, B))
+        guard.update(done, chunk_ticks, lambda q=queued: unfinished(q[0]))
         pending = queued
-    out = jax.tree_util.tree_map(np.asarray, bank(queued[0])[4])
-    return Result(jax.tree_util.tree_map(lambda x: x[row_positions(order, B)], out), params, None)
+    return Result(scheduler.in_row_order(bank(queued[0])[3].out, B, order), params, None)
 
 
 def device_queues(v_max_m_s, B: int, n_dev: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Each device's queue of rows: longest first (``common.longest_first``), the j-th longest row to
-    device j mod n_dev, so every device gets a like mix. Returns ``order`` (n_dev * rows,) the
+    """Each device's queue of rows: longest first (``scheduler.longest_first``), the j-th longest row
+    to device j mod n_dev, so every device gets a like mix. Returns ``order`` (n_dev * rows,) the
     device-major table's row ids (ids >= B pad a short queue at its end), ``n_rows`` (n_dev,) the
     real rows of each queue (``_device_rows``) and ``rows`` the queue length."""
     rows = -(-B // n_dev)
-    ids = np.concatenate([longest_first(v_max_m_s, B), np.arange(B, rows * n_dev)])
+    ids = np.concatenate([scheduler.longest_first(v_max_m_s, B), np.arange(B, rows * n_dev)])
     return ids.reshape(rows, n_dev).T.reshape(-1), _device_rows(B, n_dev), rows
-
-
-def row_positions(order: np.ndarray, B: int) -> np.ndarray:
-    """(B,) the table position of each row id 0..B-1: the device-major table back in row order."""
-    return np.argsort(np.where(order < B, order, np.iinfo(np.int64).max), kind="stable")[:B]
 
 
 def _device_rows(B: int, n_dev: int) -> np.ndarray:
@@ -316,77 +306,86 @@ def _device_rows(B: int, n_dev: int) -> np.ndarray:
     return np.array([len(range(k, B, n_dev)) for k in range(n_dev)], np.int32)
 
 
-def _unfinished(carry, order: np.ndarray, rows: int, B: int) -> np.ndarray:
-    """The caller's row ids a banked refill ``carry`` has not finished: those in its slots and those
-    its devices' queues have not handed out (``order``: device-major table position -> row id)."""
-    slot_row, next_row = np.asarray(carry[2]), np.asarray(carry[3])
-    n_dev = next_row.size
-    local = [slot_row.reshape(n_dev, -1)[k] for k in range(n_dev)]
-    pos = np.concatenate([k * rows + np.concatenate([r[r >= 0], np.arange(next_row[k], rows)])
-                          for k, r in enumerate(local)]).astype(np.int64)
-    ids = order[pos]
-    return np.sort(ids[ids < B])
-
-
 DEFAULT_SLOTS = 65_536
 
 
-def check_options(impl: str = "jax", chunk_ticks: int = 25, slots: int | None = None, devices: int | None = None,
-                  solver_iterations: int | None = None, ls_iterations: int | None = None, **_) -> None:
-    """``run``'s options checked before anything runs (one ``InputError`` for the first bad one)."""
-    from skinjax.errors import InputError
+@dataclasses.dataclass(frozen=True)
+class MjxOptions:
+    """``run``'s options, checked when made (one ``InputError`` for the first bad one).
 
-    for name, v in (("solver_iterations", solver_iterations), ("ls_iterations", ls_iterations)):
-        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100):
-            raise InputError(name, f"must be an integer in 1..100 (got {v!r})")
-
-    if impl not in IMPLS:
-        raise InputError("impl", f"unknown {impl!r}; choose one of {', '.join(IMPLS)}")
-    if impl == "warp":
-        try:
-            import warp  # noqa: F401
-        except ImportError:
-            raise InputError("impl", "warp needs warp-lang (pip install 'skinjax[warp]')") from None
-        if (devices or len(jax.local_devices())) > 1:  # MJX-Warp under shard_map is not checked here
-            raise InputError("devices", "impl warp runs on one device; pass devices=1")
-
-    if not (isinstance(chunk_ticks, int) and chunk_ticks >= 1):
-        raise InputError("chunk_ticks", f"must be an integer >= 1 (got {chunk_ticks!r})")
-    if slots is not None and not (isinstance(slots, int) and slots >= 1):
-        raise InputError("slots", f"must be an integer >= 1 (got {slots!r})")
-    n = len(jax.local_devices())
-    if devices is not None and not (isinstance(devices, int) and 1 <= devices <= n):
-        raise InputError("devices", f"must be between 1 and the {n} local device(s) (got {devices!r})")
-
-
-def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, impl: str = "jax", chunk_ticks: int = 25,
-        refill: bool = True, slots: int | None = None, devices: int | None = None,
-        progress: Callable[[int], None] | None = None, trace: bool = False,
-        solver_iterations: int | None = None, ls_iterations: int | None = None) -> Result:
-    """Run a batch on MJX.
-
-    impl: ``"jax"`` (MJX-JAX, default) or ``"warp"`` (MJX-Warp physics on an NVIDIA GPU, or the
-    CPU; needs warp-lang; docs/method.md §12). refill (default): a fixed set of slots per device, each
-    refilled from the row queue when its rollout is done, every ``chunk_ticks`` ticks; ``slots``
-    per device (default min(rows per device, 65,536)), over the first ``devices`` local devices
-    (default all); ``progress`` is called with the count of finished rollouts. ``refill=False`` runs
-    the batch in lock-step (all rows at once, until the slowest is done; ``chunk_ticks`` between
-    checks). trace: per-tick traces, lock-step over the full ``cfg.n_ticks``.
-    solver_iterations / ls_iterations: MJX's Newton and line-search iteration caps instead of the
-    model's 4 / 8; 1 / 4 ran the GPU sweep workload 1.5x faster with the same outcomes
-    (docs/method.md §12). Results come back in row order either way.
+    Attributes:
+        impl: ``"jax"`` (MJX-JAX) or ``"warp"`` (MJX-Warp physics; needs warp-lang, one device).
+        chunk_ticks: ticks per jitted call between refills (or between lock-step's done checks).
+        refill: a fixed set of slots per device refilled from the row queue; False: lock-step.
+        slots: slots per device (None: min(rows per device, ``DEFAULT_SLOTS``)).
+        devices: the first ``devices`` local devices (None: all).
+        progress: called with the count of finished rollouts (refill only).
+        trace: per-tick traces, lock-step over the full ``cfg.n_ticks``.
+        solver_iterations: MJX's Newton iteration cap instead of the model's (None: the model's).
+        ls_iterations: MJX's line-search iteration cap instead of the model's (None: the model's).
     """
-    check_options(impl, chunk_ticks, slots, devices, solver_iterations, ls_iterations)
-    # filled from the model's <option> in _stages (None: both the model's)
-    solver = None if solver_iterations is None and ls_iterations is None else (solver_iterations, ls_iterations)
+
+    impl: str = "jax"
+    chunk_ticks: int = 25
+    refill: bool = True
+    slots: int | None = None
+    devices: int | None = None
+    progress: Callable[[int], None] | None = None
+    trace: bool = False
+    solver_iterations: int | None = None
+    ls_iterations: int | None = None
+
+    def __post_init__(self):
+        from skinjax.errors import InputError
+
+        for name in ("solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100):
+                raise InputError(name, f"must be an integer in 1..100 (got {v!r})")
+        if self.impl not in IMPLS:
+            raise InputError("impl", f"unknown {self.impl!r}; choose one of {', '.join(IMPLS)}")
+        if self.impl == "warp":
+            try:
+                import warp  # noqa: F401
+            except ImportError:
+                raise InputError("impl", "warp needs warp-lang (pip install 'skinjax[warp]')") from None
+            if (self.devices or len(jax.local_devices())) > 1:  # MJX-Warp under shard_map is not checked here
+                raise InputError("devices", "impl warp runs on one device; pass devices=1")
+        if not (isinstance(self.chunk_ticks, int) and self.chunk_ticks >= 1):
+            raise InputError("chunk_ticks", f"must be an integer >= 1 (got {self.chunk_ticks!r})")
+        if self.slots is not None and not (isinstance(self.slots, int) and self.slots >= 1):
+            raise InputError("slots", f"must be an integer >= 1 (got {self.slots!r})")
+        n = len(jax.local_devices())
+        if self.devices is not None and not (isinstance(self.devices, int) and 1 <= self.devices <= n):
+            raise InputError("devices", f"must be between 1 and the {n} local device(s) (got {self.devices!r})")
+
+    @property
+    def solver(self) -> tuple | None:
+        """(Newton, line-search) iteration caps for ``_stages`` (either None: the model's), or None."""
+        if self.solver_iterations is None and self.ls_iterations is None:
+            return None
+        return self.solver_iterations, self.ls_iterations
+
+
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | None = None, /, **kw) -> Result:
+    """Run a batch on MJX with ``opts`` (``MjxOptions``; or its fields as keywords).
+
+    impl ``"warp"``: MJX-Warp physics on an NVIDIA GPU, or the CPU (docs/method.md §12). refill
+    (default): a fixed set of slots per device, each refilled from the row queue when its rollout
+    is done (``scheduler``), every ``chunk_ticks`` ticks. ``refill=False`` runs the batch in
+    lock-step (all rows at once, until the slowest is done; ``chunk_ticks`` between checks).
+    solver_iterations / ls_iterations 1 / 4 (the model's: 4 / 8) ran the GPU sweep workload 1.5x
+    faster with the same outcomes (docs/method.md §12). Results come back in row order either way.
+    """
+    opts = options_of(MjxOptions, opts, kw)
     if cfg.passive_arm:
         from skinjax.errors import InputError
 
         raise InputError("passive_arm", "the passive-arm validation runs on the mujoco backend only")
-    if refill and not trace:
-        return _run_refill(params, cfg, impl, chunk_ticks, slots, devices, progress, solver)
-    key = cfg if trace else cfg.without_time_limit()
-    cs, traces = _compiled(key, impl, chunk_ticks, trace, solver)(jax.tree_util.tree_map(jnp.asarray, params),
-                                                                  rollout.time_limit(cfg))
+    if opts.refill and not opts.trace:
+        return _run_refill(params, cfg, opts)
+    key = cfg if opts.trace else cfg.without_time_limit()
+    cs, traces = _compiled(key, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
+        jax.tree_util.tree_map(jnp.asarray, params), rollout.time_limit(cfg))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
-    return Result(to_np(cs), params, to_np(traces) if trace else None)
+    return Result(to_np(cs), params, to_np(traces) if opts.trace else None)

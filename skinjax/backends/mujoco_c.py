@@ -18,30 +18,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skinjax import kinematics, rollout
-from skinjax.backends.common import (
-    EngineStalled,
-    ProgressGuard,
-    apply_human,
-    longest_first,
-    reduce_sensors,
-    sensing_torques,
-)
-from skinjax.model import load_model, set_human
+from skinjax import kinematics, rollout, system
+from skinjax.backends import scheduler
+from skinjax.backends.common import apply_human, options_of, reduce_sensors, sensing_torques
+from skinjax.backends.result import Result
+from skinjax.backends.scheduler import longest_first  # a module global: tests shorten the queue through it
+from skinjax.model import set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
-from skinjax.rollout.types import ContactType
-
-
-@dataclasses.dataclass
-class Result:
-    """Per-rollout ``rollout.Record``s in row order (numpy) plus optional per-tick traces
-    (``rollout.TRACE_FIELDS``, each (B, ticks, ...)); ``stage_s`` (MuJoCo C only): wall seconds per
-    stage summed over the slot groups (physics, post, refill) and the group ticks run."""
-
-    state: Record
-    params: RolloutParams
-    traces: dict[str, np.ndarray] | None = None
-    stage_s: dict[str, float] | None = None
 
 
 class TickView(NamedTuple):
@@ -78,11 +61,12 @@ def _compiled(cfg: SimConfig):
 
 @functools.cache
 def _compiled_for(cfg: SimConfig):
-    m, meta = load_model(cfg.mass_set, cfg.robot_key)
+    sys = system.build(cfg)
+    m, meta = sys.model, sys.meta
     chain = kinematics.ArmChain(m, meta)
-    step = jax.jit(jax.vmap(lambda s, kin, sens, p, limit: rollout.step(s, kin, sens, p, cfg, meta, limit),
+    step = jax.jit(jax.vmap(lambda s, kin, sens, p, limit: rollout.step(s, kin, sens, p, sys, limit),
                             in_axes=(0, 0, 0, 0, None)))
-    init = jax.jit(jax.vmap(functools.partial(rollout.init, n_pads=meta.n_pads, cfg=cfg)))
+    init = jax.jit(jax.vmap(functools.partial(rollout.init, sys=sys)))
 
     def kin_update(kin, qpos, qvel, stepped, unstable):
         # float64 as MuJoCo C's (traced and called under enable_x64), handed on in the controller's
@@ -139,73 +123,138 @@ def worker_share(slots: int | None, nthread: int, workers: int) -> tuple[int | N
     return (None if slots is None else max(1, -(-slots // workers))), max(1, nthread // workers)
 
 
-def _put_rows(out: Record | None, rec: Record, rows: np.ndarray, B: int, pick=slice(None)) -> Record:
-    """``rec[pick]`` into rows ``rows`` of ``out`` (B rows, made on first use)."""
-    if out is None:
-        out = jax.tree_util.tree_map(lambda x: np.zeros((B,) + x.shape[1:], x.dtype), rec)
-    for o, r in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(rec)):
-        o[rows] = r[pick]
-    return out
+@dataclasses.dataclass(frozen=True)
+class MujocoOptions:
+    """``run``'s options, checked when made (one ``InputError`` for the first bad count).
+
+    Attributes:
+        nthread: MuJoCo threads (None: all cores).
+        slots: rollouts stepped together (None: all rows); a slot whose rollout is done takes the
+            next row of the queue (``scheduler``), longest first, so no batch waits for its slowest row.
+        groups: the slots split into this many groups, each stepped by its own Python thread, so one
+            group's physics (GIL released) overlaps the others' sensors, kinematics and controller
+            (None: ``default_groups``; 1 with ``trace`` or ``on_tick``).
+        progress: called with the count of finished rollouts.
+        trace: per-tick traces (all rows at once, a slot per row).
+        on_tick: called after every control tick with a ``TickView`` of the slots (``skinjax run``
+            paces, shows and records a rollout through it: the same per-tick code path as any batch).
+        workers: processes the rows are split over (every ``workers``-th row of the longest-first
+            queue each), each running ``run`` with its share of the threads and slots
+            (``worker_share``), so the controllers run in parallel (None: ``default_workers``; 1
+            with ``trace`` or ``on_tick``).
+    """
+
+    nthread: int | None = None
+    slots: int | None = None
+    groups: int | None = None
+    progress: Callable[[int], None] | None = None
+    trace: bool = False
+    on_tick: Callable[[TickView], None] | None = None
+    workers: int | None = None
+
+    def __post_init__(self):
+        from skinjax.errors import InputError
+
+        for name in ("slots", "groups", "nthread", "workers"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InputError(name, f"must be an integer >= 1 (got {v!r})")
 
 
-def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: int, slots: int | None,
-                 groups: int | None, progress: Callable[[int], None] | None) -> Result:
+class _ProgressReader:
+    """The finished-rollout counts worker processes print, summed for the caller's ``progress``
+    (one reader thread per worker).
+
+    Attributes:
+        counts: the last count of each worker.
+        progress: the caller's callback (None: counts are only drained).
+        failed: the first error ``progress`` raised, re-raised in the caller's thread.
+        lock: guards ``counts``, ``failed`` and the calls of ``progress``.
+    """
+
+    def __init__(self, workers: int, progress: Callable[[int], None] | None):
+        self.counts, self.progress = [0] * workers, progress
+        self.failed: list[BaseException] = []
+        self.lock = threading.Lock()
+
+    def read(self, w: int, proc) -> None:
+        for line in proc.stdout:  # drained to the end, so a worker never blocks on a full pipe
+            with self.lock:
+                try:
+                    self.counts[w] = int(line)
+                    if self.progress is not None and not self.failed:
+                        self.progress(sum(self.counts))
+                except Exception as e:  # raised in the caller's thread
+                    self.failed.append(e)
+
+
+def _worker_env() -> dict:
+    # the package's own directory first: a worker imports the same skinjax as its caller
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [x for x in [os.environ.get("PYTHONPATH")] if x]),
+                SKINJAX_WORKER_PARENT=str(os.getpid()))
+
+
+def _start_worker(args_path: str, result_path: str, env: dict):
+    import subprocess
+    import sys
+    import warnings
+
+    # its own session: Ctrl-C reaches the caller only, which ends the workers (``_wait_workers``); a
+    # worker whose caller was killed outright dies with it (_c_worker)
+    with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return subprocess.Popen([sys.executable, "-m", "skinjax._c_worker", args_path, result_path],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, start_new_session=True, env=env)
+
+
+def _first_failed(procs: list) -> int | None:
+    """Wait for the workers; the first that exited with an error (at once, not after the others), or None."""
+    while any(p.poll() is None for p in procs):
+        bad = next((w for w, p in enumerate(procs) if p.poll() not in (None, 0)), None)
+        if bad is not None:
+            return bad
+        time.sleep(0.05)
+    return next((w for w, p in enumerate(procs) if p.returncode != 0), None)
+
+
+def _load(path: str):
+    """A worker's pickled result, or None if it wrote none."""
+    import pickle
+
+    try:
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    except (OSError, EOFError, pickle.UnpicklingError):
+        return None
+
+
+def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, workers: int, nthread: int) -> Result:
     """``run`` over ``workers`` processes (``_c_worker``), each with its own controller (its own GIL
     and XLA runtime) and ``nthread // workers`` MuJoCo threads, on every ``workers``-th row of the
     longest-first queue."""
     import pickle
-    import subprocess
-    import sys
     import tempfile
-    import warnings
 
     from skinjax.errors import InputError
 
     B = int(np.asarray(params.policy_id).shape[0])
     order = longest_first(params.task.v_max_m_s, B)
     shards = [np.sort(order[w::workers]) for w in range(workers)]
-    per_slots, each = worker_share(slots, nthread, workers)
-    counts = [0] * workers
-    lock = threading.Lock()
-    failed: list[BaseException] = []  # the first error of a progress reader (the caller's callback)
-
-    def read(w: int, proc) -> None:  # one thread per worker: its finished-rollout counts
-        for line in proc.stdout:  # drained to the end, so a worker never blocks on a full pipe
-            with lock:
-                try:
-                    counts[w] = int(line)
-                    if progress is not None and not failed:
-                        progress(sum(counts))
-                except Exception as e:  # raised in the caller's thread below
-                    failed.append(e)
-
-    # the package's own directory first: a worker imports the same skinjax as its caller
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [x for x in [os.environ.get("PYTHONPATH")] if x]),
-               SKINJAX_WORKER_PARENT=str(os.getpid()))
+    per_slots, each = worker_share(opts.slots, nthread, workers)
+    share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1)
+    reader, env = _ProgressReader(workers, opts.progress), _worker_env()
     with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
         procs, readers = [], []
         try:
             for w, idx in enumerate(shards):
                 with open(f"{tmp}/{w}.in.pkl", "wb") as f:  # a file, not stdin: no write waits for a worker
                     pickle.dump(dict(params=jax.tree_util.tree_map(lambda x, i=idx: np.asarray(x)[i], params),
-                                     cfg=cfg, nthread=each, slots=per_slots, groups=groups, workers=1), f)
-                # its own session: Ctrl-C reaches the caller only, which ends the workers (below); a
-                # worker whose caller was killed outright dies with it (_c_worker)
-                with warnings.catch_warnings():  # JAX warns of any fork; this one execs at once
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    proc = subprocess.Popen([sys.executable, "-m", "skinjax._c_worker", f"{tmp}/{w}.in.pkl",
-                                             f"{tmp}/{w}.pkl"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                            start_new_session=True, env=env)
-                procs.append(proc)
-                readers.append(threading.Thread(target=read, args=(w, proc), daemon=True))
+                                     cfg=cfg, options=share), f)
+                procs.append(_start_worker(f"{tmp}/{w}.in.pkl", f"{tmp}/{w}.pkl", env))
+                readers.append(threading.Thread(target=reader.read, args=(w, procs[-1]), daemon=True))
                 readers[-1].start()
-            first_bad = None
-            while first_bad is None and any(p.poll() is None for p in procs):  # a failure ends the call at once
-                first_bad = next((w for w, p in enumerate(procs) if p.poll() not in (None, 0)), None)
-                time.sleep(0.05)
-            if first_bad is None:
-                first_bad = next((w for w, p in enumerate(procs) if p.returncode != 0), None)
+            first_bad = _first_failed(procs)  # a failure ends the call at once
         finally:
             for proc in procs:  # interrupted or failed: no worker outlives the call
                 if proc.poll() is None:
@@ -213,37 +262,38 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, workers: int, nthread: i
                     proc.wait()
             for t in readers:  # every pipe ends once its worker has exited
                 t.join()
-        if failed:
-            raise failed[0]
-
-        def result(w: int):
-            try:
-                with open(f"{tmp}/{w}.pkl", "rb") as f:
-                    return pickle.load(f)
-            except (OSError, EOFError, pickle.UnpicklingError):
-                return None
-
+        if reader.failed:
+            raise reader.failed[0]
         if first_bad is not None:
-            part = result(first_bad)
+            part = _load(f"{tmp}/{first_bad}.pkl")
             if isinstance(part, InputError):
                 raise part
             raise RuntimeError(f"MuJoCo C worker {first_bad} exited with status {procs[first_bad].returncode} "
                                "(its error is above)")
-        parts = [result(w) for w in range(len(procs))]
+        parts = [_load(f"{tmp}/{w}.pkl") for w in range(len(procs))]
         if any(p is None for p in parts):
             raise RuntimeError("a MuJoCo C worker wrote no result (its error is above)")
-    out, stage_s = None, dict.fromkeys(parts[0][1], 0.0)
-    for idx, (state, st) in zip(shards, parts):
-        out = _put_rows(out, state, idx, B)
-        for k, v in st.items():
-            stage_s[k] += v
-    return Result(out, params, None, stage_s)
+    out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *(state for state, _ in parts))
+    stage_s = {k: sum(st[k] for _, st in parts) for k in parts[0][1]}
+    return Result(scheduler.in_row_order(out, B, np.concatenate(shards)), params, None, stage_s)
 
 
 class _Slots:
     """One group of slots stepped together: per slot a MjModel, the physics state, the controller
     state and the kinematics, plus the preallocated ``mujoco.rollout`` inputs and outputs of one
-    tick, the group's own MjData per thread and its ``Rollout`` thread pool."""
+    tick, the group's own MjData per thread and its ``Rollout`` thread pool.
+
+    Attributes:
+        kin, cs: the slots' ``Kinematics`` and controller ``State`` (JAX arrays once stepped).
+        state: (S, nstate) mjSTATE_FULLPHYSICS of each slot.
+        models: one MjModel per slot (its row's body part and spring).
+        row: (S,) the row each slot runs, -1 free (the scheduler's slot table).
+        p: the params of the slots' rows (on the device).
+        active: the slots stepped this tick (running, not done).
+        st, sd, ctrl, x0: ``mujoco.rollout``'s states, sensor data, controls and initial states.
+        datas: the group's MjData, one per MuJoCo thread.
+        nthread: the group's MuJoCo threads.
+    """
 
     def __init__(self, n: int, m, s0, kin0, cs0, nstep: int, nthread: int):
         self.kin = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape[1:]), kin0)
@@ -251,8 +301,8 @@ class _Slots:
         self.cs = dataclasses.replace(cs, done=np.ones(n, bool))  # every slot starts free
         self.state = np.tile(s0, (n, 1))
         self.models = [copy.copy(m) for _ in range(n)]
-        self.row = np.full(n, -1)  # row each slot runs, -1: free
-        self.p = None  # params of the slots' rows (on the device)
+        self.row = np.full(n, -1)
+        self.p = None
         self.active = np.zeros(0, int)
         self.st = np.empty((n, nstep, s0.size))
         self.sd = np.empty((n, nstep, m.nsensordata))
@@ -262,127 +312,95 @@ class _Slots:
         self.nthread = nthread
 
 
-def check_options(slots: int | None = None, groups: int | None = None, nthread: int | None = None,
-                  workers: int | None = None, **_) -> None:
-    """``run``'s counts checked before anything runs (one ``InputError`` for the first bad one)."""
-    from skinjax.errors import InputError
-
-    for name, v in (("slots", slots), ("groups", groups), ("nthread", nthread), ("workers", workers)):
-        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-            raise InputError(name, f"must be an integer >= 1 (got {v!r})")
+STAGES = ("physics", "post", "refill")
 
 
-def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | None = None,
-        slots: int | None = None, groups: int | None = None, progress: Callable[[int], None] | None = None,
-        trace: bool = False, on_tick: Callable[[TickView], None] | None = None, workers: int | None = None) -> Result:
-    """Run a batch on MuJoCo C. ``params`` fields are numpy arrays with a leading batch axis.
+class _Engine:
+    """One run's physics and controller on MuJoCo C: what its slot groups share (the model, the
+    jitted per-tick functions, the start state, the rows' params on the device) and one group's
+    control tick: physics, then ``post`` (sensors, kinematics, controller, spawn / park), then the
+    scheduler's cycle and the reset of the slots it refilled.
 
-    nthread: MuJoCo threads (default: all cores). slots: rollouts stepped together (default: all
-    rows); a slot whose rollout is done takes the next row, longest first (``common.longest_first``),
-    so no batch waits for its slowest row.
-    groups: the slots split into this many groups, each stepped by its own Python thread, so one
-    group's physics (GIL released) overlaps the others' sensors, kinematics and controller
-    (default ``default_groups``; 1 with ``trace`` or ``on_tick``).
-    progress: called with the count of finished rollouts. trace: per-tick traces (all rows at once).
-    on_tick: called after every control tick with a ``TickView`` of the slots (``skinjax run`` paces,
-    shows and records a rollout through it: the same per-tick code path as any batch).
-    workers: processes the rows are split over (every ``workers``-th row of the longest-first queue
-    each), each running this function with its share of the threads and slots
-    (``worker_share``), so the controllers run in parallel (default ``default_workers``; 1 with
-    ``trace`` or ``on_tick``).
-    Results (``Record``s) come back in row order; slots, groups and workers change no integer outcome,
-    and a float metric at most in its last float32 bits (XLA:CPU vectorises the controller by batch
-    size, and the rounding of a batch of 64 can differ from one of 216).
-
-    Per tick and group: the active slots' physics on the MuJoCo threads, then for all of them at
-    once the sensor reduction, the kinematics (``kinematics.ArmChain``, jitted in float64), one jitted
-    ``vmap(rollout.step)`` and spawn / park; Python loops only over rows that finish or start.
+    Attributes:
+        params, cfg: the rows and the config run.
+        m, meta: the model and its description.
+        step, init, kin_update: the jitted controller step, its initial state, the kinematics.
+        s0: the start state (mjSTATE_FULLPHYSICS); cs0: the initial controller state (one row, numpy).
+        cs0_dev, kin0_dev, params_dev: the initial state and kinematics and the rows' params on the device.
+        limit: the time limit (``rollout.time_limit``).
+        torques: the robot is sensed by its joint torques (their constraint force is recomputed).
+        qa, va: qpos and qvel in the FULLPHYSICS layout (time, qpos, qvel, ...).
     """
-    from mujoco import rollout as mj_rollout
 
-    B = int(np.asarray(params.policy_id).shape[0])
-    check_options(slots=slots, groups=groups, nthread=nthread, workers=workers)
-    nthread = nthread or os.cpu_count() or 1
-    W = 1 if (trace or on_tick is not None) else min(workers or default_workers(B, nthread), B)
-    if W > 1:
-        return _run_workers(params, cfg, W, nthread, slots, groups, progress)
-    m, meta, chain, step, init, kin_update = _compiled(cfg)
-    S = B if (slots is None or trace) else min(slots, B)
-    G = 1 if (trace or on_tick is not None) else min(groups or default_groups(S, nthread), S)
-    d, s0 = start_state(m, meta)
-    qa, va = 1, 1 + m.nq  # FULLPHYSICS layout: time, qpos, qvel, ...
-    kin0 = kinematics.from_mujoco(m, d, meta)
-    cs0 = jax.tree_util.tree_map(
-        np.asarray, init(jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (1,) + np.shape(x)), kin0)))
-    # kinematics on the device in the controller's dtype (float64 numpy into a float32 jit is
-    # converted leaf by leaf in Python on every call)
-    kin0_dev = jax.device_put(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], kin0))
-    cs0_dev, params_dev = jax.device_put((cs0, params))
-    # equal groups: one compiled step for all (a few free slots more than asked at most)
-    gs = [_Slots(-(-S // G), m, s0, kin0_dev, cs0, cfg.substeps, nthread) for _ in range(G)]
-    out = None  # Records of finished rows, filled as they finish
-    # rows in the order slots take them; with a slot per row (traces too: slot = row) in row order
-    queue = longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B)
-    next_row = n_done = 0  # next_row: position in the queue
-    banked = np.zeros(B, bool)
-    lock = threading.Lock()  # the row queue, ``out`` and ``progress``
-    stop = threading.Event()  # another group failed or the caller was interrupted
-    dt_phys = m.opt.timestep
-    rows: list[dict] = []
-    ctrl_spec = mujoco.mjtState.mjSTATE_CTRL.value
-    full_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    torques = sensing_torques(meta)  # no skin: the joint torques of each tick (docs/method.md §15.3)
-    limit = rollout.time_limit(cfg)
+    def __init__(self, params: RolloutParams, cfg: SimConfig):
+        self.params, self.cfg = params, cfg
+        self.m, self.meta, _, self.step, self.init, self.kin_update = _compiled(cfg)
+        m, meta = self.m, self.meta
+        d, self.s0 = start_state(m, meta)
+        self.qa, self.va = 1, 1 + m.nq
+        kin0 = kinematics.from_mujoco(m, d, meta)
+        self.cs0 = jax.tree_util.tree_map(
+            np.asarray, self.init(jax.tree_util.tree_map(lambda x: np.broadcast_to(x, (1,) + np.shape(x)), kin0)))
+        # kinematics on the device in the controller's dtype (float64 numpy into a float32 jit is
+        # converted leaf by leaf in Python on every call)
+        self.kin0_dev = jax.device_put(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], kin0))
+        self.cs0_dev, self.params_dev = jax.device_put((self.cs0, params))
+        self.torques = sensing_torques(meta)  # no skin: the joint torques of each tick (docs/method.md §15.3)
+        self.limit = rollout.time_limit(cfg)
 
-    def bank_and_refill(g: _Slots) -> None:
-        nonlocal out, next_row, n_done
-        finished = np.asarray(g.cs.done) & (g.row >= 0)
-        with lock:
-            if finished.any():  # bank finished rows, free their slots
-                rec = jax.tree_util.tree_map(np.asarray, rollout.record(g.cs))
-                out = _put_rows(out, rec, g.row[finished], B, finished)
-                banked[g.row[finished]] = True
-                n_done += int(finished.sum())
-                g.row[finished] = -1
-                if progress is not None:
-                    progress(n_done)
-            free = np.nonzero(g.row < 0)[0][:len(queue) - next_row]
-            new_rows = queue[next_row:next_row + free.size]
-            next_row += free.size
-        if free.size:  # refill from the queue
-            g.row[free] = new_rows
-            for s, i in zip(free, new_rows):  # one MjModel per slot
-                g.models[s].opt.disableflags = m.opt.disableflags  # the servos on again (passive_arm)
-                hp = params.human
-                set_human(g.models[s], meta, float(hp.mass_kg[i]), float(hp.stiffness_n_m[i]),
-                          float(hp.pad_stiffness_n_m[i]), bool(hp.contact_type[i] == ContactType.QUASI_STATIC))
-            g.state[free] = s0
-            mask = np.zeros(g.row.size, bool)
-            mask[free] = True
-            g.cs, g.kin, g.p = _refill(g.cs, g.kin, cs0_dev, kin0_dev, mask, params_dev, np.maximum(g.row, 0))
+    def slots(self, n: int, nthread: int) -> _Slots:
+        return _Slots(n, self.m, self.s0, self.kin0_dev, self.cs0, self.cfg.substeps, nthread)
+
+    def record(self) -> Record:
+        """A slot table's ``Record`` layout (one row): what the scheduler banks."""
+        return rollout.record(self.cs0)
+
+    def cycle(self, g: _Slots, queue: scheduler.HostQueue) -> None:
+        """The scheduler banks the group's done slots and refills the free ones; the refilled slots
+        reset; the next tick's inputs of the active slots."""
+        g.row, take = queue.cycle(g.row, np.asarray(g.cs.done),
+                                  lambda: jax.tree_util.tree_map(np.asarray, rollout.record(g.cs)))
+        if take.any():
+            self.reset(g, take)
         done, qd_cmd = jax.device_get((g.cs.done, g.cs.qd_cmd))
         g.active = np.nonzero(~done & (g.row >= 0))[0]
         n = g.active.size
         g.ctrl[:n] = qd_cmd[g.active][:, None, :]
         g.x0[:n] = g.state[g.active]
 
-    def physics(g: _Slots, runner) -> None:
+    def reset(self, g: _Slots, take: np.ndarray) -> None:
+        """The refilled slots at the start: their rows' MjModels, the start state, the initial
+        controller state and kinematics; every slot's params gathered by row."""
+        hp = self.params.human
+        for s in np.flatnonzero(take):  # one MjModel per slot
+            i = g.row[s]
+            g.models[s].opt.disableflags = self.m.opt.disableflags  # the servos on again (passive_arm)
+            set_human(g.models[s], self.meta, float(hp.mass_kg[i]), float(hp.stiffness_n_m[i]),
+                      float(hp.pad_stiffness_n_m[i]), int(hp.contact_type[i]))
+        g.state[take] = self.s0
+        g.cs, g.kin, g.p = _refill(g.cs, g.kin, self.cs0_dev, self.kin0_dev, take, self.params_dev,
+                                   np.maximum(g.row, 0))
+
+    def physics(self, g: _Slots, runner) -> None:
         """One control tick of the group's active rollouts on the MuJoCo threads."""
         n = g.active.size
         if n:
-            runner.rollout([g.models[i] for i in g.active], g.datas, g.x0[:n], g.ctrl[:n], control_spec=ctrl_spec,
-                           skip_checks=True, nstep=cfg.substeps, state=g.st[:n], sensordata=g.sd[:n])
+            runner.rollout([g.models[i] for i in g.active], g.datas, g.x0[:n], g.ctrl[:n],
+                           control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True,
+                           nstep=self.cfg.substeps, state=g.st[:n], sensordata=g.sd[:n])
 
-    def post(g: _Slots) -> None:
+    def post(self, g: _Slots) -> TickView:
         """Sensors, kinematics, controller and spawn / park after the physics tick."""
+        cfg, meta, m, qa, va = self.cfg, self.meta, self.m, self.qa, self.va
         active, n = g.active, g.active.size
+        dt_phys = m.opt.timestep
         last = g.st[:n, -1, :]
         # MuJoCo C resets unstable data (time jumps back): mark as non-finite (np.isclose, inlined)
         expected_t = g.x0[:n, 0] + cfg.substeps * dt_phys
         unstable = ~(np.abs(last[:, 0] - expected_t) <= 1e-9 + 1e-5 * np.abs(expected_t)) | ~np.isfinite(
             last).all(axis=1)
         g.state[active] = last
-        qfrc = last_constraint_force(g, n, full_spec) if torques else None
+        qfrc = last_constraint_force(g, n, mujoco.mjtState.mjSTATE_FULLPHYSICS) if self.torques else None
         red = reduce_sensors(g.sd[:n], meta, dt_phys, cfg.contact_threshold_n, qfrc_constraint=qfrc)
         sens = jax.tree_util.tree_map(lambda v: np.zeros((g.row.size,) + v.shape[1:], np.float32), red)  # idle: 0
         for full, part in zip(jax.tree_util.tree_leaves(sens), jax.tree_util.tree_leaves(red)):
@@ -390,57 +408,109 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), *, nthread: int | N
         stepped, bad = np.zeros(g.row.size, bool), np.zeros(g.row.size, bool)
         stepped[active], bad[active[unstable]] = True, True
         with jax.enable_x64(True):  # kinematics of all stepped rollouts at once, jitted
-            g.kin = kin_update(g.kin, g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], stepped, bad)
-        g.cs = step(g.cs, g.kin, sens, g.p, limit)
+            g.kin = self.kin_update(g.kin, g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], stepped, bad)
+        g.cs = self.step(g.cs, g.kin, sens, g.p, self.limit)
         cmd, pose = jax.device_get((g.cs.human.cmd, g.cs.human.pose))
         g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv] = apply_human(
             g.state[:, qa:qa + m.nq], g.state[:, va:va + m.nv], cmd, pose.astype(np.float64), meta)
         if cfg.passive_arm:  # servos off from the spawn on (SimConfig.passive_arm)
             for s in np.nonzero(cmd == HumanCmd.SPAWN)[0]:
                 g.models[s].opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
-        if trace:
-            rows.append({k: np.array(v) for k, v in rollout.trace_row(g.cs, g.kin).items()})
-        if on_tick is not None:
-            on_tick(TickView(g.row, g.state, g.cs, g.kin, sens, g.models))
+        return TickView(g.row, g.state, g.cs, g.kin, sens, g.models)
 
-    stage_s = {"physics": 0.0, "post": 0.0, "refill": 0.0, "ticks": 0}
+    def serve(self, g: _Slots, queue: scheduler.HostQueue, observers: list, stop: threading.Event) -> dict:
+        """Step group ``g`` until the queue and its slots are empty (or ``stop``); ``observers`` see
+        every tick's ``TickView``. Returns the group's seconds per stage and its ticks."""
+        from mujoco import rollout as mj_rollout
 
-    def unbanked() -> np.ndarray:
-        return np.flatnonzero(~banked)
-
-    def work(g: _Slots) -> None:
         clock = time.perf_counter
-        acc = dict.fromkeys(stage_s, 0.0)
-        guard = ProgressGuard(cfg.n_ticks)
+        acc = dict.fromkeys(STAGES, 0.0) | {"ticks": 0}
+        guard = scheduler.ProgressGuard(self.cfg.n_ticks)
         with mj_rollout.Rollout(nthread=g.nthread) as runner:
-            bank_and_refill(g)
+            self.cycle(g, queue)
             while (g.row >= 0).any() and not stop.is_set():
-                guard.update(n_done, 1, unbanked)
+                guard.update(queue.n_done, 1, queue.unfinished)
                 t0 = clock()
-                physics(g, runner)
+                self.physics(g, runner)
                 t1 = clock()
-                post(g)
+                view = self.post(g)
+                for see in observers:
+                    see(view)
                 t2 = clock()
-                bank_and_refill(g)
+                self.cycle(g, queue)
                 acc["physics"] += t1 - t0
                 acc["post"] += t2 - t1
                 acc["refill"] += clock() - t2
                 acc["ticks"] += 1
-        with lock:
-            for k, v in acc.items():
-                stage_s[k] += v
+        return acc
 
-    if G == 1:
-        work(gs[0])
+
+def _run_groups(groups: list[_Slots], serve: Callable[[_Slots, threading.Event], dict]) -> dict:
+    """``serve`` each slot group, one Python thread each (with one group: in this thread), the
+    first failure raised at once and the other groups stopped. Returns the stage seconds summed."""
+    stop = threading.Event()  # another group failed or the caller was interrupted
+    if len(groups) == 1:
+        parts = [serve(groups[0], stop)]
     else:
-        with concurrent.futures.ThreadPoolExecutor(G, thread_name_prefix="skinjax-slots") as pool:
-            futures = [pool.submit(work, g) for g in gs]
+        with concurrent.futures.ThreadPoolExecutor(len(groups), thread_name_prefix="skinjax-slots") as pool:
+            futures = [pool.submit(serve, g, stop) for g in groups]
             try:
                 for f in concurrent.futures.as_completed(futures):
                     f.result()  # the first failure, at once
             finally:
                 stop.set()
-    if not banked.all():  # the slots ran dry with rows the queue never handed out
-        raise EngineStalled(unbanked(), stage_s["ticks"])
-    traces = {k: np.stack([r[k] for r in rows], axis=1) for k in rollout.TRACE_FIELDS} if trace else None
-    return Result(out, params, traces, stage_s)
+        parts = [f.result() for f in futures]
+    return {k: sum(p[k] for p in parts) for k in (*STAGES, "ticks")}
+
+
+class _Trace:
+    """Per-tick traces (``rollout.trace_row``) of a run with a slot per row (slot = row).
+
+    Attributes:
+        rows: one dict of the slots' trace fields per tick.
+    """
+
+    def __init__(self):
+        self.rows: list[dict] = []
+
+    def add(self, v: TickView) -> None:
+        self.rows.append({k: np.array(x) for k, x in rollout.trace_row(v.cs, v.kin).items()})
+
+    def stacked(self) -> dict[str, np.ndarray]:
+        """Each field (B, ticks, ...)."""
+        return {k: np.stack([r[k] for r in self.rows], axis=1) for k in rollout.TRACE_FIELDS}
+
+
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions | None = None, /,
+        **kw) -> Result:
+    """Run a batch on MuJoCo C with ``opts`` (``MujocoOptions``; or its fields as keywords).
+    ``params`` fields are numpy arrays with a leading batch axis.
+
+    Results (``Record``s) come back in row order; slots, groups and workers change no integer outcome,
+    and a float metric at most in its last float32 bits (XLA:CPU vectorises the controller by batch
+    size, and the rounding of a batch of 64 can differ from one of 216).
+
+    Per tick and group (``_Engine``): the active slots' physics on the MuJoCo threads, then for all
+    of them at once the sensor reduction, the kinematics (``kinematics.ArmChain``, jitted in
+    float64), one jitted ``vmap(rollout.step)`` and spawn / park, then the shared slot scheduler
+    (``scheduler.HostQueue``); Python loops only over rows that finish or start.
+    """
+    opts = options_of(MujocoOptions, opts, kw)
+    B = int(np.asarray(params.policy_id).shape[0])
+    nthread = opts.nthread or os.cpu_count() or 1
+    watched = opts.trace or opts.on_tick is not None  # every tick seen in order: one process, one group
+    W = 1 if watched else min(opts.workers or default_workers(B, nthread), B)
+    if W > 1:
+        return _run_workers(params, cfg, opts, W, nthread)
+    S = B if (opts.slots is None or opts.trace) else min(opts.slots, B)
+    G = 1 if watched else min(opts.groups or default_groups(S, nthread), S)
+    eng = _Engine(params, cfg)
+    # rows in the order slots take them; with a slot per row (traces too: slot = row) in row order
+    queue = scheduler.HostQueue(longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B), B,
+                                eng.record(), opts.progress)
+    trace = _Trace() if opts.trace else None
+    observers = [f for f in (trace and trace.add, opts.on_tick) if f is not None]
+    # equal groups: one compiled step for all (a few free slots more than asked at most)
+    groups = [eng.slots(-(-S // G), nthread) for _ in range(G)]
+    stage_s = _run_groups(groups, lambda g, stop: eng.serve(g, queue, observers, stop))
+    return Result(queue.result(stage_s["ticks"]), params, trace.stacked() if trace else None, stage_s)

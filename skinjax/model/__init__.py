@@ -2,9 +2,9 @@
 description (``model.robots``, docs/method.md §15), the UR10e by default."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
-import hashlib
 import pathlib
 
 import mujoco
@@ -17,9 +17,8 @@ from skinjax.model.robots import ROBOTS, RobotDescription
 
 MJCF_PATH: pathlib.Path = build.MJCF_PATH
 DEFAULT_ROBOT = "nominal"  # the UR10e
+# the UR10e's start pose (tests and benches of the UR10e; generic code reads a System's robot)
 START_POSE_RAD = np.array(ROBOTS[DEFAULT_ROBOT].start_pose_rad)
-# moving bodies of the robot, in chain order (the RG6 is rigidly on wrist_3)
-CHAIN_BODIES = ROBOTS[DEFAULT_ROBOT].chain_bodies
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,16 +179,6 @@ def _model_xml(mass_set: str | None, r: RobotDescription) -> tuple[str, str]:
     return mass_set, (_compiled_xml(mass_set, r.key) if ROBOTS.get(r.key) is r else r.mjcf(mass_set))
 
 
-def model_digest(mass_set: str | None = None, robot: str | RobotDescription = DEFAULT_ROBOT) -> str:
-    """A short hash of what a run simulates, the MJCF text ``load_model`` compiles and the robot
-    description (start pose, task, pads): resumable runs refuse chunks of another model."""
-    r = robots.get(robot)
-    _, xml = _model_xml(mass_set, r)
-    data = {f.name: getattr(r, f.name) for f in dataclasses.fields(r)
-            if not callable(getattr(r, f.name)) and not isinstance(getattr(r, f.name), pathlib.Path)}
-    return hashlib.sha256((xml + repr(sorted(data.items()))).encode()).hexdigest()[:16]
-
-
 def load_model(mass_set: str | None = None,
                robot: str | RobotDescription = DEFAULT_ROBOT) -> tuple[mujoco.MjModel, ModelMeta]:
     """Compile a robot's MJCF and collect its ids. ``robot`` is a description or a ``robots.ROBOTS``
@@ -199,6 +188,19 @@ def load_model(mass_set: str | None = None,
     and against the MJCF (docs/method.md §15.1)."""
     r = robots.get(robot)
     mass_set, xml = _model_xml(mass_set, r)
+    # compiled once per process (a sweep's option check, its backend and its worker share one);
+    # every caller gets its own copy to write into (solver caps, the body part's fields)
+    key = (mass_set, xml, r)
+    try:
+        hash(key)
+    except TypeError:  # a description that cannot be a cache key: compiled each time
+        m, meta = _compile_model(mass_set, xml, r)
+    else:
+        m, meta = _cached_model(*key)
+    return copy.copy(m), meta
+
+
+def _compile_model(mass_set: str, xml: str, r: RobotDescription) -> tuple[mujoco.MjModel, ModelMeta]:
     try:
         m = mujoco.MjModel.from_xml_string(xml)
     except ValueError as e:
@@ -207,21 +209,16 @@ def load_model(mass_set: str | None = None,
     return m, make_meta(m, mass_set, r)
 
 
-def human_body(mass_kg, quasi_static, xp=np):
-    """Mass (kg) and inertia about each axis (kg m^2) of the body part's free body: its own in a
-    transient contact; a fixed support's in a quasi-static one (docs/method.md §3)."""
-    from skinjax import defaults as D
-    from skinjax.model.build import HUMAN_INERTIA_KG_M2
-
-    return (xp.where(quasi_static, D.SUPPORT_MASS_KG, mass_kg),
-            xp.where(quasi_static, D.SUPPORT_INERTIA_KG_M2, HUMAN_INERTIA_KG_M2))
+_cached_model = functools.lru_cache(maxsize=8)(_compile_model)  # keyed on the MJCF text itself
 
 
 def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m,
-              quasi_static=False) -> None:
-    """Write the body part's mass and inertia (or its support's) and the series tissue + pad
-    spring into ``m`` (in place)."""
-    mass, inertia = human_body(human_mass_kg, quasi_static)
+              contact_type=0) -> None:
+    """Write the body part's mass and inertia as its contact type gives them (``contacts.body_fields``,
+    int ``ContactType``: its own, or a support's) and the series tissue + pad spring into ``m`` (in place)."""
+    from skinjax import contacts  # not at the top: the registry imports this package
+
+    mass, inertia = contacts.body_fields(human_mass_kg, int(contact_type))
     m.body_mass[meta.human_body_id] = mass
     m.body_inertia[meta.human_body_id] = inertia
     m.jnt_stiffness[meta.spring_joint_id] = series_stiffness(stiffness_n_m, pad_stiffness_n_m)

@@ -57,7 +57,6 @@ SERVO_KV = (300.0, 400.0, 110.0, 110.0, 2.5, 2.2, 0.15)
 # then reads as an external torque); from this one A4 stays 0.25 rad inside it
 START_POSE_RAD = (-0.4, 0.9, 0.0, -1.0, 0.0, 1.1, 0.0)
 # the pick-and-place lines (docs/method.md §2) scaled into the iiwa's reach (0.82 m from A2)
-TASK_SEGMENTS = ((1, 0.60), (2, -0.30), (2, 0.30), (0, -0.30))
 # link inertials (Drake's iiwa14 URDF): mass kg, COM xyz m, principal moments (ixx, iyy, izz) kg m^2,
 # principal axes along the link frame
 INERTIALS = {

@@ -9,6 +9,7 @@ checks one against itself and ``check_model`` against its compiled MJCF; both ru
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pathlib
 from collections.abc import Callable, Mapping
@@ -17,7 +18,7 @@ import mujoco
 import numpy as np
 
 from skinjax.errors import InputError
-from skinjax.model import build, iiwa14
+from skinjax.model import build, iiwa14, tasks
 from skinjax.model.build import PadSpec
 
 SENSING = ("skin", "joint_torque")  # how contacts are detected: pads, or external joint torques (§15.3)
@@ -43,9 +44,11 @@ class RobotDescription:
       effort_limit_nm: (n,) joint torque limits, N m (servo force range).
       servo_kv: (n,) velocity-servo gains, N m s/rad.
       start_pose_rad: (n,) joint configuration at the start of the task, rad.
-      task_segments: the task's lines, (axis 0/1/2, signed distance m) each, in the world frame (§2).
+      task: the robot's task (``tasks.Task``: waypoints, speeds, dwell; §2); a run may take another.
       tcp_offset_m: TCP (site ``tcp``) along the tool axis from the flange, m.
       sensing: one of ``SENSING``.
+      tcp_orientation: the task's controller holds the TCP's orientation (a 6-D twist); False for an
+        arm of fewer than 6 joints, which tracks the TCP's position only.
       pads: the skin's pads (``build.PadSpec``); empty without a skin. Site and geom ``pad{i}``.
       frame_bodies: pad parent frames that are not MJCF bodies -> the chain body they are rigid on.
       body_parts: names of the robot's body parts; every pad's ``body_part`` is one of them.
@@ -68,11 +71,12 @@ class RobotDescription:
     effort_limit_nm: tuple[float, ...]
     servo_kv: tuple[float, ...]
     start_pose_rad: tuple[float, ...]
-    task_segments: tuple[tuple[int, float], ...]
+    task: tasks.Task
     tcp_offset_m: float
     sensing: str
+    tcp_orientation: bool = True
     pads: tuple[PadSpec, ...] = ()
-    frame_bodies: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    frame_bodies: tuple[tuple[str, str], ...] = ()  # (frame, body) pairs
     body_parts: tuple[str, ...] = ()
     policy_com_local_m: tuple[tuple[float, float, float], ...] | None = None
     sources: str = ""
@@ -83,7 +87,7 @@ class RobotDescription:
 
     def pad_body(self, pad: PadSpec) -> str:
         """The chain body a pad is rigid on."""
-        return self.frame_bodies.get(pad.parent, pad.parent)
+        return dict(self.frame_bodies).get(pad.parent, pad.parent)
 
 
 REQUIRED = tuple(f.name for f in dataclasses.fields(RobotDescription)
@@ -130,10 +134,10 @@ def validate(r: RobotDescription) -> RobotDescription:
     per_joint("start_pose_rad", positive=False)
     out = [j for j, q, lim in zip(r.joint_names, r.start_pose_rad, r.joint_range_rad) if abs(q) > lim]
     need("start_pose_rad", not out, f"outside the joint range at {out[0] if out else ''!r}")
-    need("task_segments", isinstance(r.task_segments, tuple) and len(r.task_segments) > 0
-         and all(isinstance(s, tuple) and len(s) == 2 and s[0] in (0, 1, 2) and isinstance(s[1], (int, float))
-                 and math.isfinite(s[1]) and s[1] != 0 for s in r.task_segments),
-         "must be (axis 0/1/2, non-zero distance m) pairs")
+    need("task", isinstance(r.task, tasks.Task) and len(r.task.segments) > 0, "must be a task (tasks.Task)")
+    need("tcp_orientation", isinstance(r.tcp_orientation, bool), "must be true or false")
+    need("tcp_orientation", not r.tcp_orientation or n >= 6,
+         f"holding the TCP's orientation needs >= 6 joints (has {n}): set tcp_orientation = false")
     need("tcp_offset_m", isinstance(r.tcp_offset_m, (int, float)) and math.isfinite(r.tcp_offset_m)
          and r.tcp_offset_m >= 0, f"must be a finite distance >= 0 m (got {r.tcp_offset_m!r})")
     need("sensing", r.sensing in SENSING, f"unknown {r.sensing!r}; choose one of {', '.join(SENSING)}")
@@ -144,7 +148,7 @@ def validate(r: RobotDescription) -> RobotDescription:
     per_link = [r.pad_body(p) for p in r.pads]
     need("pads", r.sensing != "joint_torque" or len(set(per_link)) == len(per_link),
          "sensing 'joint_torque' takes at most one pad per link")
-    for f, body in r.frame_bodies.items():
+    for f, body in r.frame_bodies:
         need("frame_bodies", body in r.chain_bodies, f"{f!r} is on {body!r}, not a chain body")
     vec3 = lambda v: (isinstance(v, tuple) and len(v) == 3
                       and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v))
@@ -240,26 +244,24 @@ def from_mapping(d: Mapping) -> RobotDescription:
     frames = d.get("frame_bodies", {})
     if not (isinstance(frames, dict) and all(isinstance(k, str) and isinstance(v, str) for k, v in frames.items())):
         _fail("frame_bodies", "must be a table of frame name = body name")
-    kw["frame_bodies"] = dict(frames)
+    kw["frame_bodies"] = tuple(sorted(frames.items()))
+    task = d["task"]
+    if isinstance(task, str):  # a task file, relative to the description, or a built-in task's name
+        tp = pathlib.Path(task)
+        if tp.suffix == ".toml" and not tp.is_absolute() and "base_dir" in d:
+            tp = pathlib.Path(d["base_dir"]) / tp
+        kw["task"] = tasks.get(tp if tp.suffix == ".toml" else task)
+    else:
+        kw["task"] = tasks.from_mapping(task)
     return validate(RobotDescription(**kw))
 
 
 def load_file(path: str | pathlib.Path) -> RobotDescription:
     """A description from a TOML file (``from_mapping``; its ``mjcf`` relative to the file)."""
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10: the backport, as sweeps.spec
-        try:
-            import tomli as tomllib
-        except ImportError:
-            _fail("robot", "reading a description file needs Python 3.11 or the tomli package")
+    from skinjax._toml import load_path  # the one TOML reader (Python 3.10: tomli)
+
     path = pathlib.Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as e:
-        _fail("robot", f"cannot read {str(path)!r}: {e.strerror}")
-    except tomllib.TOMLDecodeError as e:
-        _fail("robot", f"{str(path)!r} is not TOML: {e}")
+    data = load_path(path, "robot")
     return from_mapping({**data, "base_dir": str(path.parent)})
 
 
@@ -273,11 +275,11 @@ _UR10E_COMMON = dict(
     effort_limit_nm=build.EFFORT_LIMIT_NM,
     servo_kv=build.SERVO_KV,
     start_pose_rad=(0.143, -1.785, 2.148, -0.338, 0.142, -0.032),
-    task_segments=((1, 0.60), (2, -0.35), (2, 0.35), (0, -0.75)),
+    task=tasks.get("pick_place_ur10e"),
     tcp_offset_m=build.TCP_OFFSET_M,
     sensing="skin",
     pads=build.PADS,
-    frame_bodies={"rg6_base": "rg6"},  # pad 10's frame is the RG6 base (= tool0)
+    frame_bodies=(("rg6_base", "rg6"),),  # pad 10's frame is the RG6 base (= tool0)
     body_parts=build.BODY_PARTS,
 )
 
@@ -315,7 +317,7 @@ IIWA14 = RobotDescription(
     effort_limit_nm=iiwa14.EFFORT_LIMIT_NM,
     servo_kv=iiwa14.SERVO_KV,
     start_pose_rad=iiwa14.START_POSE_RAD,
-    task_segments=iiwa14.TASK_SEGMENTS,
+    task=tasks.get("pick_place_iiwa14"),
     tcp_offset_m=0.0,  # the TCP is the flange: no tool
     sensing="joint_torque",
     pads=iiwa14.PADS,
@@ -325,10 +327,28 @@ IIWA14 = RobotDescription(
 ROBOTS: dict[str, RobotDescription] = {r.key: validate(r) for r in (UR10E, UR10E_AUTHORS, IIWA14)}
 
 
-def get(robot: str | RobotDescription) -> RobotDescription:
-    """The description of a registry key (or a description itself, validated)."""
+def is_file(robot) -> bool:
+    """Whether ``robot`` names a description file (a TOML path) rather than a registry key."""
+    return isinstance(robot, (str, pathlib.Path)) and pathlib.Path(robot).suffix == ".toml"
+
+
+@functools.lru_cache(maxsize=32)
+def _load_file_cached(path: str, mtime_ns: int) -> RobotDescription:
+    return load_file(path)
+
+
+def get(robot: str | pathlib.Path | RobotDescription) -> RobotDescription:
+    """The description of a registry key, of a TOML file (``load_file``; read again when the file
+    changes), or a description itself, validated. A user's robot is one such file."""
     if isinstance(robot, RobotDescription):
         return validate(robot)
+    if is_file(robot):
+        path = pathlib.Path(robot).resolve()
+        try:
+            mtime = path.stat().st_mtime_ns
+        except OSError as e:
+            _fail("robot", f"cannot read {str(robot)!r}: {e.strerror}")
+        return _load_file_cached(str(path), mtime)
     if robot not in ROBOTS:
-        _fail("robot", f"unknown {robot!r}; choose one of {', '.join(ROBOTS)}")
+        _fail("robot", f"unknown {robot!r}; choose one of {', '.join(ROBOTS)} or a FILE.toml")
     return ROBOTS[robot]

@@ -84,7 +84,7 @@ def threshold_traces(cfg: SimConfig, policies=tuple(POLICIES)) -> dict:
     from skinjax import backends
 
     df = P.grid(policy=list(policies), scenario="none")
-    res = backends.run_mujoco(P.to_params(df), cfg, trace=True)
+    res = backends.run_mujoco(P.to_params(df, cfg), cfg, trace=True)
     return {pol: {"t_s": res.traces["t_s"][i], "levels": res.traces["levels"][i]} for i, pol in enumerate(policies)}
 
 

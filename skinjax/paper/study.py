@@ -40,7 +40,7 @@ def available_robots() -> tuple[str, ...]:
 
 
 def sim_config(robot: str) -> SimConfig:
-    return SimConfig() if robot == "nominal" else SimConfig(robot=robot)
+    return SimConfig(robot=robot)
 
 
 NO_PAD_STIFFNESS_N_M = 1e6  # a robot without skin: no pad compliance in series (the column's maximum, §8)

@@ -11,14 +11,17 @@ every tick; the parameter picks whose firing the rollout sees.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from skinjax import defaults as D
 from skinjax.rollout import joint_torque
-from skinjax.rollout.types import DetectionState, SimConfig, SkinModel, SkinParams, ZScoreState
+from skinjax.rollout.types import DetectionState, SkinModel, SkinParams, ZScoreState
+
+if TYPE_CHECKING:
+    from skinjax.system import System
 
 
 def compression_fraction(pad_force_n, pressure_range_n):
@@ -50,7 +53,8 @@ def firing(sample, levels, level_fractions):
 # ----------------------------------------------------------------------------- the authors' skin
 def pad_distance_m(pad_pos_m, pad_axis, pad_half_length_m, pad_radius_m, obstacle_pos_m, obstacle_radius_m):
     """(P,) distance from each pad's capsule shell to the obstacle's undeformed sphere (negative:
-    the tissue is compressed, as a pad sinks into the authors' static ball), m."""
+    the tissue is compressed, as a pad sinks into the authors' static ball), m. Also the spawn's
+    clearance from every pad (``human.clear_of_all_pads``)."""
     rel = obstacle_pos_m[None, :] - pad_pos_m
     s = jnp.clip(jnp.sum(rel * pad_axis, axis=-1), -pad_half_length_m, pad_half_length_m)
     return jnp.linalg.norm(rel - s[:, None] * pad_axis, axis=-1) - pad_radius_m - obstacle_radius_m
@@ -140,9 +144,9 @@ def init(n_pads: int) -> DetectionState:
                           zscore=zscore_warm(n_pads))
 
 
-def update(ds: DetectionState, inp: Inputs, params: SkinParams, cfg: SimConfig) -> tuple[DetectionState, Events]:
+def update(ds: DetectionState, inp: Inputs, params: SkinParams, sys: System) -> tuple[DetectionState, Events]:
     comp = compression_fraction(inp.pad_force_n, params.pressure_range_n)
-    pressure = pneumatic_lag(ds.pressure, comp, jnp.float32(cfg.dt_s), params.pressure_tau_s)
+    pressure = pneumatic_lag(ds.pressure, comp, jnp.float32(sys.dt_s), params.pressure_tau_s)
     key = jax.random.fold_in(jax.random.PRNGKey(params.seed), inp.tick)
     force_sample = readout(pressure, key, params.noise_std)
     k_dist = jax.random.fold_in(key, 1)

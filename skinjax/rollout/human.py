@@ -6,7 +6,7 @@ its first contact ends, or when its lifetime is over.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +16,11 @@ from skinjax import defaults as D
 from skinjax.kinematics import Kinematics
 from skinjax.model import ModelMeta
 from skinjax.rollout.common import unit
-from skinjax.rollout.types import HumanCmd, HumanParams, HumanState, Mode, SimConfig
+from skinjax.rollout.detection import pad_distance_m
+from skinjax.rollout.types import HumanCmd, HumanParams, HumanState, Mode
+
+if TYPE_CHECKING:
+    from skinjax.system import System
 
 
 def quat_x_to(n):
@@ -85,16 +89,10 @@ def clear_of_all_pads(kin: Kinematics, meta: ModelMeta, origin_m, u, s_m):
     cand = s_m + CLEAR_STEP_M * jnp.arange(CLEAR_STEPS, dtype=jnp.float32)
     half = jnp.asarray(meta.pad_half_length_m, jnp.float32)
     radius = jnp.asarray(meta.pad_radius_m, jnp.float32)
-    gap = jax.vmap(lambda c: detection_distance(kin, half, radius, origin_m + u * c, meta.human_radius_m))(cand)
+    gap = jax.vmap(lambda c: pad_distance_m(kin.pad_pos, kin.pad_axis, half, radius, origin_m + u * c,
+                                            meta.human_radius_m))(cand)
     ok = jnp.all(gap >= D.SPAWN_GAP_M - 1e-6, axis=-1)
     return jnp.where(jnp.any(ok), cand[jnp.argmax(ok)], s_m)
-
-
-def detection_distance(kin: Kinematics, half_length_m, radius_m, point_m, sphere_radius_m):
-    """(P,) distance from each pad's capsule shell to a sphere at ``point_m``, m."""
-    rel = point_m[None, :] - kin.pad_pos
-    t = jnp.clip(jnp.sum(rel * kin.pad_axis, axis=-1), -half_length_m, half_length_m)
-    return jnp.linalg.norm(rel - t[:, None] * kin.pad_axis, axis=-1) - radius_m - sphere_radius_m
 
 
 class Inputs(NamedTuple):
@@ -118,8 +116,8 @@ def init() -> HumanState:
                       pose=jnp.zeros(7, jnp.float32))
 
 
-def update(hs: HumanState, inp: Inputs, params: HumanParams, cfg: SimConfig, meta: ModelMeta
-           ) -> tuple[HumanState, None]:
+def update(hs: HumanState, inp: Inputs, params: HumanParams, sys: System) -> tuple[HumanState, None]:
+    cfg, meta = sys.cfg, sys.meta
     # paper-compat: a fixed time after the phase began, as the authors' tester.py (docs/method.md §3)
     due = (inp.phase_time_s >= params.trigger_delay_s - 1e-6) if cfg.paper_compat else (
         inp.progress >= params.trigger_progress)

@@ -2,7 +2,7 @@
 per-rollout result columns."""
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -11,8 +11,11 @@ import numpy as np
 from skinjax import defaults as D, policies
 from skinjax._pytree import pytree_dataclass
 from skinjax.effective_mass import effective_mass_small_kg
-from skinjax.model import PADS, series_stiffness
+from skinjax.model import series_stiffness
 from skinjax.rollout.types import MetricsState, Mode, Reaction, RolloutParams, TickSensors
+
+if TYPE_CHECKING:
+    from skinjax.system import System
 
 
 class Inputs(NamedTuple):
@@ -44,7 +47,7 @@ def approach(point_vel_m_s, point_jacp, mass_matrix):
     return speed, jnp.where(moving, effective_mass_small_kg(mass_matrix, point_jacp, u), jnp.nan)
 
 
-def init(n_pads: int = len(PADS)) -> MetricsState:
+def init(n_pads: int) -> MetricsState:
     nan = jnp.asarray(jnp.nan, jnp.float32)
     z = jnp.asarray(0.0, jnp.float32)
     nan_p = jnp.full(n_pads, jnp.nan, jnp.float32)
@@ -56,7 +59,7 @@ def init(n_pads: int = len(PADS)) -> MetricsState:
                         n_interruptions=jnp.asarray(0, jnp.int32), n_continued=jnp.asarray(0, jnp.int32))
 
 
-def update(ms: MetricsState, inp: Inputs, params: RolloutParams) -> tuple[MetricsState, None]:
+def update(ms: MetricsState, inp: Inputs, params: RolloutParams, sys: System) -> tuple[MetricsState, None]:
     cp, sens = inp.contact_pad, inp.sensors
     at_impact = lambda new, old: jnp.where(inp.new_contact, new, old)
     # both ISO estimates whatever the policy, so every run can be compared with the closed form

@@ -16,7 +16,7 @@ with a 6-D target (v, 0), back at half the task's maximum speed until every join
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +25,10 @@ from skinjax import defaults as D
 from skinjax.rollout import rrmc
 from skinjax.rollout.common import unit
 from skinjax.rollout.task import MIN_COMMAND_SPEED_M_S
-from skinjax.rollout.types import Mode, Reaction, ReactionParams, ReactionState, SimConfig
+from skinjax.rollout.types import Mode, Reaction, ReactionParams, ReactionState
+
+if TYPE_CHECKING:
+    from skinjax.system import System
 
 
 class Inputs(NamedTuple):
@@ -72,7 +75,8 @@ def next_mode(mode, fire, kind, return_over, stop_over=True, stop_decided=True):
            jnp.where((mode == Mode.AVOID_RETURN) & return_over, Mode.TASK, mode)))).astype(jnp.int32)
 
 
-def update(rs: ReactionState, inp: Inputs, params: ReactionParams, cfg: SimConfig) -> tuple[ReactionState, None]:
+def update(rs: ReactionState, inp: Inputs, params: ReactionParams, sys: System) -> tuple[ReactionState, None]:
+    cfg = sys.cfg
     dt = jnp.float32(cfg.dt_s)
     returned = jnp.max(jnp.abs(inp.q - rs.q_impact)) < D.RETURN_TOLERANCE_RAD
     # Back at the impact point along u. The rate limit often keeps a short AVOID_AWAY (it lasts
@@ -130,13 +134,14 @@ def chain_twist_command(jacp, jacr, n_joints, v_lin_m_s):
     return jnp.linalg.solve(gram, jac.T @ twist)
 
 
-def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimConfig, chain=None):
+def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, sys: System, chain=None):
     """Joint-velocity command (n,) for the next tick, rate-limited from the previous one.
 
     ``chain`` (paper-compat AVOID): (frame jacp (3, n), jacr (3, n), joints in the chain, task
     v_max m/s) of the pad ``rs.pad``."""
     s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
-    lim = cfg.description.velocity_limit_rad_s  # the simulated robot's (§1, §14, §15)
+    cfg = sys.cfg
+    lim = sys.robot.velocity_limit_rad_s  # the simulated robot's (§1, §14, §15)
     if cfg.paper_compat:
         jacp, jacr, n, v_max = chain
         away = rrmc.limit_joint_speed(chain_twist_command(jacp, jacr, n, -rs.u_avoid * jnp.nan_to_num(rs.speed_m_s)),
@@ -147,7 +152,8 @@ def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, cfg: SimC
         back = rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid, lim)
     qd = jnp.select(
         [rs.mode == Mode.TASK, rs.mode == Mode.STOPPED, rs.mode == Mode.AVOID_AWAY],
-        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim), jnp.zeros(tcp_jac.shape[-1], jnp.float32), away],
+        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim, sys.robot.tcp_orientation), jnp.zeros(tcp_jac.shape[-1], jnp.float32),
+         away],
         back,
     )
     return rrmc.limit_joint_accel(qd, qd_prev, cfg.max_joint_accel_rad_s2, jnp.float32(cfg.dt_s))

@@ -7,8 +7,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from skinjax.model.build import VELOCITY_LIMIT_RAD_S
-
 
 def damped_pinv(jac, damping=1e-4):
     """Moore-Penrose pseudo-inverse with a tiny Tikhonov term so singular poses stay finite."""
@@ -17,7 +15,7 @@ def damped_pinv(jac, damping=1e-4):
     return jac.T @ jnp.linalg.solve(jjt + damping * eye, eye)
 
 
-def limit_joint_speed(qd, limits_rad_s=VELOCITY_LIMIT_RAD_S):
+def limit_joint_speed(qd, limits_rad_s):
     """Scale the whole command so every joint stays inside its velocity limit (keeps direction)."""
     lim = jnp.asarray(np.asarray(limits_rad_s), qd.dtype)
     scale = jnp.minimum(1.0, jnp.min(lim / jnp.maximum(jnp.abs(qd), 1e-9)))
@@ -32,12 +30,15 @@ def limit_joint_accel(qd_target, qd_prev, max_accel_rad_s2, dt_s):
     return qd_prev + delta * scale
 
 
-def rrmc_tcp(tcp_jac, v_lin_m_s, limits_rad_s=VELOCITY_LIMIT_RAD_S):
-    """qd = pinv(J_tcp) [v; 0]: straight-line TCP motion with zero angular velocity."""
+def rrmc_tcp(tcp_jac, v_lin_m_s, limits_rad_s, hold_orientation=True):
+    """qd = pinv(J_tcp) [v; 0]: straight-line TCP motion with zero angular velocity; an arm of fewer
+    than 6 joints tracks the position only, qd = pinv(J_p) v (``RobotDescription.tcp_orientation``)."""
+    if not hold_orientation:
+        return limit_joint_speed(damped_pinv(tcp_jac[:3]) @ v_lin_m_s, limits_rad_s)
     twist = jnp.concatenate([v_lin_m_s, jnp.zeros(3, v_lin_m_s.dtype)])
     return limit_joint_speed(damped_pinv(tcp_jac) @ twist, limits_rad_s)
 
 
-def rrmc_point(jacp, v_lin_m_s, limits_rad_s=VELOCITY_LIMIT_RAD_S):
+def rrmc_point(jacp, v_lin_m_s, limits_rad_s):
     """qd = pinv(J_p) v for a point on a link (3 x 6 Jacobian: the pad in AVOID)."""
     return limit_joint_speed(damped_pinv(jacp) @ v_lin_m_s, limits_rad_s)

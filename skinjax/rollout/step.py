@@ -9,6 +9,7 @@ with non-finite physics flags the rollout and freezes it too.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -16,22 +17,24 @@ import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax.kinematics import Kinematics
-from skinjax.model import ModelMeta
 from skinjax.rollout import contact, detection, human, metrics, reaction, task, thresholds
 from skinjax.rollout.common import crossed
 from skinjax.rollout.types import HumanCmd, Reaction, RolloutParams, SimConfig, State, TickSensors
 
+if TYPE_CHECKING:
+    from skinjax.system import System
 
-def init(kin: Kinematics, n_pads: int, cfg: SimConfig | None = None) -> State:
-    """The state at the task's start; ``cfg`` picks the robot's task and sensing (None: the UR10e's)."""
+
+def init(kin: Kinematics, sys: System) -> State:
+    """The state at the task's start: the System's task, pads and sensing."""
     f = lambda v=0.0: jnp.asarray(v, jnp.float32)
     no = jnp.asarray(False)
-    desc = (cfg or SimConfig()).description
+    n_pads = sys.n_pads
     n = jnp.shape(kin.q)[-1]
-    det = (detection.init_joint_torque(n_pads, n) if desc.sensing == "joint_torque" else detection.init(n_pads))
+    det = detection.init_joint_torque(n_pads, n) if sys.torque_sensing else detection.init(n_pads)
     return State(
         tick=jnp.asarray(0, jnp.int32), t_s=f(), done=no, timed_out=no, nonfinite=no, total_time_s=f(jnp.nan),
-        qd_cmd=jnp.zeros(n, jnp.float32), task=task.init(kin.tcp_pos, desc.task_segments), contact=contact.init(),
+        qd_cmd=jnp.zeros(n, jnp.float32), task=task.init(kin.tcp_pos, sys), contact=contact.init(),
         thresholds=thresholds.init(n_pads), detection=det, reaction=reaction.init(kin.q),
         human=human.init(), metrics=metrics.init(n_pads),
     )
@@ -42,22 +45,21 @@ def time_limit(cfg: SimConfig) -> tuple[np.int32, np.float32]:
     return np.int32(cfg.n_ticks), np.float32(cfg.n_ticks * cfg.dt_s)
 
 
-def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: SimConfig, meta: ModelMeta,
-         limit=None) -> State:
-    """Advance one control tick. ``limit``: the time limit, ``time_limit(cfg)`` if None; the backends
-    pass it traced, so a new limit does not compile the step again."""
+def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: System, limit=None) -> State:
+    """Advance one control tick of ``sys``. ``limit``: the time limit, ``time_limit(sys.cfg)`` if None;
+    the backends pass it traced, so a new limit does not compile the step again."""
+    cfg, meta = sys.cfg, sys.meta
     n_ticks, limit_s = time_limit(cfg) if limit is None else limit
     kin = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), kin)
     t = (s.tick + 1).astype(jnp.float32) * jnp.float32(cfg.dt_s)  # from the tick count: no float32 drift
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((kin, sens))]))
 
     live = s.human.spawned & ~s.human.removed
-    con, cev = contact.update(s.contact, contact.Inputs(sens, live, s.t_s, t), cfg)
+    con, cev = contact.update(s.contact, contact.Inputs(sens, live, s.t_s, t), None, sys)
     pads = policies.make_inputs(kin, meta, cfg.paper_compat)
     due = crossed(s.t_s, t, cfg.policy_hz) | (s.tick == 0)
-    thr, est = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, cfg)
-    torque_sensing = meta.description.sensing == "joint_torque"  # static: one compiled function per robot
-    if torque_sensing:  # no skin: the external joint torques, polled at 30 Hz (§15.3)
+    thr, est = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, sys)
+    if sys.torque_sensing:  # no skin: the external joint torques, polled at 30 Hz (§15.3); static per robot
         det, dev = detection.update_joint_torque(s.detection, sens.tau_ext_nm,
                                                  crossed(s.t_s, t, D.JOINT_TORQUE_RATE_HZ), t, meta.link_pad)
     else:
@@ -66,29 +68,28 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
                                         meta.pad_radius_m, sens.human_pos_m, meta.human_radius_m)
         det, dev = detection.update(
             s.detection, detection.Inputs(sens.pad_force_max_n, thr.levels, s.tick, t,
-                                          crossed(s.t_s, t, cfg.skin_hz), dist), p.skin, cfg)
+                                          crossed(s.t_s, t, cfg.skin_hz), dist), p.skin, sys)
 
     pad_vel = jnp.einsum("pij,j->pi", kin.pad_jacp, kin.qd)  # contact points (also in paper mode)
     cp = jnp.maximum(con.pad, 0)
     dp = jnp.maximum(dev.pad, 0)
     limit = jnp.broadcast_to(p.policy.force_limit_n, est.force_n.shape)[dp]
     force_dp = est.force_n[dp]
-    if torque_sensing:  # a link without a pad (the iiwa's link 1) has no estimate: DECIDE stops
+    if sys.torque_sensing:  # a link without a pad (the iiwa's link 1) has no estimate: DECIDE stops
         force_dp = jnp.where(dev.pad >= 0, force_dp, jnp.nan)
     stop = reaction.decide_stop(force_dp, est.speed_m_s[dp], limit)  # DECIDE (§15.4)
-    segs = cfg.description.task_segments
-    _, remaining, _ = task.task_velocity(kin.tcp_pos, s.task.phase, s.task.target_m, p.task.v_max_m_s,
-                                         segments=segs)
+    remaining = task.remaining_m(kin.tcp_pos, s.task)
+    phase_v_max = task.segment_speed_m_s(s.task.phase, p.task.v_max_m_s, sys.task_arrays)
     rea, _ = reaction.update(
         s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact & live,
                                     kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp], dev.pad,
-                                    kin.pad_frame_jacp[dp] @ kin.qd, task.phase_speed_m_s(remaining, p.task.v_max_m_s),
+                                    kin.pad_frame_jacp[dp] @ kin.qd, task.phase_speed_m_s(remaining, phase_v_max),
                                     stop),
-        p.reaction, cfg)
-    tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, cfg)
+        p.reaction, sys)
+    tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, sys)
     hum, _ = human.update(
         s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
-                              con.ended, con.end_t_s, tev.phase_time_s), p.human, cfg, meta)
+                              con.ended, con.end_t_s, tev.phase_time_s), p.human, sys)
 
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
     timed_out = ((s.tick + 1 >= n_ticks) | tev.stalled) & ~tev.done
@@ -96,14 +97,14 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, cfg: Si
     chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
     chain = (kin.pad_frame_jacp[rea.pad], kin.body_jacr[chain_len - 1], jnp.minimum(chain_len, meta.n_joints),
              p.task.v_max_m_s)
-    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, cfg, chain)
+    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, sys, chain)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(
-        sens, live, cev.new, cp, pads, thresholds.policy_params(p, cfg), s.thresholds.levels,
+        sens, live, cev.new, cp, pads, thresholds.policy_params(p, sys), s.thresholds.levels,
         s.thresholds.force_n, s.thresholds.mass_kg, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
         jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix, rea.mode,
-        dev.rising & (p.reaction.kind == Reaction.DECIDE) & ~stop), p)
+        dev.rising & (p.reaction.kind == Reaction.DECIDE) & ~stop), p, sys)
 
     end_t = jnp.where(timed_out, jnp.asarray(limit_s, jnp.float32), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,

@@ -2,13 +2,16 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from skinjax import policies
-from skinjax.rollout.types import Reaction, RolloutParams, SimConfig, ThresholdState
+from skinjax.rollout.types import Reaction, RolloutParams, ThresholdState
+
+if TYPE_CHECKING:
+    from skinjax.system import System
 
 
 class Inputs(NamedTuple):
@@ -16,8 +19,8 @@ class Inputs(NamedTuple):
     due: jax.Array  # () bool, a policy period starts in this tick
 
 
-def policy_params(params: RolloutParams, cfg: SimConfig) -> policies.PolicyParams:
-    return dataclasses.replace(params.policy, paper_compat=cfg.paper_compat)
+def policy_params(params: RolloutParams, sys: System) -> policies.PolicyParams:
+    return dataclasses.replace(params.policy, paper_compat=sys.paper_compat)
 
 
 def init(n_pads: int) -> ThresholdState:
@@ -26,10 +29,10 @@ def init(n_pads: int) -> ThresholdState:
 
 
 def update(ts: ThresholdState, inp: Inputs, params: RolloutParams,
-           cfg: SimConfig) -> tuple[ThresholdState, policies.PolicyOutput]:
+           sys: System) -> tuple[ThresholdState, policies.PolicyOutput]:
     """The held levels and estimates, and this tick's fresh estimates (what DECIDE judges by).
     DECIDE replaces the thresholds by its decision (docs/method.md §15.4): every pad at level 0."""
-    out = policies.evaluate(params.policy_id, inp.pads, policy_params(params, cfg))
+    out = policies.evaluate(params.policy_id, inp.pads, policy_params(params, sys))
     pick = lambda new, old: jnp.where(inp.due, new, old)
     levels = jnp.where(params.reaction.kind == Reaction.DECIDE, 0, pick(out.levels, ts.levels)).astype(jnp.int32)
     return ThresholdState(levels=levels, force_n=pick(out.force_n, ts.force_n),

@@ -12,6 +12,7 @@ import jax
 
 from skinjax import defaults as D
 from skinjax._pytree import pytree_dataclass
+from skinjax.contacts import CONTACT_TYPES, ContactType  # noqa: F401 (re-exported; the registry is their home)
 from skinjax.policies import PolicyParams
 
 
@@ -32,16 +33,6 @@ class Reaction(enum.IntEnum):
 
 REACTIONS = tuple(r.name.lower() for r in Reaction)
 PAPER_REACTIONS = ("stop", "avoid")  # the paper's experiment (docs/method.md §9)
-
-
-class ContactType(enum.IntEnum):
-    """How the body part meets the robot (docs/method.md §3)."""
-
-    TRANSIENT = 0  # a free body part: it recoils
-    QUASI_STATIC = 1  # backed by a fixed support: clamping (ISO/TS 15066), the paper's static obstacle
-
-
-CONTACT_TYPES = tuple(c.name.lower() for c in ContactType)
 
 
 class SkinModel(enum.IntEnum):
@@ -80,10 +71,12 @@ class SimConfig:
     # validation only (docs/method.md §7.1): the servos are switched off from the tick the body part
     # appears, so a torque-free arm coasts into the contact; MuJoCo C backend only
     passive_arm: bool = False
-    # robots.ROBOTS key of the simulated robot (docs/method.md §15); paper-compat simulates the
-    # authors' UR10e instead. Not in repr: a run's model digest names the robot, and the UR10e
-    # runs' grid hashes stay as they were.
+    # the simulated robot (docs/method.md §15): a robots.ROBOTS key or a robot description file
+    # (FILE.toml); paper-compat simulates the authors' UR10e instead. The task: a task file or a
+    # built-in task's name (model/tasks/), "" = the robot's own. Not in repr: a run's model digest
+    # names the robot and the task (``System.digest``), and the UR10e runs' grid hashes stay as they were.
     robot: str = dataclasses.field(default="nominal", repr=False)
+    task: str = dataclasses.field(default="", repr=False)
 
     def __post_init__(self):
         from skinjax.errors import InputError
@@ -108,27 +101,24 @@ class SimConfig:
              "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
-        from skinjax.model.robots import ROBOTS
+        from skinjax.model import DEFAULT_ROBOT, robots, tasks
 
-        need("robot", isinstance(self.robot, str) and self.robot in ROBOTS,
-             f"unknown robot; choose one of {', '.join(ROBOTS)}")
-        need("robot", not self.paper_compat or self.robot == "nominal",
-             "paper-compat simulates the authors' UR10e: leave the robot at 'nominal'")
-        masses = ROBOTS[self.robot].mass_sets
+        need("robot", isinstance(self.robot, str), "must be a robot's name or a FILE.toml")
+        need("robot", not self.paper_compat or self.robot == DEFAULT_ROBOT,
+             f"paper-compat simulates the authors' UR10e: leave the robot at {DEFAULT_ROBOT!r}")
+        need("task", isinstance(self.task, str), "must be a task's name or a FILE.toml")
+        masses = robots.get(self.robot).mass_sets  # an unknown robot or a bad file: InputError("robot", ...)
+        if self.task:
+            tasks.get(self.task)
         if self.mass_set == "paper" and "paper" not in masses:  # the default: that robot's own first set
             object.__setattr__(self, "mass_set", masses[0])
 
     @property
     def robot_key(self) -> str:
         """The robot the rollouts simulate: the authors' URDF in paper-compat, else ``robot``."""
-        return "authors" if self.paper_compat else self.robot
+        from skinjax.model import robot_for
 
-    @property
-    def description(self):
-        """Its ``robots.RobotDescription``."""
-        from skinjax.model.robots import ROBOTS
-
-        return ROBOTS[self.robot_key]
+        return robot_for(self.paper_compat, self.robot)
 
     @property
     def dt_s(self) -> float:
@@ -258,18 +248,24 @@ class TickSensors:
 @pytree_dataclass
 class TaskState:
     """Attributes:
-    phase: () int current task phase (4 = done).
+    phase: () int current task phase (the number of segments = done).
     target_m: (3,) where the current phase ends, world frame, m.
+    direction: (3,) unit direction of the current phase's line.
+    length_m: () its length from where it began, m.
     anchor_m: () remaining distance when the task last (re)started or gained 1 cm, m.
     stall_s: () time doing the task since then, s.
     phase_time_s: () time since the current phase began (reactions included), s.
+    held_s: () time held at the current waypoint (its dwell), s.
     """
 
     phase: jax.Array
     target_m: jax.Array
+    direction: jax.Array
+    length_m: jax.Array
     anchor_m: jax.Array
     stall_s: jax.Array
     phase_time_s: jax.Array
+    held_s: jax.Array
 
 
 @pytree_dataclass

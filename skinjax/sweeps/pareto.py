@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from skinjax.params import REGION_SET  # the columns a region sets (params.apply_regions)
 from skinjax.sweeps.runner import finite_rows
 
 
@@ -54,7 +55,6 @@ MEASURES = {
 DESIGN = ("policy", "reaction", "v_max_m_s", "level0", "level1", "level2", "upper_arm_level", "lower_arm_level",
           "hand_level", "pressure_range_n", "pressure_tau_s", "noise_std", "force_limit_n")
 CONDITIONS = ("region", "contact_type", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "region_force_limit_n")
-REGION_SET = ("human_mass_kg", "stiffness_n_m", "force_limit_n", "region_force_limit_n")  # set by the region
 
 
 def setting_columns(rows: pd.DataFrame) -> list[str]:

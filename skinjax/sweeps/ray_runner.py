@@ -16,8 +16,8 @@ from skinjax.errors import InputError
 from skinjax.sweeps import runner
 
 
-def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str, options: dict | None = None) -> int:
-    part = runner.run_frame(rows, cfg, backend, options=options)
+def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str, options: dict | None = None, params=None) -> int:
+    part = runner.run_frame(rows, cfg, backend, options=options, params=params)
     runner.atomic_write_parquet(part, pathlib.Path(path))
     return len(part)
 
@@ -36,7 +36,8 @@ def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "loc
     """``prepared``: what ``runner.prepare`` returned for this run, when the caller has already run it."""
     ray = require_ray()
     # the grid file, its hash check and the chunk numbering are the single-process run's
-    df, paths = prepared or runner.prepare(sp.frame, out_dir, sp.cfg, chunk, options, backend)
+    v, paths = prepared or runner.prepare(sp.validated, out_dir, sp.cfg, chunk, options, backend)
+    df = v.frame
     todo = [c for c, p in enumerate(paths) if not p.exists()]
     started = not ray.is_initialized()
     if started:
@@ -45,7 +46,8 @@ def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "loc
     try:
         gpus = int(ray.cluster_resources().get("GPU", 0))
         task = ray.remote(num_gpus=1 if gpus else 0, num_cpus=1, max_retries=2)(_run_chunk)
-        pending = {task.remote(df.iloc[c * chunk:(c + 1) * chunk], sp.cfg, backend, str(paths[c]), options): c
+        parts = {c: v.rows(c * chunk, (c + 1) * chunk) for c in todo}  # each with its validated params
+        pending = {task.remote(parts[c].frame, sp.cfg, backend, str(paths[c]), options, parts[c].params): c
                    for c in todo}
         with tqdm(total=len(df), initial=len(df) - sum(len(df.iloc[c * chunk:(c + 1) * chunk]) for c in todo),
                   desc=f"{sp.name} (ray)", unit="rollout", disable=None) as bar:

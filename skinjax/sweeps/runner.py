@@ -15,9 +15,8 @@ import tempfile
 import pandas as pd
 from tqdm.auto import tqdm
 
-from skinjax import backends, params as P, rollout
+from skinjax import backends, params as P, rollout, system
 from skinjax.errors import InputError
-from skinjax.model import model_digest
 
 
 def atomic_write(path: pathlib.Path, write) -> None:
@@ -79,11 +78,16 @@ RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations")
 
 
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
-              backend: str | None = None, progress=None, options: dict | None = None) -> pd.DataFrame:
+              backend: str | None = None, progress=None, options: dict | None = None,
+              params: rollout.RolloutParams | None = None) -> pd.DataFrame:
     """Run every row of a parameter frame; returns the frame with metric columns appended.
     ``progress`` (optional) is called with the count of finished rollouts; ``options``: keyword
-    options of the backend (``backends.options``), e.g. ``workers`` or ``impl``."""
-    prm = P.to_params(df)
+    options of the backend (``backends.options``), e.g. ``workers`` or ``impl``. ``params``: the
+    rows' ``RolloutParams`` where the caller has validated them (``params.validate``: a sweep's
+    chunk); ``df`` is then the frame as it runs."""
+    if params is None:  # validated here, once
+        v = P.validate(df, cfg)
+        df, params = v.frame, v.params
     opts = {"progress": progress} if progress is not None else {}
     if (backend or backends.default_backend()) == "mjx":
         # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
@@ -96,8 +100,8 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
     opts.update(options or {})
     if opts.get("impl") == "warp":
         opts.setdefault("devices", 1)  # MJX-Warp runs on one device
-    res = backends.run(prm, cfg, backend=backend, **opts)
-    return pd.concat([P.table(df).reset_index(drop=True), pd.DataFrame(rollout.results(res.state, prm))], axis=1)
+    res = backends.run(params, cfg, backend=backend, **opts)
+    return pd.concat([df.reset_index(drop=True), pd.DataFrame(rollout.results(res.state, params))], axis=1)
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -117,6 +121,11 @@ def chunk_paths(out_dir: pathlib.Path, n_rows: int, chunk_size: int) -> list[pat
     return [pathlib.Path(out_dir) / "chunks" / f"{c:05d}.parquet" for c in range(-(-n_rows // chunk_size))]
 
 
+def model_digest(sys: system.System) -> str:
+    """What a run simulates (``System.digest``): a resume on another model is refused."""
+    return sys.digest
+
+
 def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
     """The options in ``RESULT_OPTIONS`` that differ from the default physics (MJX-JAX, the model's
     solver caps): giving a default explicitly is the same run."""
@@ -124,30 +133,32 @@ def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
     if phys.get("impl") == "jax":
         del phys["impl"]
     if "solver_iterations" in phys or "ls_iterations" in phys:
-        from skinjax.model import load_model
-
-        opt = load_model(cfg.mass_set, cfg.robot_key)[0].opt
+        opt = system.build(cfg).model.opt  # the run's model, compiled once (``prepare``, the backend)
         for k, model_v in (("solver_iterations", opt.iterations), ("ls_iterations", opt.ls_iterations)):
             if phys.get(k) == model_v:
                 del phys[k]
     return phys
 
 
-def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
-            options: dict | None = None, backend: str | None = None) -> tuple[pd.DataFrame, list[pathlib.Path]]:
-    """Validate ``df``, check ``out_dir`` holds this run or none, write its grid; returns the frame as
-    it will run and the chunk paths. Nothing is simulated. ``options``: the backend options, of which
+def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
+            options: dict | None = None, backend: str | None = None) -> tuple[P.Validated, list[pathlib.Path]]:
+    """Validate ``df`` (a ``params.Validated`` one, a spec's, is taken as it is), check ``out_dir``
+    holds this run or none, write its grid; returns the frame as it will run with its params
+    (``params.Validated``: its chunks run them, nothing is validated again) and the chunk paths.
+    Nothing is simulated. ``options``: the backend options, of which
     those in ``RESULT_OPTIONS`` are part of the run (a resume with others is refused); ``backend``
     (default: this host's) is recorded, and a resume on the other one is refused."""
     backend = backend or backends.default_backend()
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
-    df = P.table(df).reset_index(drop=True)
-    P.to_params(df)  # validate everything before any compile or simulation
+    sys = system.build(cfg)  # the model, loaded once for the run
+    # everything validated before any compile or simulation, once
+    v = df if isinstance(df, P.Validated) else P.validate(df, sys)
+    df = v.frame
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
     physics = _physics_options(options, cfg)
-    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size, _model=model_digest(cfg.mass_set, cfg.robot_key),
+    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size, _model=model_digest(sys),
                             **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
@@ -162,13 +173,13 @@ def prepare(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig, chu
             raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
     else:
         atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
-    return df, chunk_paths(out_dir, len(df), chunk_size)
+    return v, chunk_paths(out_dir, len(df), chunk_size)
 
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
                   backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts",
                   shard: tuple[int, int] = (0, 1), options: dict | None = None,
-                  prepared: tuple[pd.DataFrame, list[pathlib.Path]] | None = None) -> pd.DataFrame:
+                  prepared: tuple[P.Validated, list[pathlib.Path]] | None = None) -> pd.DataFrame:
     """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns the rows of
     this shard's chunks (chunk c belongs to shard c mod N), in frame order.
 
@@ -177,14 +188,15 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
     returned for these arguments, when the caller has already run it.
     """
     i_shard, n_shards = shard
-    df, paths = prepared or prepare(df, out_dir, cfg, chunk_size, options, backend)
+    v, paths = prepared or prepare(df, out_dir, cfg, chunk_size, options, backend)
+    df = v.frame
     mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
     total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
     with tqdm(total=total, desc=desc, unit="rollout", disable=None, smoothing=0.05) as bar:
         for c in mine:
             path = paths[c]
-            rows = df.iloc[c * chunk_size:(c + 1) * chunk_size]
+            rows = v.rows(c * chunk_size, (c + 1) * chunk_size)  # its slice of the validated params
             if path.exists():
                 part = pd.read_parquet(path)
                 missing = [c for c in rollout.METRIC_COLUMNS if c not in part.columns]
@@ -195,8 +207,8 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
                 bar.update(len(rows))
             else:
                 start = bar.n
-                part = run_frame(rows, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
-                                 options=options)
+                part = run_frame(rows.frame, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
+                                 options=options, params=rows.params)
                 atomic_write_parquet(part, path)
                 parts.append(part)
                 bar.update(start + len(rows) - bar.n)

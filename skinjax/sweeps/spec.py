@@ -29,38 +29,45 @@ import hashlib
 import itertools
 import json
 import pathlib
-import sys
 
 import numpy as np
 import pandas as pd
 
-from skinjax import iso, params as P
+from skinjax import _toml, params as P
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from skinjax.rollout.types import RolloutParams
 
 TOP_KEYS = {"name", "reps", "axes", "fixed", "sample", "sim", "chunk_size"}
 SAMPLE_METHODS = ("lhs", "sobol")
 MAX_ROWS = 50_000_000
 
 
+def text_hash(text: str) -> str:
+    """A spec's hash: that of its TOML text."""
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 @dataclasses.dataclass(frozen=True)
 class Spec:
-    """A parsed sweep. ``frame`` is the parameter frame; ``text`` the TOML it came from."""
+    """A parsed sweep. ``frame`` is the parameter frame as it runs and ``params`` its batched
+    ``RolloutParams``, both validated once here (``params.validate``); ``text`` the TOML it came from."""
 
     name: str
     frame: pd.DataFrame
     cfg: SimConfig
     chunk_size: int
     text: str
+    params: RolloutParams | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def hash(self) -> str:
-        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+        return text_hash(self.text)
+
+    @property
+    def validated(self) -> P.Validated:
+        """The frame and its params, for ``runner.prepare`` (nothing checked again)."""
+        return P.Validated(self.frame, self.params) if self.params is not None else P.validate(self.frame, self.cfg)
 
 
 def _range(field: str, r: dict) -> np.ndarray:
@@ -109,23 +116,6 @@ def _list_values(field: str, v) -> list:
     return vals
 
 
-def _regions(df: pd.DataFrame) -> pd.DataFrame:
-    """A region sets k, m_H and the limits together from the ISO/TS 15066 Annex A table."""
-    if "region" not in df:
-        return df
-    df = df.copy()
-    for name in df["region"].unique():
-        if name:
-            r = iso.body_region(name)
-            sel = df["region"] == name
-            transient = sel & (df["contact_type"].astype(str).str.lower() != "quasi_static")
-            if not r.transient_allowed and transient.any():
-                raise InputError("region", f"{name!r} allows no transient contact (limit 0 N); "
-                                 "use contact_type = \"quasi_static\" there")
-            df.loc[sel, "human_mass_kg"] = r.mass_kg
-    return df
-
-
 def _sample(axes: dict[str, dict], sample: dict) -> pd.DataFrame:
     from scipy.stats import qmc
 
@@ -158,10 +148,7 @@ def _sample(axes: dict[str, dict], sample: dict) -> pd.DataFrame:
 
 def parse(text: str, source: str = "spec") -> Spec:
     """TOML text -> ``Spec``; raises ``InputError`` (field: reason) on any problem."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(source, f"TOML syntax error: {e}") from None
+    doc = _toml.loads(text, source, "the spec")
     unknown = set(doc) - TOP_KEYS
     if unknown:
         raise InputError(sorted(unknown)[0], f"unknown key; a spec has {', '.join(sorted(TOP_KEYS))}")
@@ -207,7 +194,6 @@ def parse(text: str, source: str = "spec") -> Spec:
         if isinstance(v, (list, dict)):
             raise InputError(f"fixed.{f}", "takes one value; lists and ranges go in [axes]")
         df[f] = _list_values(f, v)[0]
-    df = _regions(P.with_defaults(df))
     sim = doc.get("sim", {})
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     for k in sim:
@@ -217,8 +203,10 @@ def parse(text: str, source: str = "spec") -> Spec:
         cfg = SimConfig(**sim)
     except InputError as e:
         raise InputError(f"sim.{e.field}", e.reason) from None
-    P.to_params(df)  # every value checked against its column's range
-    return Spec(name=name, frame=P.table(df), cfg=cfg, chunk_size=chunk, text=text)
+    # defaults and regions applied (``params.apply_regions``: k, m_H and the limits of a region
+    # together) and every value checked against its column's range (the scenarios its task's), once
+    v = P.validate(df, cfg)
+    return Spec(name=name, frame=v.frame, cfg=cfg, chunk_size=chunk, text=text, params=v.params)
 
 
 def load(path: str | pathlib.Path) -> Spec:

@@ -58,9 +58,10 @@ def estimate_s(spec: Spec, backend: str) -> float:
 def _check_dir(out: pathlib.Path, sp: Spec) -> None:
     old = out / "spec.toml"
     if old.exists():
+        # the text's hash alone: a spec is its text, and this one's text was just validated
         try:
-            old_hash = S.parse(old.read_text(), str(old)).hash
-        except InputError:
+            old_hash = S.text_hash(old.read_text())
+        except (OSError, UnicodeDecodeError):
             old_hash = None
         if old_hash != sp.hash:
             raise InputError("--out", f"{str(out)!r} holds a different sweep; choose another directory or remove it")
@@ -120,7 +121,7 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     runner.check_writable(out_dir)
     _check_dir(out_dir, sp)
     # another run there is refused before anything is written
-    prepared = runner.prepare(sp.frame, out_dir, sp.cfg, chunk, opts, b)
+    prepared = runner.prepare(sp.validated, out_dir, sp.cfg, chunk, opts, b)  # validated by the spec
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
