@@ -108,15 +108,15 @@ def cmd_robot(args) -> int:
 def cmd_thresholds(args) -> int:
     from skinjax import realtime
 
-    q = _floats("--q", args.q, 6)
-    qd = _floats("--qd", args.qd, 6)
     _positive("--human-mass", args.human_mass)
     _positive("--stiffness", args.stiffness)
     _positive("--force-limit", args.force_limit)
-    rows = realtime.ThresholdEstimator(
+    est = realtime.ThresholdEstimator(
         policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
-        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set,
-    ).table(q, qd)
+        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set, robot=args.robot)
+    q = _floats("--q", args.q, est.n_joints)  # one per joint of the robot
+    qd = _floats("--qd", args.qd, est.n_joints)
+    rows = est.table(q, qd)
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
@@ -180,17 +180,19 @@ def cmd_reproduce(args) -> int:
 
 def cmd_params(args) -> int:
     from skinjax import params as P
+    from skinjax.rollout import SimConfig
 
+    cols = P.columns(SimConfig(robot=args.robot, task=args.task))  # the scenarios are its task's and robot's
     if args.json:
         print(json.dumps([{"name": c.name, "unit": c.unit, "default": c.default, "valid": c.valid_range(),
-                           "doc": c.doc} for c in P.COLUMNS.values()], indent=1, default=str))
+                           "doc": c.doc} for c in cols.values()], indent=1, default=str))
         return 0
     print(f"{'column':<22} {'unit':<5} {'default':>10}  {'valid':<24} meaning")
-    for c in P.COLUMNS.values():
+    for c in cols.values():
         valid = c.valid_range() if c.choices is None or len(c.choices) <= 4 else f"{len(c.choices)} names"
         print(f"{c.name:<22} {c.unit:<5} {str(c.default):>10}  {valid:<24} {c.doc}")
     print("text columns with many names: " + "; ".join(
-        f"{c.name}: {', '.join(x for x in c.choices if x)}" for c in P.COLUMNS.values()
+        f"{c.name}: {', '.join(x for x in c.choices if x)}" for c in cols.values()
         if c.choices is not None and len(c.choices) > 4))
     return 0
 
@@ -337,18 +339,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     th = sub.add_parser("thresholds", help="per-pad thresholds for one robot state")
     th.add_argument("--policy", required=True)
-    th.add_argument("--q", required=True, help="6 joint angles, rad, comma-separated")
-    th.add_argument("--qd", required=True, help="6 joint velocities, rad/s, comma-separated")
+    th.add_argument("--q", required=True, help="joint angles, rad, comma-separated (6 on the UR10e)")
+    th.add_argument("--qd", required=True, help="joint velocities, rad/s, comma-separated")
     th.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
     th.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help=f"N/m (default {D.STIFFNESS_N_M:g})")
     th.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help=f"N (default {D.FORCE_LIMIT_N:g})")
-    th.add_argument("--mass-set", default="paper", choices=("paper", "ur"))
+    th.add_argument("--mass-set", default=None, help="one of the robot's mass sets (default its first; the UR10e: "
+                    "paper | ur)")
+    th.add_argument("--robot", default="nominal", help="nominal (the UR10e) | iiwa14 | FILE.toml")
     th.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
     th.add_argument("--json", action="store_true")
     th.set_defaults(fn=cmd_thresholds)
 
     pa = sub.add_parser("params", help="the parameter columns a sweep can vary: units, defaults, ranges")
     pa.add_argument("--json", action="store_true")
+    pa.add_argument("--robot", default="nominal", help="the robot whose scenarios to list: a name or FILE.toml")
+    pa.add_argument("--task", default="", help="FILE.toml: another task (default: the robot's own)")
     pa.set_defaults(fn=cmd_params)
 
     _simulate_arguments(sub.add_parser("simulate", help="run rollouts of one scenario"))

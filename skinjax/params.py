@@ -20,6 +20,7 @@ from skinjax.rollout.types import (
     HumanParams,
     ReactionParams,
     RolloutParams,
+    SimConfig,
     SkinParams,
     TaskParams,
 )
@@ -110,7 +111,7 @@ class Column:
         _check(self.name, v, positive=self.positive, nonneg=self.nonneg, finite=self.finite, lo=self.lo, hi=self.hi)
 
 
-def _columns() -> dict[str, Column]:
+def _columns(scenarios: tuple[str, ...] = SCENARIOS) -> dict[str, Column]:
     regions = ("",) + tuple(iso.BODY_REGIONS)
     C = Column
     cols = (
@@ -118,7 +119,8 @@ def _columns() -> dict[str, Column]:
         C("policy", "", "threshold policy (docs/method.md §5)", choices=policies.POLICIES),
         C("reaction", "", "what the robot does when a pad fires (§6); decide: stop only if the policy's force "
           "estimate reaches force_limit_n (§15.4)", choices=REACTIONS),
-        C("scenario", "", "task phase and body part of the contact, or none (§3)", choices=SCENARIOS + ("none",)),
+        C("scenario", "", "task phase (a segment of the task) and body part of the contact, or none (§3)",
+          choices=tuple(scenarios) + ("none",)),
         C("region", "", "ISO/TS 15066 body region: sets k, m_H and the contact type's limit together (§8); "
           "empty = none", choices=regions),
         C("contact_type", "", "how the body part meets the robot (§3): " + "; ".join(
@@ -302,6 +304,12 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
 
 
 COLUMNS = _columns()
+
+
+def columns(sys: system.System | SimConfig | None = None) -> dict[str, Column]:
+    """Every parameter column of ``sys``'s rollouts: ``COLUMNS``, the scenarios its task's and robot's."""
+    sys = system.of(sys)
+    return COLUMNS if sys.scenarios == SCENARIOS else _columns(sys.scenarios)
 
 
 def table(df: pd.DataFrame) -> pd.DataFrame:

@@ -56,13 +56,18 @@ class System:
         return self.cfg.paper_compat
 
     @property
+    def variant(self):
+        """The ``rollout.types.Variant`` (ours or the authors') the stages follow."""
+        return self.cfg.variant
+
+    @property
     def dt_s(self) -> float:
         return self.cfg.dt_s
 
     @property
     def torque_sensing(self) -> bool:
         """No skin: contacts are detected from external joint torques (docs/method.md §15.3)."""
-        return self.robot.sensing == "joint_torque"
+        return self.robot.torque_sensing
 
     @property
     def n_joints(self) -> int:

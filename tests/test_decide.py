@@ -76,7 +76,7 @@ def test_decide_puts_every_pad_at_level_0_and_returns_this_ticks_estimate(model)
     for reaction_name, want_zero in (("stop", False), ("decide", True)):
         p = jax.tree_util.tree_map(lambda x: x[0], to_params(grid(policy="effective_mass", reaction=reaction_name)))
         ts, est = thresholds.update(thresholds.init(meta.n_pads), inp, p, cfg)
-        ref = policies.evaluate(p.policy_id, pads, thresholds.policy_params(p, cfg))
+        ref = policies.evaluate(p.policy_id, pads, thresholds.policy_for(p, cfg))
         np.testing.assert_array_equal(est.force_n, ref.force_n)
         assert (np.asarray(ts.levels) == 0).all() == want_zero and (np.asarray(ref.levels) > 0).any()
 

@@ -70,3 +70,39 @@ def test_rollout_stage_imports_only_lower_layers(name):
 def test_no_module_cites_a_document_outside_the_repository():
     for path in [*ROOT.rglob("*.py"), *ROOT.rglob("*.md")]:
         assert "SPEC" not in path.read_text(), path
+
+
+ARCHITECTURE = ROOT.parent / "docs" / "architecture.md"
+
+
+def _floors() -> dict[str, int]:
+    """The floors docs/architecture.md draws: 'floor N  name name ...' lines."""
+    import re
+
+    floors = {}
+    for line in ARCHITECTURE.read_text().splitlines():
+        m = re.match(r"^floor (\d+)\s+(.+)$", line)
+        if m:
+            for name in m.group(2).split():
+                floors["skinjax" if name == "skinjax" else f"skinjax.{name}"] = int(m.group(1))
+    return floors
+
+
+def _floor_of(mod: str, floors: dict[str, int]) -> int | None:
+    """A module's floor: its own entry or its package's (the longest prefix)."""
+    parts = mod.split(".")
+    for k in range(len(parts), 0, -1):
+        if ".".join(parts[:k]) in floors and (k > 1 or mod == "skinjax"):
+            return floors[".".join(parts[:k])]
+    return None
+
+
+def test_the_architecture_picture_matches_the_import_graph():
+    floors = _floors()
+    assert len(set(floors.values())) >= 8, floors
+    unplaced = sorted(m for m in GRAPH if _floor_of(m, floors) is None)
+    assert not unplaced, f"modules docs/architecture.md does not place: {unplaced}"
+    up = sorted(f"{m} (floor {_floor_of(m, floors)}) -> {d} (floor {_floor_of(d, floors)})"
+                for m, deps in GRAPH.items() for d in deps
+                if d in GRAPH and _floor_of(d, floors) > _floor_of(m, floors))
+    assert not up, "imports that go up a floor:\n" + "\n".join(up)

@@ -14,6 +14,7 @@ from skinjax.errors import InputError
 from skinjax.rollout import contact, detection, human, metrics, reaction, task
 from skinjax.rollout.common import crossed
 from skinjax.rollout.types import (
+    OURS,
     HumanCmd,
     HumanParams,
     Mode,
@@ -116,7 +117,8 @@ def test_paper_compat_avoid_command_is_the_chains_pseudo_inverse(n_joints, rng):
         with jax.enable_x64(True):
             f64 = lambda x: jnp.asarray(x, jnp.float64)
             rs64 = dataclasses.replace(rs, u_avoid=f64(u), speed_m_s=f64(0.02))
-            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)), system.build(fast),
+            qd = reaction.command(rs64, f64(np.zeros(3)), f64(np.eye(6)), f64(jacp), f64(np.zeros(6)),
+                                  system.build(fast),
                                   (f64(jacp), f64(jacr), jnp.asarray(n_joints), f64(0.04)))
             np.testing.assert_allclose(qd, expected(v), rtol=1e-9, atol=1e-12)
         qd32 = reaction.command(rs, f32(np.zeros(3)), f32(np.eye(6)), f32(jacp), f32(np.zeros(6)), system.build(fast),
@@ -197,7 +199,8 @@ def test_avoid_command_moves_the_pad_back_along_its_impact_direction():
                              u_avoid=f32([0, 0, 1]), speed_m_s=f32(0.3))
     jac = f32(np.eye(3, 6))  # the pad moves with joints 0-2 along x, y, z
     fast = SimConfig(max_joint_accel_rad_s2=1e6)
-    cmd = lambda rs, cfg: reaction.command(rs, f32([0.5, 0, 0]), f32(np.eye(6)), jac, f32(np.zeros(6)), system.build(cfg))
+    cmd = lambda rs, cfg: reaction.command(rs, f32([0.5, 0, 0]), f32(np.eye(6)), jac, f32(np.zeros(6)),
+                                           system.build(cfg))
     qd = cmd(rs, fast)
     np.testing.assert_allclose(qd, [0, 0, -0.3, 0, 0, 0], atol=1e-4)
     rs = dataclasses.replace(rs, mode=jnp.asarray(Mode.AVOID_RETURN, jnp.int32))
@@ -348,7 +351,8 @@ def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.na
     vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
     inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
                        jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t), f32(phase_t))
-    return human.update(hs, inp, hp, types.SimpleNamespace(cfg=cfg, meta=_Meta))[0]  # a System's two fields
+    sys = types.SimpleNamespace(cfg=cfg, meta=_Meta, variant=cfg.variant)  # the System fields it reads
+    return human.update(hs, inp, hp, sys)[0]
 
 
 def test_paper_compat_spawns_a_fixed_time_after_the_phase_began():
@@ -467,7 +471,8 @@ def test_task_stall_guard():
 
 
 def test_cross_track_term_brings_the_tcp_back_to_the_line():
-    v, remaining = task.task_velocity(f32([0.02, 0.3, 0.0]), f32([0, 0.6, 0]), f32([0, 1, 0]), f32(0.5))
+    v, remaining = task.task_velocity(f32([0.02, 0.3, 0.0]), f32([0, 0.6, 0]), f32([0, 1, 0]), f32(0.5),
+                                      OURS.cross_track_gain_1_s)
     np.testing.assert_allclose(v, [-0.1, 0.5, 0], atol=1e-6)
     assert float(remaining) == pytest.approx(0.3)
 

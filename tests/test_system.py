@@ -14,8 +14,7 @@ from skinjax import params as P, system
 from skinjax.cli import main
 from skinjax.errors import InputError
 from skinjax.model import tasks
-from skinjax.rollout import SimConfig
-from skinjax.rollout import task as task_stage
+from skinjax.rollout import SimConfig, task as task_stage
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ARM3 = ROOT / "examples" / "robots" / "arm3" / "arm3.toml"
@@ -184,3 +183,21 @@ def test_a_users_robot_agrees_on_mjx_and_mujoco_c():
     np.testing.assert_array_equal(c["contact"], x["contact"])
     np.testing.assert_allclose(x["total_time_s"], c["total_time_s"], atol=0.011)
     np.testing.assert_allclose(x["peak_force_n"], c["peak_force_n"], rtol=0.02)
+
+
+def test_a_sweep_spec_names_a_users_robot_and_its_scenarios_follow_its_task(tmp_path):
+    from skinjax.sweeps import spec
+
+    s = spec.load(ROOT / "examples" / "robots" / "arm3" / "sweep.toml")
+    assert s.cfg.robot == str(ARM3) and len(s.frame) == 4 * 3 * 9 * 2 * 2
+    assert sorted(s.frame["scenario"].unique()) == sorted(system.build(s.cfg).scenarios)
+    assert "down:hand" in set(s.frame["scenario"]) and np.asarray(s.params.human.phase).max() == 3  # "home"
+    # a task file in [sim], relative to the spec: its segments name the scenarios
+    (tmp_path / "t.toml").write_text((ARM3.parent / "task.toml").read_text().replace('"down"', '"lower"'))
+    text = "[axes]\nscenario = 'all'\n[sim]\ntask = 't.toml'\n"
+    (tmp_path / "s.toml").write_text(text)
+    s = spec.load(tmp_path / "s.toml")
+    assert "lower:hand" in set(s.frame["scenario"]) and "-z:hand" not in set(s.frame["scenario"])
+    with pytest.raises(InputError) as e:
+        spec.parse("[sim]\ntask = 'nowhere.toml'\n")
+    assert e.value.field == "sim.task"

@@ -46,6 +46,15 @@ class Inputs(NamedTuple):
     decide_stop: jax.Array = True  # () bool, DECIDE's judgement of this tick's detection (``decide_stop``)
 
 
+class Chain(NamedTuple):
+    """The pad chain paper-compat AVOID moves (``Variant.avoid_from_detection``, docs/method.md §6)."""
+
+    frame_jacp: jax.Array  # (3, n) translational Jacobian of the detected pad's URDF frame
+    jacr: jax.Array  # (3, n) rotational Jacobian of the body it is on
+    n_joints: jax.Array  # () int joints in its chain (the others get 0)
+    v_max_m_s: jax.Array  # () the task's speed
+
+
 def init(q) -> ReactionState:
     z = lambda: jnp.asarray(0.0, jnp.float32)
     return ReactionState(mode=jnp.asarray(Mode.TASK, jnp.int32), u_avoid=jnp.zeros(3, jnp.float32),
@@ -83,12 +92,13 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, sys: System) 
     # only while the skin fires) from reversing the arm: the pad is then still beyond p_impact, and
     # a return along +u would only drive it further away until the timeout (out to full reach).
     back = jnp.dot(inp.hit_pos_m - rs.p_impact, rs.u_avoid) >= 0.0
-    if cfg.paper_compat:
+    v = sys.variant
+    if v.avoid_from_detection:
         back = jnp.asarray(False)  # their return ends on the joint tolerance only
     timeout = rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5)
     # paper-compat: "the robot stopped for 1 s" after a detection (docs/method.md §6)
     stop_time = jnp.where(inp.rising, 0.0, rs.stop_time_s + dt)
-    stop_over = (stop_time >= D.PAPER_STOP_HOLD_S - 0.5 * dt) if cfg.paper_compat else True
+    stop_over = (stop_time >= v.stop_hold_s - 0.5 * dt) if v.stop_hold_s > 0 else True
     # judged at the detection's onset, and again on every tick it lasts: a contact let pass that
     # reaches the limit or comes to rest (a clamp) is stopped then; a stop is never taken back
     stop_decided = jnp.where(inp.rising, inp.decide_stop, rs.stop_decided | (inp.fire & inp.decide_stop))
@@ -101,7 +111,7 @@ def update(rs: ReactionState, inp: Inputs, params: ReactionParams, sys: System) 
     speed_new = jnp.where(inp.new_contact, jnp.linalg.norm(inp.hit_vel_m_s), rs.speed_m_s)
     at_q = inp.new_contact | stray
     pad = rs.pad
-    if cfg.paper_compat:
+    if v.avoid_from_detection:
         # the authors' airskin_cb / run: all from the touch event; a pad frame at rest (pad 0 on
         # both shoulder axes) has no direction: u = 0 holds still instead of their 0/0
         u_new = jnp.where(inp.rising, unit(inp.det_frame_vel_m_s, jnp.zeros(3, jnp.float32)), rs.u_avoid)
@@ -134,15 +144,14 @@ def chain_twist_command(jacp, jacr, n_joints, v_lin_m_s):
     return jnp.linalg.solve(gram, jac.T @ twist)
 
 
-def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, sys: System, chain=None):
+def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, sys: System, chain: Chain | None = None):
     """Joint-velocity command (n,) for the next tick, rate-limited from the previous one.
 
-    ``chain`` (paper-compat AVOID): (frame jacp (3, n), jacr (3, n), joints in the chain, task
-    v_max m/s) of the pad ``rs.pad``."""
+    ``chain``: the pad ``rs.pad``'s (``Chain``), read by paper-compat AVOID only."""
     s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
     cfg = sys.cfg
     lim = sys.robot.velocity_limit_rad_s  # the simulated robot's (§1, §14, §15)
-    if cfg.paper_compat:
+    if sys.variant.avoid_from_detection:
         jacp, jacr, n, v_max = chain
         away = rrmc.limit_joint_speed(chain_twist_command(jacp, jacr, n, -rs.u_avoid * jnp.nan_to_num(rs.speed_m_s)),
                                       lim)

@@ -55,10 +55,10 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves((kin, sens))]))
 
     live = s.human.spawned & ~s.human.removed
-    con, cev = contact.update(s.contact, contact.Inputs(sens, live, s.t_s, t), None, sys)
-    pads = policies.make_inputs(kin, meta, cfg.paper_compat)
+    con, cev = contact.update(s.contact, contact.Inputs(sensors=sens, live=live, t_prev_s=s.t_s, t_s=t), None, sys)
+    pads = policies.make_inputs(kin, meta, sys.variant.policy_quirks)
     due = crossed(s.t_s, t, cfg.policy_hz) | (s.tick == 0)
-    thr, est = thresholds.update(s.thresholds, thresholds.Inputs(pads, due), p, sys)
+    thr, est = thresholds.update(s.thresholds, thresholds.Inputs(pads=pads, due=due), p, sys)
     if sys.torque_sensing:  # no skin: the external joint torques, polled at 30 Hz (§15.3); static per robot
         det, dev = detection.update_joint_torque(s.detection, sens.tau_ext_nm,
                                                  crossed(s.t_s, t, D.JOINT_TORQUE_RATE_HZ), t, meta.link_pad)
@@ -80,31 +80,33 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
     stop = reaction.decide_stop(force_dp, est.speed_m_s[dp], limit)  # DECIDE (§15.4)
     remaining = task.remaining_m(kin.tcp_pos, s.task)
     phase_v_max = task.segment_speed_m_s(s.task.phase, p.task.v_max_m_s, sys.task_arrays)
-    rea, _ = reaction.update(
-        s.reaction, reaction.Inputs(kin.q, dev.fire, dev.rising, cev.new, con.had_contact & live,
-                                    kin.pad_pos[cp], pad_vel[cp], kin.pad_normal[cp], dev.pad,
-                                    kin.pad_frame_jacp[dp] @ kin.qd, task.phase_speed_m_s(remaining, phase_v_max),
-                                    stop),
-        p.reaction, sys)
-    tsk, tev = task.update(s.task, task.Inputs(kin.tcp_pos, rea.mode), p.task, sys)
-    hum, _ = human.update(
-        s.human, human.Inputs(t, kin, pad_vel, tsk.phase, tev.progress, tev.direction, rea.mode, tev.done,
-                              con.ended, con.end_t_s, tev.phase_time_s), p.human, sys)
+    rea, _ = reaction.update(s.reaction, reaction.Inputs(
+        q=kin.q, fire=dev.fire, rising=dev.rising, new_contact=cev.new, contact_present=con.had_contact & live,
+        hit_pos_m=kin.pad_pos[cp], hit_vel_m_s=pad_vel[cp], hit_normal=kin.pad_normal[cp], det_pad=dev.pad,
+        det_frame_vel_m_s=kin.pad_frame_jacp[dp] @ kin.qd,
+        task_speed_m_s=task.phase_speed_m_s(remaining, phase_v_max), decide_stop=stop), p.reaction, sys)
+    tsk, tev = task.update(s.task, task.Inputs(tcp_pos_m=kin.tcp_pos, mode=rea.mode), p.task, sys)
+    hum, _ = human.update(s.human, human.Inputs(
+        t_s=t, kin=kin, pad_vel_m_s=pad_vel, phase=tsk.phase, progress=tev.progress, direction=tev.direction,
+        mode=rea.mode, task_done=tev.done, contact_ended=con.ended, contact_end_t_s=con.end_t_s,
+        phase_time_s=tev.phase_time_s), p.human, sys)
 
     # a stalled task ends the rollout as a time-out would (time = the limit), not creeping to it
     timed_out = ((s.tick + 1 >= n_ticks) | tev.stalled) & ~tev.done
     done = tev.done | timed_out
     chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
-    chain = (kin.pad_frame_jacp[rea.pad], kin.body_jacr[chain_len - 1], jnp.minimum(chain_len, meta.n_joints),
-             p.task.v_max_m_s)
+    chain = reaction.Chain(frame_jacp=kin.pad_frame_jacp[rea.pad], jacr=kin.body_jacr[chain_len - 1],
+                           n_joints=jnp.minimum(chain_len, meta.n_joints), v_max_m_s=p.task.v_max_m_s)
     qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, sys, chain)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(
-        sens, live, cev.new, cp, pads, thresholds.policy_params(p, sys), s.thresholds.levels,
-        s.thresholds.force_n, s.thresholds.mass_kg, jnp.linalg.norm(pad_vel[cp]), s.reaction.mode,
-        jnp.float32(cfg.dt_s), pad_vel, kin.pad_jacp, kin.mass_matrix, rea.mode,
-        dev.rising & (p.reaction.kind == Reaction.DECIDE) & ~stop), p, sys)
+        sensors=sens, live=live, new_contact=cev.new, contact_pad=cp, pads=pads,
+        policy=thresholds.policy_for(p, sys), levels_before=s.thresholds.levels,
+        force_est_before_n=s.thresholds.force_n, mass_est_before_kg=s.thresholds.mass_kg,
+        hit_speed_m_s=jnp.linalg.norm(pad_vel[cp]), mode_before=s.reaction.mode, dt_s=jnp.float32(cfg.dt_s),
+        point_vel_m_s=pad_vel, point_jacp=kin.pad_jacp, mass_matrix=kin.mass_matrix, mode_after=rea.mode,
+        continued=dev.rising & (p.reaction.kind == Reaction.DECIDE) & ~stop), p, sys)
 
     end_t = jnp.where(timed_out, jnp.asarray(limit_s, jnp.float32), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,

@@ -15,7 +15,6 @@ if TYPE_CHECKING:
 PHASE_END_M = 0.0075  # a phase ends this close to its target
 MIN_COMMAND_SPEED_M_S = 0.05  # slowest commanded speed: end of a phase, and AVOID
 DECEL_GAIN_1_M = 12.5
-CROSS_TRACK_GAIN_1_S = 5.0
 # Stall guard: the task has stalled when, doing the task, it has not come 1 cm closer to the
 # phase's target for 2 s (the slowest command covers 1 cm in 0.2 s). The rollout then ends,
 # counted as timed out, instead of creeping at a target it cannot reach.
@@ -64,7 +63,7 @@ def remaining_m(tcp_pos_m, ts: TaskState):
     return jnp.dot(ts.target_m - tcp_pos_m, ts.direction)
 
 
-def task_velocity(tcp_pos_m, target_m, direction, v_max_m_s, cross_track_gain_1_s=CROSS_TRACK_GAIN_1_S):
+def task_velocity(tcp_pos_m, target_m, direction, v_max_m_s, cross_track_gain_1_s):
     """Cartesian TCP velocity (3,) of the task and the remaining distance (m).
 
     The command is along the phase's direction; a proportional cross-track term keeps the TCP on the
@@ -110,7 +109,7 @@ def update(ts: TaskState, inp: Inputs, params: TaskParams, sys: System) -> tuple
     so all are absolute from the start pose as in the authors' main.py, and no cross-track term."""
     cfg, seg = sys.cfg, sys.task_arrays
     dt = jnp.float32(cfg.dt_s)
-    gain = 0.0 if cfg.paper_compat else CROSS_TRACK_GAIN_1_S
+    v = sys.variant
     n_phases = len(seg["vec"])
     remaining = remaining_m(inp.tcp_pos_m, ts)
     at_end = (inp.mode == Mode.TASK) & (remaining < PHASE_END_M)
@@ -121,13 +120,13 @@ def update(ts: TaskState, inp: Inputs, params: TaskParams, sys: System) -> tuple
     else:
         held, advance = ts.held_s, at_end
     phase = ts.phase + advance.astype(jnp.int32)
-    origin = ts.target_m if cfg.paper_compat else inp.tcp_pos_m
+    origin = ts.target_m if v.targets_from_previous else inp.tcp_pos_m
     target = jnp.where(advance, segment_target(origin, phase, seg), ts.target_m)
     new_dir, new_len = segment_line(origin, target, phase, seg)
     direction = jnp.where(advance, new_dir, ts.direction)
     length = jnp.where(advance, new_len, ts.length_m)
     v_task, remaining = task_velocity(inp.tcp_pos_m, target, direction,
-                                      segment_speed_m_s(phase, params.v_max_m_s, seg), gain)
+                                      segment_speed_m_s(phase, params.v_max_m_s, seg), v.cross_track_gain_1_s)
     holding = at_end & ~advance if dwell else jnp.asarray(False)
     if dwell:
         v_task = jnp.where(holding, 0.0, v_task)

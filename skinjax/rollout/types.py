@@ -54,6 +54,40 @@ class HumanCmd(enum.IntEnum):
 
 
 @dataclasses.dataclass(frozen=True)
+class Variant:
+    """Where the authors' simulation and ours behave differently (docs/method.md §14), chosen once
+    from ``SimConfig.paper_compat`` (as MJX's ``Impl``); the stages read these fields, not the flag.
+
+    Attributes:
+      name: "ours" or "paper".
+      cross_track_gain_1_s: the task pulls the TCP back onto its phase's line (§2): ours 5 /s, theirs none.
+      targets_from_previous: a phase's target is the previous target plus its offset (theirs), not
+        where the TCP ended the previous phase (ours, §2).
+      trigger_by_delay: the body part appears a fixed time after its phase began (theirs), not at a
+        fraction of the phase (ours, §3).
+      stop_hold_s: STOP holds at least this long after a detection (theirs 1 s, §6); 0: while it fires.
+      avoid_from_detection: AVOID takes its direction from the detected pad's frame and its speed from
+        the task at the detection, moves the pad's chain, and returns on the joint tolerance only
+        (theirs, §6); ours: the hit pad's motion at impact.
+      policy_quirks: the policies' estimation quirks (a)-(e) (§5.6).
+    """
+
+    name: str
+    cross_track_gain_1_s: float
+    targets_from_previous: bool
+    trigger_by_delay: bool
+    stop_hold_s: float
+    avoid_from_detection: bool
+    policy_quirks: bool
+
+
+OURS = Variant("ours", cross_track_gain_1_s=5.0, targets_from_previous=False, trigger_by_delay=False,
+               stop_hold_s=0.0, avoid_from_detection=False, policy_quirks=False)
+PAPER = Variant("paper", cross_track_gain_1_s=0.0, targets_from_previous=True, trigger_by_delay=True,
+                stop_hold_s=D.PAPER_STOP_HOLD_S, avoid_from_detection=True, policy_quirks=True)
+
+
+@dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Static settings (changing one recompiles the MJX path)."""
 
@@ -112,6 +146,11 @@ class SimConfig:
             tasks.get(self.task)
         if self.mass_set == "paper" and "paper" not in masses:  # the default: that robot's own first set
             object.__setattr__(self, "mass_set", masses[0])
+
+    @property
+    def variant(self) -> Variant:
+        """The behaviour this config selects (``Variant``)."""
+        return PAPER if self.paper_compat else OURS
 
     @property
     def robot_key(self) -> str:

@@ -100,8 +100,8 @@ def _grid_values(field: str, r: dict) -> list[float]:
     return v.tolist()
 
 
-def _list_values(field: str, v) -> list:
-    col = P.COLUMNS[field]
+def _list_values(field: str, v, columns=None) -> list:
+    col = (columns or P.COLUMNS)[field]
     if v == "all" and col.choices is not None:
         return [c for c in col.choices if c not in ("", "none")]
     vals = v if isinstance(v, list) else [v]
@@ -146,8 +146,26 @@ def _sample(axes: dict[str, dict], sample: dict) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-def parse(text: str, source: str = "spec") -> Spec:
-    """TOML text -> ``Spec``; raises ``InputError`` (field: reason) on any problem."""
+def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
+    """``[sim]`` -> ``SimConfig``; a robot or task given as a file is relative to the spec's directory."""
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    for k in sim:
+        if k not in fields:
+            raise InputError(f"sim.{k}", f"unknown setting; choose from {', '.join(sorted(fields))}")
+    sim = dict(sim)
+    for k in ("robot", "task"):
+        v = sim.get(k)
+        if isinstance(v, str) and v.endswith(".toml") and base_dir is not None and not pathlib.Path(v).is_absolute():
+            sim[k] = str(base_dir / v)
+    try:
+        return SimConfig(**sim)
+    except InputError as e:
+        raise InputError(f"sim.{e.field}", e.reason) from None
+
+
+def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None) -> Spec:
+    """TOML text -> ``Spec``; raises ``InputError`` (field: reason) on any problem. ``[sim]`` may name
+    a robot (``robot = "FILE.toml"``) and a task (``task = "FILE.toml"``), relative to ``base_dir``."""
     doc = _toml.loads(text, source, "the spec")
     unknown = set(doc) - TOP_KEYS
     if unknown:
@@ -164,6 +182,8 @@ def parse(text: str, source: str = "spec") -> Spec:
     for table in ("axes", "fixed", "sample", "sim"):
         if table in doc and not isinstance(doc[table], dict):
             raise InputError(table, "must be a table ([name])")
+    cfg = _sim_config(doc.get("sim", {}), base_dir)
+    columns = P.columns(cfg)  # the scenario vocabulary is the simulated task's and robot's
     axes, fixed = doc.get("axes", {}), doc.get("fixed", {})
     for field in list(axes) + list(fixed):
         if field not in P.COLUMNS or field == "rep":
@@ -176,7 +196,7 @@ def parse(text: str, source: str = "spec") -> Spec:
     for f in ranges:
         if P.COLUMNS[f].choices is not None:
             raise InputError(f, "a text column takes a list, not a range")
-    lists = {f: _list_values(f, v) for f, v in axes.items() if f not in ranges}
+    lists = {f: _list_values(f, v, columns) for f, v in axes.items() if f not in ranges}
     sampled = "sample" in doc
     if sampled:
         base = _sample(ranges, doc["sample"])
@@ -193,16 +213,7 @@ def parse(text: str, source: str = "spec") -> Spec:
     for f, v in fixed.items():
         if isinstance(v, (list, dict)):
             raise InputError(f"fixed.{f}", "takes one value; lists and ranges go in [axes]")
-        df[f] = _list_values(f, v)[0]
-    sim = doc.get("sim", {})
-    fields = {f.name for f in dataclasses.fields(SimConfig)}
-    for k in sim:
-        if k not in fields:
-            raise InputError(f"sim.{k}", f"unknown setting; choose from {', '.join(sorted(fields))}")
-    try:
-        cfg = SimConfig(**sim)
-    except InputError as e:
-        raise InputError(f"sim.{e.field}", e.reason) from None
+        df[f] = _list_values(f, v, columns)[0]
     # defaults and regions applied (``params.apply_regions``: k, m_H and the limits of a region
     # together) and every value checked against its column's range (the scenarios its task's), once
     v = P.validate(df, cfg)
@@ -217,7 +228,7 @@ def load(path: str | pathlib.Path) -> Spec:
         raise InputError("spec", f"cannot read {str(path)!r} ({e.strerror or e})") from None
     except UnicodeDecodeError:
         raise InputError("spec", f"{str(path)!r} is not a text file") from None
-    return parse(text, source=str(path))
+    return parse(text, source=str(path), base_dir=path.parent)
 
 
 def describe(spec: Spec) -> str:
