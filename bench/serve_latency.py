@@ -27,7 +27,8 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import RESULTS, device_info, write_section
 from thresholds import reference_loop
 
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
+from skinjax.model.build import START_POSE_RAD
 from skinjax.realtime import ThresholdEstimator
 
 ROOT = RESULTS.parents[1]

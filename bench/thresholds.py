@@ -21,7 +21,8 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import RESULTS, device_info, write_section
 
 from skinjax import kinematics, policies
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
+from skinjax.model.build import START_POSE_RAD
 
 
 def _median_time(fn, n) -> float:

@@ -23,7 +23,8 @@ from _common import RESULTS, device_info, peak_gpu_bytes, write_section
 
 from skinjax import backends, params as P
 from skinjax._mjx import mjx as _mjx
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
+from skinjax.model.build import START_POSE_RAD
 from skinjax.rollout import SimConfig
 
 

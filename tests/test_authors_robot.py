@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from skinjax import kinematics, policies
-from skinjax.model import START_POSE_RAD, load_model
+from skinjax.model import load_model
+from skinjax.model.build import START_POSE_RAD
 
 PI = 3.141592653589793
 # joint origins (xyz, rpy), shoulder_pan .. wrist_3, all about their z axis

@@ -117,7 +117,8 @@ def test_batched_arm_kinematics_equal_mujoco_c(mass_set, robot):
     import mujoco
 
     from skinjax import kinematics
-    from skinjax.model import START_POSE_RAD, load_model
+    from skinjax.model import load_model
+    from skinjax.model.build import START_POSE_RAD
 
     m, meta = load_model(mass_set, robot)
     d = mujoco.MjData(m)

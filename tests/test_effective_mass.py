@@ -16,7 +16,7 @@ from conftest import impulse_mass
 
 from skinjax import kinematics, policies
 from skinjax.effective_mass import chain_mass_matrix, effective_mass_kg
-from skinjax.model import START_POSE_RAD
+from skinjax.model.build import START_POSE_RAD
 
 
 def random_states(n, seed=0):

@@ -7,7 +7,7 @@ import pytest
 
 from skinjax import iso, kinematics, policies
 from skinjax.kinematics import Kinematics
-from skinjax.model import START_POSE_RAD
+from skinjax.model.build import START_POSE_RAD
 
 
 def test_transient_force_hand_computed():

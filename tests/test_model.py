@@ -2,7 +2,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from skinjax.model import START_POSE_RAD, build, load_model
+from skinjax.model import build, load_model
+from skinjax.model.build import START_POSE_RAD
 
 D = build
 

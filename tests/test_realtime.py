@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from skinjax import kinematics, policies, realtime
-from skinjax.model import START_POSE_RAD
+from skinjax.model.build import START_POSE_RAD
 
 # A fast motion at the start pose: the pads' forces spread over all three levels (see test_cli)
 QD = np.array([0.4, 1.2, -1.6, 0.8, 0.6, 0.4])

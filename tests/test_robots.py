@@ -8,7 +8,8 @@ import pytest
 
 from skinjax import cli
 from skinjax.errors import InputError
-from skinjax.model import START_POSE_RAD, build, iiwa14, load_model, robots
+from skinjax.model import build, iiwa14, load_model, robots
+from skinjax.model.build import START_POSE_RAD
 from skinjax.model.robots import ROBOTS, UR10E
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from skinjax import backends, kinematics, params as P, policies, realtime, rollout, serve
 from skinjax.cli import main
-from skinjax.model import START_POSE_RAD
+from skinjax.model.build import START_POSE_RAD
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -12,13 +12,11 @@ import numpy as np
 
 from skinjax.errors import InputError
 from skinjax.model import build, robots
-from skinjax.model.build import BODY_PARTS, JOINT_NAMES, LINK_NAMES, MASS_SETS_KG, PADS  # noqa: F401 (the UR10e's)
+from skinjax.model.build import MASS_SETS_KG
 from skinjax.model.robots import ROBOTS, RobotDescription
 
 MJCF_PATH: pathlib.Path = build.MJCF_PATH
 DEFAULT_ROBOT = "nominal"  # the UR10e
-# the UR10e's start pose (tests and benches of the UR10e; generic code reads a System's robot)
-START_POSE_RAD = np.array(ROBOTS[DEFAULT_ROBOT].start_pose_rad)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +28,7 @@ class ModelMeta:
     pad_site_ids: np.ndarray  # (P,) pad contact-point sites
     pad_frame_site_ids: np.ndarray  # (P,) URDF pad frames
     pad_body_ids: np.ndarray  # (P,)
-    pad_body_part: np.ndarray  # (P,) index into BODY_PARTS
+    pad_body_part: np.ndarray  # (P,) index into the description's body_parts
     pad_chain_len: np.ndarray  # (P,) moving bodies from base to the pad's body, inclusive
     pad_normal_local: np.ndarray  # (P, 3) outward normal in the pad's body frame
     pad_axis_local: np.ndarray  # (P, 3) capsule long axis in the pad's body frame

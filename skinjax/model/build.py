@@ -135,6 +135,7 @@ class PadSpec:
         return rpy_matrix(self.frame_rpy)[:, 2]
 
 
+START_POSE_RAD = np.array((0.143, -1.785, 2.148, -0.338, 0.142, -0.032))  # the task's start (docs/method.md §2)
 PAD_RADIUS_M = 0.03
 PADS = (
     # upper arm: tube along -x at z=0.176, radius ~0.075
