@@ -23,37 +23,26 @@ import jax
 import mujoco
 import numpy as np
 
-from skinjax import defaults as D, kinematics, policies
+from skinjax import defaults as D, kinematics, policies, system
 from skinjax.errors import InputError
-from skinjax.model import DEFAULT_ROBOT, ModelMeta, load_model, robot_for, robots
+from skinjax.model import DEFAULT_ROBOT, ModelMeta
+from skinjax.rollout.types import SimConfig
 
 
-@functools.lru_cache(maxsize=16)
-def _model(mass_set: str | None, robot: str, file_mtime_ns: int) -> tuple[mujoco.MjModel, ModelMeta]:
-    """The compiled model of a robot key or a resolved FILE.toml path (its mtime in the key: an
-    edited file is compiled again)."""
-    return load_model(mass_set, robot)
-
-
-def _model_key(robot, mass_set: str | None, paper_compat: bool) -> tuple:
+def _system(robot, mass_set: str | None, paper_compat: bool) -> system.System:
+    """The System served: a robot key or FILE.toml, its first mass set by default (``SimConfig``
+    checks the pairing with paper-compat; an edited file is compiled again)."""
     if not isinstance(robot, (str, pathlib.Path)):
         raise InputError("robot", f"must be a robot's name or a FILE.toml (got {type(robot).__name__})")
-    if paper_compat and str(robot) != DEFAULT_ROBOT:
-        raise InputError("robot", "paper-compat serves the authors' UR10e: leave the robot at 'nominal'")
-    robot = robot_for(paper_compat, str(robot))
-    if robots.is_file(robot):
-        path = pathlib.Path(robot).resolve()
-        robots.get(path)  # a readable, valid description, or InputError("robot" or its field, ...)
-        return mass_set, str(path), path.stat().st_mtime_ns
-    robots.get(robot)  # a known key, or InputError("robot", ...)
-    return mass_set, robot, 0
+    return system.build(SimConfig(robot=str(robot), paper_compat=paper_compat,
+                                  **({} if mass_set is None else {"mass_set": mass_set})))
 
 
 @functools.lru_cache(maxsize=32)
-def _jitted(model_key: tuple, policy: policies.Policy):
-    """One policy's batch function on one model, jitted. Keyed by the entry, not its id: an id
-    that a test frees and another policy takes must not reuse the old compiled function."""
-    _, meta = _model(*model_key)
+def _jitted(sys: system.System, policy: policies.Policy):
+    """One policy's batch function on one System's model, jitted. Keyed by the entry, not its id: an
+    id that a test frees and another policy takes must not reuse the old compiled function."""
+    meta = sys.meta
 
     @jax.jit
     def step(kin, pp, stale):
@@ -137,13 +126,13 @@ class ThresholdEstimator:
                         ("force_limit_n", force_limit_n)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InputError(name, f"must be a positive number (got {v!r})")
-        key = _model_key(robot, mass_set, paper_compat)
-        self.m, self.meta = _model(*key)
+        self.sys = _system(robot, mass_set, paper_compat)
+        self.m, self.meta = self.sys.model, self.sys.meta  # read only: the System's model is shared
         meta = self.meta
         self.d = mujoco.MjData(self.m)
         self.n_joints = meta.n_joints
-        self.joint_names: tuple[str, ...] = meta.description.joint_names
-        self.start_pose_rad = np.array(meta.description.start_pose_rad, np.float64)
+        self.joint_names: tuple[str, ...] = self.sys.robot.joint_names
+        self.start_pose_rad = np.array(self.sys.robot.start_pose_rad, np.float64)
         self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
         self.live_params = policies.LiveParams(float(human_mass_kg), float(stiffness_n_m), float(force_limit_n),
                                                np.asarray(D.BODY_PART_LEVELS, np.int32))
@@ -151,7 +140,7 @@ class ThresholdEstimator:
         # the twins are of the default mode; paper_compat's truncated chains need every body's Jacobian
         self._live = self.entry.live if use_twin and not paper_compat else None
         self.pads = PadKinematics(self.m, meta) if self._live is not None else None
-        self._step = _jitted(key, self.entry) if self._live is None else None
+        self._step = _jitted(self.sys, self.entry) if self._live is None else None
         self._chains = paper_compat  # the fields only the paper-compat inputs read
         self._scratch: dict = {}
         # float32 rows the jitted path fills in place: no host-side cast per call

@@ -124,10 +124,24 @@ def _digest(m_xml: str, robot: RobotDescription, task: tasks.Task) -> str:
     return hashlib.sha256((m_xml + repr(sorted(data.items()))).encode()).hexdigest()[:16]
 
 
-@functools.lru_cache(maxsize=64)
+def _stamp(path: str) -> int:
+    """A robot or task file's modification time (0 for a built-in name): an edited file is another System."""
+    p = pathlib.Path(path)
+    try:
+        return p.stat().st_mtime_ns if p.suffix == ".toml" else 0
+    except OSError:
+        return -1  # resolving it raises the one-line error
+
+
 def build(cfg: SimConfig = SimConfig()) -> System:
     """The ``System`` of a config: its robot and task resolved, the model compiled once and checked
-    against the description (docs/method.md §15.1). Cached per config."""
+    against the description (docs/method.md §15.1). Cached per config (and per version of the robot
+    and task files it names)."""
+    return _build(cfg, _stamp(cfg.robot_key), _stamp(cfg.task))
+
+
+@functools.lru_cache(maxsize=64)
+def _build(cfg: SimConfig, robot_stamp: int, task_stamp: int) -> System:
     from skinjax.model import _model_xml
 
     robot = robots.get(cfg.robot_key)
