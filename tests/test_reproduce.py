@@ -104,10 +104,35 @@ def test_unwritable_out_fails_before_simulating(tmp_path, capsys):
     assert rc == 2 and len(err) == 1 and "--out" in err[0]
 
 
+# The committed runs are reproduced on other CPUs: XLA's CPU code (vector width, FMA contraction)
+# rounds float32 differently from one instruction set to another, and a contact that starts a
+# physics substep earlier shifts its event times by that substep. Measured, the committed default
+# run (1440 rows) against a rerun on an AMD EPYC: every integer and flag equal; reaction times
+# within one 0.5 ms substep (16 rows), task times within one 10 ms tick (1 row); floats within
+# 9.1e-3 relative (p99 1.5e-3; energy the worst, peak force 4.6e-3). On the machine that made a run
+# the same code gives it bit for bit (a refactor is checked that way: docs/architecture.md).
+SUBSTEP_S, TICK_S, CROSS_CPU_RTOL = 0.0005, 0.01, 1e-2
+EVENT_TIMES_S = {"reaction_time_s": SUBSTEP_S, "total_time_s": TICK_S, "task_time_s": TICK_S}
+
+
+def assert_same_outcomes(again: pd.DataFrame, want: pd.DataFrame, cols) -> None:
+    """Integers and flags equal; event times within a substep (a tick for task times); other floats
+    within ``CROSS_CPU_RTOL``."""
+    for col in cols:
+        a, b = again[col].to_numpy(), want[col].to_numpy()
+        if a.dtype.kind != "f":
+            np.testing.assert_array_equal(a, b, err_msg=col)
+        elif col in EVENT_TIMES_S:
+            np.testing.assert_allclose(a, b, rtol=0, atol=EVENT_TIMES_S[col] * 1.01, err_msg=col)
+        else:
+            np.testing.assert_allclose(a, b, rtol=CROSS_CPU_RTOL, atol=1e-9, err_msg=col)
+
+
 def test_committed_rollouts_are_reproduced_row_by_row():
     """Twelve rows of the committed default run (``results/paper/rollouts.parquet``), both contact
-    types, every policy and reaction, run again: the same integers and flags, floats to float32's
-    rounding (the slow tier reruns all 720 transient rows into the committed tables)."""
+    types, every policy and reaction, run again: the same integers and flags, event times and floats
+    as ``assert_same_outcomes`` bounds them across CPUs (the slow tier reruns all 720 transient rows
+    into the committed tables)."""
     from skinjax import params as P
     from skinjax.rollout import METRIC_COLUMNS
     from skinjax.sweeps import runner
@@ -121,12 +146,7 @@ def test_committed_rollouts_are_reproduced_row_by_row():
     assert want["contact"].any() and want["reacted"].any()
     cols = [c for c in METRIC_COLUMNS if c in want]  # columns newer than the committed run are not in it
     assert len(cols) >= len(METRIC_COLUMNS) - 2
-    for col in cols:
-        a, b = again[col].to_numpy(), want[col].to_numpy()
-        if a.dtype.kind == "f":
-            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9, err_msg=col)  # measured: <= 2 float32 ulp
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=col)
+    assert_same_outcomes(again, want, cols)
 
 
 @pytest.mark.slow
@@ -140,9 +160,11 @@ def test_default_run_matches_the_committed_tables(tmp_path):
     assert len(good) == 720
     tt = tables.total_time_table(good)
     committed = pd.read_csv(RESULTS / "total_time.csv")
-    # the runs are deterministic; the tolerance only absorbs CSV round-tripping
-    np.testing.assert_allclose(tt["mean_s"], committed["mean_s"], rtol=1e-9)
-    np.testing.assert_allclose(tt["sd_s"], committed["sd_s"], rtol=1e-9)
+    # deterministic on one machine (1e-9: CSV round-tripping); on another CPU a row's time may move by
+    # a tick (above): the 90-row means by at most 0.11 ms measured, the SDs by 0.09 ms
+    same_cpu = np.allclose(tt["mean_s"], committed["mean_s"], rtol=1e-9)
+    np.testing.assert_allclose(tt["mean_s"], committed["mean_s"], rtol=0, atol=1e-9 if same_cpu else 2 * TICK_S / 90)
+    np.testing.assert_allclose(tt["sd_s"], committed["sd_s"], rtol=0, atol=1e-9 if same_cpu else 2 * TICK_S / 90)
     for rea in ("STOP", "AVOID"):
         m = tt[tt.reaction == rea].set_index("policy")["mean_s"]
         assert m["UNIFORM"] > m["BODY_PARTS"] > m["LINK_VELOCITY"] > m["EFFECTIVE_MASS"]

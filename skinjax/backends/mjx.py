@@ -367,7 +367,7 @@ class MjxOptions:
         return self.solver_iterations, self.ls_iterations
 
 
-def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | None = None, /, **kw) -> Result:
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | None = None, **kw) -> Result:
     """Run a batch on MJX with ``opts`` (``MjxOptions``; or its fields as keywords).
 
     impl ``"warp"``: MJX-Warp physics on an NVIDIA GPU, or the CPU (docs/method.md §12). refill

@@ -481,7 +481,7 @@ class _Trace:
         return {k: np.stack([r[k] for r in self.rows], axis=1) for k in rollout.TRACE_FIELDS}
 
 
-def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions | None = None, /,
+def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions | None = None,
         **kw) -> Result:
     """Run a batch on MuJoCo C with ``opts`` (``MujocoOptions``; or its fields as keywords).
     ``params`` fields are numpy arrays with a leading batch axis.
