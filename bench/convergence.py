@@ -151,18 +151,18 @@ def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]
     cfg = rollout.SimConfig(substeps=s.substeps)
     prm = P.to_params(df.drop(columns=["set"]))
     m = make_model(s)
-    orig = mujoco_c._compiled
+    orig = mujoco_c._step_fns
     _, meta, chain, step, init, kin = orig(cfg)  # jitted controller for this substep count (cached per cfg)
     # the backend as is, with this setting's model (its kinematics are the nominal model's: the
     # settings change the solver and the step, not the geometry)
-    mujoco_c._compiled = lambda c: (m, meta, chain, step, init, kin)
+    mujoco_c._step_fns = lambda c: (m, meta, chain, step, init, kin)
     COMPILE_S[0] = 0.0
     try:
         t = time.perf_counter()
         res = mujoco_c.run(prm, cfg, nthread=nthread)
         wall = time.perf_counter() - t
     finally:
-        mujoco_c._compiled = orig
+        mujoco_c._step_fns = orig
     met, ticks = _rows(res, prm)
     run_s = wall - COMPILE_S[0]
     timing = {"wall_s": wall, "compile_s": COMPILE_S[0], "run_s": run_s,

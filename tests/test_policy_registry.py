@@ -196,7 +196,7 @@ def test_serve_refuses_an_unregistered_policy(capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("skinjax: error: policy: unknown "), err
     assert main(["serve", "--stdin", "--robot", "nosuch"]) == 2
-    assert capsys.readouterr().err.startswith("skinjax: error: robot: unknown 'nosuch'")
+    assert capsys.readouterr().err.startswith("skinjax: error: robot: unknown robot 'nosuch'")
     assert main(["serve", "--rtde", "192.0.2.1", "--robot", "iiwa14"]) == 2
     assert capsys.readouterr().err.startswith("skinjax: error: --rtde: ")
 

@@ -36,7 +36,7 @@ def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_thresh
 
 def sensing_torques(meta: ModelMeta) -> bool:
     """The robot detects contacts by its external joint torques (no skin, docs/method.md §15.3)."""
-    return meta.description.sensing == "joint_torque"
+    return meta.description.torque_sensing
 
 
 def apply_human(qpos, qvel, cmd, pose, meta: ModelMeta, xp=np):

@@ -174,7 +174,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
+def _lockstep_fns(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
     """Lock-step: the whole batch from start to the end of its slowest rollout. Without traces one
     compiled function serves every time limit (``run_batch(params, limit)``); a trace's horizon is
     its scan's length."""
@@ -385,7 +385,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | 
     if opts.refill and not opts.trace:
         return _run_refill(params, cfg, opts)
     key = cfg if opts.trace else cfg.without_time_limit()
-    cs, traces = _compiled(key, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
+    cs, traces = _lockstep_fns(key, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
         jax.tree_util.tree_map(jnp.asarray, params), rollout.time_limit(cfg))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if opts.trace else None)

@@ -52,7 +52,7 @@ def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
     return d, s0
 
 
-def _compiled(cfg: SimConfig):
+def _step_fns(cfg: SimConfig):
     """The model and the jitted per-tick functions of ``cfg``; one set for every time limit (the
     limit is an argument of ``step``), kept for the process: the tests and a sweep's chunks run
     a few configs many times, and a config evicted would compile again."""
@@ -334,7 +334,7 @@ class _Engine:
 
     def __init__(self, params: RolloutParams, cfg: SimConfig):
         self.params, self.cfg = params, cfg
-        self.m, self.meta, _, self.step, self.init, self.kin_update = _compiled(cfg)
+        self.m, self.meta, _, self.step, self.init, self.kin_update = _step_fns(cfg)
         m, meta = self.m, self.meta
         d, self.s0 = start_state(m, meta)
         self.qa, self.va = 1, 1 + m.nq

@@ -355,5 +355,5 @@ def get(robot: str | pathlib.Path | RobotDescription) -> RobotDescription:
             _fail("robot", f"cannot read {str(robot)!r}: {e.strerror}")
         return _load_file_cached(str(path), mtime)
     if robot not in ROBOTS:
-        _fail("robot", f"unknown {robot!r}; choose one of {', '.join(ROBOTS)} or a FILE.toml")
+        _fail("robot", f"unknown robot {robot!r}; choose one of {', '.join(ROBOTS)} or a FILE.toml")
     return ROBOTS[robot]
