@@ -37,9 +37,7 @@ def _median_time(fn, n) -> float:
 def reference_loop(m, d, meta, q, qd, k=75_000.0, m_h=5.6, f_lim=280.0):
     """The authors' approach in plain numpy: per pad, Jacobian + inertia + Khatib mass + ISO force."""
     d.qpos[meta.joint_qpos_adr] = q
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-    mujoco.mj_crb(m, d)
+    kinematics.mujoco_inertia(m, d)
     full = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, full)
     mm = full[np.ix_(meta.joint_dof_adr, meta.joint_dof_adr)]

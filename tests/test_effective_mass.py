@@ -59,9 +59,7 @@ def massless_mass_matrix(m, meta, q, massless_bodies):
         m2.body_inertia[b] = 0.0
     d = mujoco.MjData(m2)
     d.qpos[meta.joint_qpos_adr] = q
-    mujoco.mj_kinematics(m2, d)
-    mujoco.mj_comPos(m2, d)
-    mujoco.mj_crb(m2, d)
+    kinematics.mujoco_inertia(m2, d)
     full = np.zeros((m2.nv, m2.nv))
     mujoco.mj_fullM(m2, d, full)
     return full[np.ix_(meta.joint_dof_adr, meta.joint_dof_adr)]
