@@ -165,7 +165,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
             d = mjx.make_data(m, impl="warp", naconmax=n_worlds * per_world, njmax=njmax)
         else:
             d = mjx.make_data(mxi)
-        q0 = jnp.asarray(meta.description.start_pose_rad, jnp.float32)
+        q0 = jnp.asarray(sys.robot.start_pose_rad, jnp.float32)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(q0))
         d = mjx.forward(mxi, d)
         return d, rollout.init(kin_of(mxi, d), sys)
