@@ -118,6 +118,18 @@ def from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, compute: b
     return jax.tree_util.tree_map(lambda x: x[0], out)
 
 
+def from_mujoco_states(m: mujoco.MjModel, meta: ModelMeta, q, qd) -> Kinematics:
+    """``Kinematics`` of a batch of joint states (rows of ``q``, ``qd``) from MuJoCo C (numpy, float64,
+    leading batch axis): what a test or a bench feeds the batch path."""
+    q, qd = np.atleast_2d(np.asarray(q, np.float64)), np.atleast_2d(np.asarray(qd, np.float64))
+    out = empty_batch(meta, len(q))
+    d = mujoco.MjData(m)
+    for i, (qi, qdi) in enumerate(zip(q, qd)):
+        d.qpos[meta.joint_qpos_adr], d.qvel[meta.joint_dof_adr] = qi, qdi
+        fill_from_mujoco(m, d, meta, out, i, chains=True)
+    return out
+
+
 def refresh_mjx(m, d):
     """Position-dependent quantities for the current qpos (after a step they lag by one substep)."""
     mjx = _mjx()

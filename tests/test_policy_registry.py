@@ -9,7 +9,6 @@ import pathlib
 import sys
 
 import jax
-import mujoco
 import numpy as np
 import pytest
 
@@ -53,12 +52,7 @@ def batch(est, pid, q, qd):
     """``policies.thresholds`` on MuJoCo C kinematics, float32, jitted and vmapped (the batch path;
     the id traced, so ``evaluate`` dispatches with ``lax.switch`` as in a sweep)."""
     m, meta = est.m, est.meta
-    d = mujoco.MjData(m)
-    kins = []
-    for qi, qdi in zip(q, qd):
-        d.qpos[meta.joint_qpos_adr], d.qvel[meta.joint_dof_adr] = qi, qdi
-        kins.append(kinematics.from_mujoco(m, d, meta))
-    stack = jax.tree_util.tree_map(lambda *x: np.stack(x).astype(np.float32), *kins)
+    stack = jax.tree_util.tree_map(lambda x: x.astype(np.float32), kinematics.from_mujoco_states(m, meta, q, qd))
     f = jax.jit(jax.vmap(lambda p, k: policies.thresholds(p, k, meta, est.params), in_axes=(None, 0)))
     return jax.tree_util.tree_map(np.asarray, f(np.int32(pid), stack))
 

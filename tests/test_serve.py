@@ -11,7 +11,6 @@ import sys
 import time
 
 import jax
-import mujoco
 import numpy as np
 import pandas as pd
 import pytest
@@ -46,12 +45,7 @@ def batch_outputs(policy, q, qd, paper_compat=False):
     from skinjax.model import load_model
 
     m, meta = load_model()
-    d = mujoco.MjData(m)
-    kins = []
-    for qi, qdi in zip(q, qd):
-        d.qpos[meta.joint_qpos_adr], d.qvel[meta.joint_dof_adr] = qi, qdi
-        kins.append(kinematics.from_mujoco(m, d, meta))
-    stack = jax.tree_util.tree_map(lambda *x: np.stack(x).astype(np.float32), *kins)
+    stack = jax.tree_util.tree_map(lambda x: x.astype(np.float32), kinematics.from_mujoco_states(m, meta, q, qd))
     pid, pp = policies.policy_id(policy), policies.policy_params(paper_compat=paper_compat)
     return jax.tree_util.tree_map(np.asarray, jax.vmap(lambda k: policies.thresholds(pid, k, meta, pp))(stack))
 
