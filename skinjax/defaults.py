@@ -72,6 +72,9 @@ JOINT_TORQUE_CHANGE_TOL_NM = 0.01
 DECIDE_REST_SPEED_M_S = 0.01  # a detected contact whose point moves no faster than this always stops
 
 # --- policies (§5)
+# the robot's body parts the policies know (docs/method.md §5.2): a pad's part indexes BODY_PART_LEVELS
+# (the upper_arm_level, lower_arm_level and hand_level columns); every robot's pads use these names
+BODY_PARTS = ("upper_arm", "lower_arm", "hand")
 BODY_PART_LEVELS = (1, 0, 0)  # upper arm, lower arm, hand
 UNDEFINED_SPEED_M_S = 1e-3  # below this a pad's impact direction is undefined
 

@@ -201,7 +201,7 @@ class ThresholdEstimator:
     def table(self, q, qd) -> list[dict]:
         out = self.update(q, qd)
         none = lambda v: None if not np.isfinite(v) else float(v)
-        parts = self.meta.description.body_parts
+        parts = D.BODY_PARTS  # ModelMeta.pad_body_part's indices
         return [
             dict(pad=i, body_part=parts[self.meta.pad_body_part[i]], speed_m_s=none(out.speed_m_s[i]),
                  effective_mass_kg=none(out.effective_mass_kg[i]), force_n=none(out.force_n[i]),

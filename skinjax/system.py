@@ -16,6 +16,7 @@ import pathlib
 import mujoco
 import numpy as np
 
+from skinjax import defaults as D
 from skinjax.errors import InputError
 from skinjax.model import ModelMeta, load_model, robots, tasks
 from skinjax.model.robots import RobotDescription
@@ -46,10 +47,10 @@ class System:
     digest: str
 
     def __hash__(self) -> int:
-        return hash(self.cfg)
+        return hash((self.cfg, self.digest))
 
-    def __eq__(self, other) -> bool:
-        return isinstance(other, System) and other.cfg == self.cfg
+    def __eq__(self, other) -> bool:  # the digest too: an edited robot or task file is another System
+        return isinstance(other, System) and (other.cfg, other.digest) == (self.cfg, self.digest)
 
     @property
     def paper_compat(self) -> bool:
@@ -107,7 +108,7 @@ class System:
         if name not in self.robot.body_parts:
             short = ", ".join(PART_SHORT.get(p, p) for p in self.robot.body_parts)
             raise InputError("scenario", f"unknown body part {part!r}; choose {short}")
-        return phases[ph], self.robot.body_parts.index(name)
+        return phases[ph], D.BODY_PARTS.index(name)  # as ``ModelMeta.pad_body_part``
 
     def nominal_lengths_m(self) -> np.ndarray:
         """(K,) each task segment's length from the start pose's TCP (absolute segments included)."""
@@ -124,31 +125,37 @@ def _digest(m_xml: str, robot: RobotDescription, task: tasks.Task) -> str:
     return hashlib.sha256((m_xml + repr(sorted(data.items()))).encode()).hexdigest()[:16]
 
 
-def _stamp(path: str) -> int:
-    """A robot or task file's modification time (0 for a built-in name): an edited file is another System."""
+def _stamp(path: str) -> tuple[int, ...]:
+    """The versions of a robot or task file and of the files it names (() for a built-in name)."""
     p = pathlib.Path(path)
-    try:
-        return p.stat().st_mtime_ns if p.suffix == ".toml" else 0
-    except OSError:
-        return -1  # resolving it raises the one-line error
+    if p.suffix != ".toml":
+        return ()
+    return robots.file_stamp(p)
 
 
 def build(cfg: SimConfig = SimConfig()) -> System:
     """The ``System`` of a config: its robot and task resolved, the model compiled once and checked
-    against the description (docs/method.md §15.1). Cached per config (and per version of the robot
-    and task files it names)."""
+    against the description (docs/method.md §15.1). Cached per config and per version of the files it
+    names (a robot's TOML, its MJCF and its task file; a task file)."""
     return _build(cfg, _stamp(cfg.robot_key), _stamp(cfg.task))
 
 
 @functools.lru_cache(maxsize=64)
-def _build(cfg: SimConfig, robot_stamp: int, task_stamp: int) -> System:
+def _build(cfg: SimConfig, robot_stamp: tuple, task_stamp: tuple) -> System:
     from skinjax.model import _model_xml
 
     robot = robots.get(cfg.robot_key)
     task = tasks.get(cfg.task) if cfg.task else robot.task
     m, meta = load_model(cfg.mass_set, robot)  # compiled once per process (model.load_model)
     _, xml = _model_xml(cfg.mass_set, robot)
-    return System(cfg=cfg, robot=robot, task=task, model=m, meta=meta, digest=_digest(xml, robot, task))
+    sys = System(cfg=cfg, robot=robot, task=task, model=m, meta=meta, digest=_digest(xml, robot, task))
+    from skinjax.rollout.task import PHASE_END_M
+
+    short = np.flatnonzero(sys.nominal_lengths_m() < 2 * PHASE_END_M)  # it would end on its first tick
+    if short.size:
+        raise InputError(f"task.segment[{short[0]}]", f"shorter than {2e3 * PHASE_END_M:g} mm from where the "
+                         "previous segment ends (a phase ends 7.5 mm before its target)")
+    return sys
 
 
 def of(x: SimConfig | System | None = None) -> System:

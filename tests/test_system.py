@@ -21,9 +21,9 @@ ARM3 = ROOT / "examples" / "robots" / "arm3" / "arm3.toml"
 ARM3_CFG = SimConfig(robot=str(ARM3), max_time_s=8.0)
 
 
-def test_a_system_is_built_once_per_config_and_hashes_by_it():
+def test_a_system_is_built_once_per_config_and_hashes_by_it_and_its_digest():
     a, b = system.build(SimConfig()), system.of(SimConfig())
-    assert a is b and hash(a) == hash(SimConfig()) and a == b
+    assert a is b and hash(a) == hash((SimConfig(), a.digest)) and a == b
     assert system.of(a) is a and system.of(None) is a
     iiwa = system.build(SimConfig(robot="iiwa14"))
     assert iiwa != a and iiwa.robot.key == "iiwa14" and iiwa.torque_sensing and not a.torque_sensing
@@ -201,3 +201,50 @@ def test_a_sweep_spec_names_a_users_robot_and_its_scenarios_follow_its_task(tmp_
     with pytest.raises(InputError) as e:
         spec.parse("[sim]\ntask = 'nowhere.toml'\n")
     assert e.value.field == "sim.task"
+
+
+def test_an_edited_robot_mjcf_or_task_file_is_another_system(tmp_path):
+    """A long-lived process (serve, a notebook, the tests) sees a file it reads change: the robot's
+    TOML, its MJCF and its task file are each part of the System's version, and the backends key
+    their compiled functions on the System's digest."""
+    import shutil
+    import time
+
+    d = tmp_path / "arm3"
+    shutil.copytree(ARM3.parent, d)
+    cfg = SimConfig(robot=str(d / "arm3.toml"))
+    a = system.build(cfg)
+    assert system.build(cfg) is a
+    time.sleep(0.01)
+    (d / "task.toml").write_text((d / "task.toml").read_text().replace("speed = 0.5", "speed = 0.25"))
+    b = system.build(cfg)
+    assert b != a and b.digest != a.digest and b.task_arrays["speed"][2] == np.float32(0.25)
+    time.sleep(0.01)
+    (d / "arm3.xml").write_text((d / "arm3.xml").read_text().replace('mass="2.0"', 'mass="2.5"'))
+    c = system.build(cfg)
+    assert c.digest != b.digest and c.meta.chain_body_mass_kg[2] == pytest.approx(2.5)
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[[segment]]\nmove_m = [0, 0.01, 0]\n", "task.segment[0]"),  # ends on its first tick
+    ("[[segment]]\nmove_m = [0, 0.2, 0]\n[[segment]]\nmove_m = [0, -0.2, 0]\n[[segment]]\nto_m = [0.65, 0.05, 0.25]\n"
+     "[[segment]]\nto_m = [0.65, 0.05, 0.25]\n", "task.segment[3]"),  # a point where it already is
+])
+def test_a_segment_too_short_to_move_is_refused(tmp_path, text, field):
+    (tmp_path / "t.toml").write_text(text)
+    with pytest.raises(InputError) as e:
+        system.build(SimConfig(robot=str(ARM3), task=str(tmp_path / "t.toml")))
+    assert e.value.field == field, e.value
+
+
+def test_a_pad_names_a_body_part_the_policies_know(tmp_path):
+    """The BODY_PARTS policy and the scenarios index the policies' three parts by name, whatever
+    order or subset a robot lists: a part they do not know is refused."""
+    text = ARM3.read_text().replace('body_parts = ["upper_arm", "lower_arm", "hand"]', 'body_parts = ["hand", "elbow"]')
+    (tmp_path / "r.toml").write_text(text.replace('mjcf = "arm3.xml"', f'mjcf = "{ARM3.parent / "arm3.xml"}"')
+                                     .replace('task = "task.toml"', f'task = "{ARM3.parent / "task.toml"}"'))
+    from skinjax.model import robots
+
+    with pytest.raises(InputError) as e:
+        robots.load_file(tmp_path / "r.toml")
+    assert e.value.field == "body_parts" and "'elbow'" in e.value.reason

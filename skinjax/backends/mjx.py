@@ -174,7 +174,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
 
 
 @functools.lru_cache(maxsize=16)
-def _lockstep_fns(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
+def _lockstep_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, trace: bool, solver: tuple | None = None):
     """Lock-step: the whole batch from start to the end of its slowest rollout. Without traces one
     compiled function serves every time limit (``run_batch(params, limit)``); a trace's horizon is
     its scan's length."""
@@ -210,7 +210,7 @@ def _lockstep_fns(cfg: SimConfig, impl: str, chunk_ticks: int, trace: bool, solv
 
 
 @functools.lru_cache(maxsize=8)
-def _refill_fns(cfg: SimConfig, impl: str, chunk_ticks: int, n_slots: int, devices: tuple,
+def _refill_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, n_slots: int, devices: tuple,
                 solver: tuple | None = None):
     """Slot refill, per device: ``n_slots`` slots run ``chunk_ticks`` ticks per call; at each call's
     start the ``scheduler`` banks the done slots' ``Record``s and refills the free slots from the
@@ -271,7 +271,8 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Resu
     order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
     n_slots = int(min(opts.slots or DEFAULT_SLOTS, rows))
     chunk_ticks = opts.chunk_ticks
-    mesh, start, chunk, bank = _refill_fns(cfg.without_time_limit(), opts.impl, chunk_ticks, n_slots,
+    key = cfg.without_time_limit()  # and the System's digest: an edited robot or task file is another model
+    mesh, start, chunk, bank = _refill_fns(key, system.build(key).digest, opts.impl, chunk_ticks, n_slots,
                                            tuple(local[:n_dev]), opts.solver)
     limit = rollout.time_limit(cfg)
     put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
@@ -385,7 +386,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | 
     if opts.refill and not opts.trace:
         return _run_refill(params, cfg, opts)
     key = cfg if opts.trace else cfg.without_time_limit()
-    cs, traces = _lockstep_fns(key, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
+    cs, traces = _lockstep_fns(key, system.build(key).digest, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
         jax.tree_util.tree_map(jnp.asarray, params), rollout.time_limit(cfg))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if opts.trace else None)

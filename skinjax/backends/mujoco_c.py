@@ -55,12 +55,14 @@ def start_state(m, meta) -> tuple[mujoco.MjData, np.ndarray]:
 def _step_fns(cfg: SimConfig):
     """The model and the jitted per-tick functions of ``cfg``; one set for every time limit (the
     limit is an argument of ``step``), kept for the process: the tests and a sweep's chunks run
-    a few configs many times, and a config evicted would compile again."""
-    return _compiled_for(cfg.without_time_limit())
+    a few configs many times, and a config evicted would compile again. Keyed by the System's digest
+    too: an edited robot or task file is another model."""
+    key = cfg.without_time_limit()
+    return _compiled_for(key, system.build(key).digest)
 
 
 @functools.cache
-def _compiled_for(cfg: SimConfig):
+def _compiled_for(cfg: SimConfig, digest: str):
     sys = system.build(cfg)
     m, meta = sys.model, sys.meta
     chain = kinematics.ArmChain(m, meta)

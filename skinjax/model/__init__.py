@@ -10,6 +10,7 @@ import pathlib
 import mujoco
 import numpy as np
 
+from skinjax import defaults as D
 from skinjax.errors import InputError
 from skinjax.model import build, robots
 from skinjax.model.build import MASS_SETS_KG
@@ -28,7 +29,7 @@ class ModelMeta:
     pad_site_ids: np.ndarray  # (P,) pad contact-point sites
     pad_frame_site_ids: np.ndarray  # (P,) URDF pad frames
     pad_body_ids: np.ndarray  # (P,)
-    pad_body_part: np.ndarray  # (P,) index into the description's body_parts
+    pad_body_part: np.ndarray  # (P,) index into defaults.BODY_PARTS (the policies' parts)
     pad_chain_len: np.ndarray  # (P,) moving bodies from base to the pad's body, inclusive
     pad_normal_local: np.ndarray  # (P, 3) outward normal in the pad's body frame
     pad_axis_local: np.ndarray  # (P, 3) capsule long axis in the pad's body frame
@@ -123,7 +124,7 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper", robot: str | RobotDesc
         pad_site_ids=pad_sites,
         pad_frame_site_ids=np.array([sid(f"pad{i}_frame") for i in range(P)], int),
         pad_body_ids=pad_bodies,
-        pad_body_part=np.array([r.body_parts.index(p.body_part) for p in r.pads], int),
+        pad_body_part=np.array([D.BODY_PARTS.index(p.body_part) for p in r.pads], int),
         pad_chain_len=np.array(chain_len, int),
         pad_normal_local=np.array(normals).reshape(P, 3),
         pad_axis_local=np.array([build.pad_in_link_frame(p)[4] for p in r.pads]).reshape(P, 3),

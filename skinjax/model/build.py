@@ -49,7 +49,7 @@ MASS_SETS_KG = {
 }
 BASE_MASS_KG = 4.0  # fixed base; counted only by the paper-compatible "moving mass" quirk
 
-BODY_PARTS = ("upper_arm", "lower_arm", "hand")
+BODY_PARTS = D.BODY_PARTS
 
 # --- the authors' robot (paper-compat, docs/method.md §14): their URDF verbatim,
 # ctu-vras/adaptive-skin src/ur10e_simulator/bullet_ros/urdf/ur10e.urdf (the robot_description of

@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping
 import mujoco
 import numpy as np
 
+from skinjax import defaults as D
 from skinjax.errors import InputError
 from skinjax.model import build, iiwa14, tasks
 from skinjax.model.build import PadSpec
@@ -147,6 +148,9 @@ def validate(r: RobotDescription) -> RobotDescription:
          and r.tcp_offset_m >= 0, f"must be a finite distance >= 0 m (got {r.tcp_offset_m!r})")
     need("sensing", r.sensing in SENSING, f"unknown {r.sensing!r}; choose one of {', '.join(SENSING)}")
     names("body_parts", r.body_parts, allow_empty=True)
+    odd = [p for p in r.body_parts if p not in D.BODY_PARTS]
+    need("body_parts", not odd, f"{odd[0] if odd else ''!r} is not a part the policies know; choose from "
+         f"{', '.join(D.BODY_PARTS)} (their levels are the *_level columns, docs/method.md §5.2)")
     need("pads", isinstance(r.pads, tuple) and all(isinstance(p, PadSpec) for p in r.pads), "must be pads")
     need("pads", r.sensing != "skin" or len(r.pads) > 0, "sensing 'skin' needs at least one pad")
     # joint torques name a link: its pad (the link's contact capsule) must be the only one on it
@@ -337,8 +341,29 @@ def is_file(robot) -> bool:
     return isinstance(robot, (str, pathlib.Path)) and pathlib.Path(robot).suffix == ".toml"
 
 
+def file_stamp(path: str | pathlib.Path) -> tuple[int, ...]:
+    """Modification times of a description file and of the files it names (its MJCF, its task file):
+    a change to any of them is another description. -1 for one that cannot be read (loading it
+    then raises the one-line error)."""
+    path = pathlib.Path(path)
+    mtime = lambda p: p.stat().st_mtime_ns if p.is_file() else -1
+    stamps = [mtime(path)]
+    try:
+        from skinjax._toml import load_path
+
+        data = load_path(path, "robot")
+    except InputError:
+        return tuple(stamps)
+    for key in ("mjcf", "task"):
+        v = data.get(key)
+        if isinstance(v, str) and (key == "mjcf" or v.endswith(".toml")):
+            p = pathlib.Path(v)
+            stamps.append(mtime(p if p.is_absolute() else path.parent / p))
+    return tuple(stamps)
+
+
 @functools.lru_cache(maxsize=32)
-def _load_file_cached(path: str, mtime_ns: int) -> RobotDescription:
+def _load_file_cached(path: str, stamp: tuple[int, ...]) -> RobotDescription:
     return load_file(path)
 
 
@@ -350,10 +375,10 @@ def get(robot: str | pathlib.Path | RobotDescription) -> RobotDescription:
     if is_file(robot):
         path = pathlib.Path(robot).resolve()
         try:
-            mtime = path.stat().st_mtime_ns
+            path.stat()
         except OSError as e:
             _fail("robot", f"cannot read {str(robot)!r}: {e.strerror}")
-        return _load_file_cached(str(path), mtime)
+        return _load_file_cached(str(path), file_stamp(path))
     if robot not in ROBOTS:
         _fail("robot", f"unknown robot {robot!r}; choose one of {', '.join(ROBOTS)} or a FILE.toml")
     return ROBOTS[robot]

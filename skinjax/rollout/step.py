@@ -96,7 +96,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
     done = tev.done | timed_out
     chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
     chain = reaction.Chain(frame_jacp=kin.pad_frame_jacp[rea.pad], jacr=kin.body_jacr[chain_len - 1],
-                           n_joints=jnp.minimum(chain_len, meta.n_joints), v_max_m_s=p.task.v_max_m_s)
+                           n_joints=jnp.minimum(chain_len, meta.n_joints), v_max_m_s=phase_v_max)
     qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, sys, chain)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 

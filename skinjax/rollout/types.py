@@ -189,7 +189,7 @@ class HumanParams:
 
     Attributes:
       phase: () int task phase of the disturbance (0 +y, 1 -z, 3 -x), -1 none.
-      body_part: () int index into the robot description's ``body_parts`` of the part that is hit, -1 none.
+      body_part: () int index into ``defaults.BODY_PARTS`` of the robot part that is hit, -1 none.
       mass_kg: () mass of the body part, kg.
       stiffness_n_m: () tissue spring, N/m.
       pad_stiffness_n_m: () the pad's compliance in series with the tissue, N/m.

@@ -156,7 +156,7 @@ def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
     for k in ("robot", "task"):
         v = sim.get(k)
         if isinstance(v, str) and v.endswith(".toml") and base_dir is not None and not pathlib.Path(v).is_absolute():
-            sim[k] = str(base_dir / v)
+            sim[k] = str((base_dir / v).resolve())  # absolute: workers and resumes run from anywhere
     try:
         return SimConfig(**sim)
     except InputError as e:
