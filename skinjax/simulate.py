@@ -33,8 +33,8 @@ def main(args) -> int:
                 force_limit_n=args.force_limit, region=args.region, contact_type=args.contact_type, seed=args.seed,
                 rep=list(range(args.reps)))
     cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat, robot=args.robot, task=args.task)
-    P.to_params(df, cfg)  # the scenarios are the task's
-    res = runner.run_frame(df, cfg, backend=args.backend)
+    v = P.validate(df, cfg)  # once, before anything runs (the scenarios are the task's)
+    res = runner.run_frame(v.frame, cfg, backend=args.backend, params=v.params)
     for r in res.itertuples():
         print(summary_line(r))
     if out is not None:
