@@ -36,4 +36,6 @@ def load_path(path: str | pathlib.Path, field: str) -> dict:
         text = path.read_text()
     except OSError as e:
         raise InputError(field, f"cannot read {str(path)!r}: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(field, f"{str(path)!r} is not a text file (not UTF-8), so not TOML") from None
     return loads(text, field, repr(str(path)))

@@ -58,15 +58,13 @@ class Trace:
         return df.astype({c: np.int32 for c in ints})
 
     def write(self, path: pathlib.Path) -> None:
-        from skinjax.sweeps.runner import atomic_write_parquet
+        from skinjax import files
 
         df = self.frame()
         if path.suffix == ".parquet":
-            atomic_write_parquet(df, path)
+            files.atomic_write_parquet(df, path)
         else:
-            tmp = path.with_name(path.name + ".tmp")
-            df.to_csv(tmp, index=False, float_format="%.17g")  # round-trips float64 exactly
-            os.replace(tmp, path)
+            files.atomic_write_csv(df, path, float_format="%.17g")  # round-trips float64 exactly
 
 
 class Recorder:
@@ -153,17 +151,20 @@ def check_video_path(path: pathlib.Path) -> None:
 
 
 def write_video(path: pathlib.Path, frames: list[np.ndarray], fps: float) -> None:
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    if path.suffix.lower() == ".gif":
-        from PIL import Image
+    from skinjax import files
 
-        ims = [Image.fromarray(f) for f in frames]
-        ims[0].save(tmp, save_all=True, append_images=ims[1:], duration=round(1000 / fps), loop=0)
-    else:
-        import imageio.v3 as iio
+    def write(tmp: str) -> None:
+        if path.suffix.lower() == ".gif":
+            from PIL import Image
 
-        iio.imwrite(tmp, np.stack(frames), fps=fps)
-    os.replace(tmp, path)
+            ims = [Image.fromarray(f) for f in frames]
+            ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:], duration=round(1000 / fps), loop=0)
+        else:
+            import imageio.v3 as iio
+
+            iio.imwrite(tmp, np.stack(frames), fps=fps, extension=".mp4")
+
+    files.atomic_write(path, write)
 
 
 class Status:
@@ -249,20 +250,16 @@ def main(args) -> int:
         raise InputError("--max-time", f"must be in (0, {D.MAX_TIME_LIMIT_S:g}] s (got {args.max_time:g})")
     if not 0 <= args.seed < 2**31 or not 0 <= args.rep < 2**31:
         raise InputError("--seed", "seed and rep must be in [0, 2^31)")
-    trace_path = pathlib.Path(args.trace) if args.trace else None
-    if trace_path is not None and trace_path.suffix not in (".parquet", ".csv"):
-        raise InputError("--trace", f"write .parquet or .csv (got {trace_path.name!r})")
-    rec_path = pathlib.Path(args.record) if args.record else None
+    from skinjax import files
+
+    # output paths checked before anything runs: a directory, a bad suffix or a read-only place
+    trace_path = files.check_file(args.trace, "--trace", (".parquet", ".csv")) if args.trace else None
+    rec_path = files.check_file(args.record, "--record", (".gif", ".mp4")) if args.record else None
     if rec_path is not None:
         check_video_path(rec_path)
     size_px = parse_size(args.record_size)
     if not (math.isfinite(args.record_fps) and 0 < args.record_fps <= D.CONTROL_RATE_HZ):
         raise InputError("--record-fps", f"must be in (0, {D.CONTROL_RATE_HZ:g}] (got {args.record_fps:g})")
-    from skinjax.sweeps.runner import check_writable
-
-    for field, p in (("--trace", trace_path), ("--record", rec_path)):
-        if p is not None:
-            check_writable(p.parent, field)
     df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
                 region=args.region, seed=args.seed, rep=args.rep)

@@ -141,7 +141,8 @@ def _columns(scenarios: tuple[str, ...] = SCENARIOS) -> dict[str, Column]:
         C("hand_level", "", "BODY_PARTS level of the hand pads (§5)", lo=0, hi=2),
         C("skin_model", "", "force: ours (§4); distance: the authors' simulated skin and z-score detector (§4.6)",
           choices=SKIN_MODELS),
-        C("pressure_range_n", "N", "force at which a pad's signal saturates (§4)", positive=True),
+        C("pressure_range_n", "N", "force at which a pad's signal saturates (§4)", positive=True,
+          hi=D.PRESSURE_RANGE_LIMIT_N),
         C("pressure_tau_s", "s", "pneumatic lag of the pad (§4)", positive=True, hi=10.0),
         C("noise_std", "", "pad noise, fraction of the range (§4)", nonneg=True, hi=1.0),
         C("trigger_progress", "", "fraction of the phase where the body part appears (§3)", lo=0.0, hi=1.0),
@@ -149,7 +150,7 @@ def _columns(scenarios: tuple[str, ...] = SCENARIOS) -> dict[str, Column]:
         C("trigger_delay_s", "s", "paper-compat: the body part appears this long after its phase began; NaN ="
           " trigger_progress x the phase's length / v_max_m_s (§3)", nonneg=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP, forever for AVOID (§3)",
-          positive=True, finite=False),
+          positive=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
         C("rep", "", "repetition index (mixed into the seed)", nonneg=True, hi=2**31 - 1),
     )
@@ -258,12 +259,14 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
         raise InputError("contact_type", "quasi_static needs a scenario with a body part to clamp (got 'none')")
     text_cols = ("policy", "reaction", "scenario", "region", "skin_model", "contact_type")
     num = {c: _numeric(df, c) for c in [*DEFAULTS, "rep"] if c not in text_cols}
-    for c in num:
-        if c not in ("obstacle_lifetime_s", "trigger_delay_s"):
-            COLUMNS[c].check(num[c])
     delay = num["trigger_delay_s"]
     if np.any(delay[~np.isnan(delay)] < 0) or np.any(np.isinf(delay)):
         raise InputError("trigger_delay_s", "must be finite and >= 0 (or NaN for the default)")
+    for c in num:
+        if COLUMNS[c].finite:
+            COLUMNS[c].check(num[c])
+        else:  # NaN asks for the default (docs/method.md §3); every given value has the column's range
+            dataclasses.replace(COLUMNS[c], finite=True).check(num[c][~np.isnan(num[c])])
     fr = np.stack([num["level0"], num["level1"], num["level2"]], axis=1)
     if np.any(np.diff(fr, axis=1) <= 0):
         raise InputError("level_fractions", "threshold fractions must increase: level0 < level1 < level2")

@@ -1,9 +1,7 @@
 """``skinjax simulate``: rollouts of one (policy, reaction, scenario), one summary line each."""
 from __future__ import annotations
 
-import pathlib
-
-from skinjax import defaults as D, params as P
+from skinjax import defaults as D, files, params as P
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 
@@ -25,9 +23,7 @@ def main(args) -> int:
         raise InputError("--max-time", f"must be in (0, {D.MAX_TIME_LIMIT_S:g}] s (got {args.max_time:g})")
     if not 0 <= args.seed < 2**31:
         raise InputError("--seed", f"must be in [0, 2^31) (got {args.seed})")
-    out = pathlib.Path(args.out) if args.out else None
-    if out is not None:
-        runner.check_writable(out.parent if str(out.parent) else pathlib.Path("."))
+    out = files.check_file(args.out, "--out", (".parquet", ".csv")) if args.out else None
     df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                 human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, pad_stiffness_n_m=args.pad_stiffness,
                 force_limit_n=args.force_limit, region=args.region, contact_type=args.contact_type, seed=args.seed,
@@ -38,6 +34,9 @@ def main(args) -> int:
     for r in res.itertuples():
         print(summary_line(r))
     if out is not None:
-        runner.atomic_write_parquet(res, out)
+        if out.suffix.lower() == ".csv":
+            files.atomic_write_csv(res, out, float_format="%.17g")
+        else:
+            files.atomic_write_parquet(res, out)
         print(f"wrote {len(res)} rollouts to {out}")
     return 0

@@ -171,7 +171,10 @@ def validate(r: RobotDescription) -> RobotDescription:
         need(f"pads[{i}].half_length_m", math.isfinite(p.half_length_m) and p.half_length_m > 0, "must be > 0 m")
         need(f"pads[{i}].axis", abs(float(np.linalg.norm(p.axis)) - 1.0) < 1e-9, "must be a unit vector")
     if r.policy_com_local_m is not None:
-        c = np.asarray(r.policy_com_local_m, float)
+        try:
+            c = np.asarray(r.policy_com_local_m, float)
+        except (TypeError, ValueError):  # ragged rows or text
+            c = np.zeros(0)
         need("policy_com_local_m", c.shape == (len(r.chain_bodies), 3) and np.isfinite(c).all(),
              f"needs a finite (x, y, z) per chain body ({len(r.chain_bodies)})")
     return r
@@ -235,6 +238,10 @@ def from_mapping(d: Mapping) -> RobotDescription:
         path = pathlib.Path(d["base_dir"]) / path
     if not path.is_file():
         _fail("mjcf", f"no MJCF file at {str(path)!r}")
+    try:  # read now, so a binary or unreadable file is refused here rather than when it compiles
+        path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        _fail("mjcf", f"cannot read {str(path)!r} as MJCF text ({getattr(e, 'strerror', None) or type(e).__name__})")
     kw["mjcf"] = lambda mass_set, path=path: path.read_text()
     kw["mjcf_path"] = path
     pads = []

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-from skinjax import defaults as D, params as P
+from skinjax import defaults as D, files, params as P
 from skinjax.errors import InputError
 from skinjax.policies import POLICIES
 from skinjax.rollout import PAPER_REACTIONS, SimConfig
@@ -88,9 +88,16 @@ def threshold_traces(cfg: SimConfig, policies=tuple(POLICIES)) -> dict:
     return {pol: {"t_s": res.traces["t_s"][i], "levels": res.traces["levels"][i]} for i, pol in enumerate(policies)}
 
 
+def check_chunk_size(chunk_size: int) -> None:
+    if not 0 <= chunk_size <= 1_000_000:
+        raise InputError("--chunk-size", f"must be in [1, 1000000], or 0 for the backend's default (got {chunk_size})")
+
+
 def _checked(items: Sequence[str] | None, allowed: Sequence[str], field: str) -> list[str]:
     if items is None:
         return list(allowed)
+    if not items:
+        raise InputError(field, f"names none; give a comma-separated subset of {', '.join(allowed)} or all")
     for s in items:
         if s not in allowed:
             raise InputError(field, f"unknown {s!r}; choose from {', '.join(allowed)}")
@@ -168,7 +175,8 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     check_reps(reps)
     out_dir = pathlib.Path(out) if out else (DEFAULT_OUT.with_name(DEFAULT_OUT.name + "-compat")
                                              if paper_compat else DEFAULT_OUT)
-    runner.check_writable(out_dir)
+    files.check_dir(out_dir, "--out")  # checked, not yet made: a refusal below writes nothing
+    check_chunk_size(chunk_size)
     scens = _checked(scenarios, P.SCENARIOS, "--scenarios")
     pols = _checked(policies, tuple(POLICIES), "--policies")
     beside_dir, named = _beside_dir(beside, paper_compat, out_dir)
@@ -182,6 +190,7 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
             beside_dir = None  # results/paper found but unusable: the report goes without it
     backend_used = resolve_backend(backend)
     cfg = SimConfig(paper_compat=paper_compat)
+    runner.check_writable(out_dir)  # the input is accepted: make the directory
     t0 = time.time()
     types = contact_types(paper_compat)
     # paper-compat is the authors' simulation, their simulated skin included (docs/method.md §14)

@@ -168,10 +168,11 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
         robots: Sequence[str] | None = None, chunk_size: int = 0) -> dict[str, pd.DataFrame]:
     """Run (or resume) the study and write rollouts (per robot), ``modes.csv``, ``contacts.csv``
     and ``report.md``. Bad input raises ``InputError`` before anything is simulated."""
-    from skinjax.paper.experiment import add_wall_clock, check_reps, resolve_backend
+    from skinjax.paper.experiment import add_wall_clock, check_chunk_size, check_reps, resolve_backend
     from skinjax.sweeps import runner
 
     check_reps(reps)
+    check_chunk_size(chunk_size)
     if robots is not None and not robots:
         raise InputError("--robots", "names no robot; give nominal, iiwa14 or both")
     robots = list(dict.fromkeys(robots)) if robots is not None else None
@@ -184,7 +185,7 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
             raise InputError("--robots", f"{r!r} cannot be simulated by this build")
     chosen = list(robots) if robots else list(have)
     out_dir = pathlib.Path(out) if out else DEFAULT_OUT
-    runner.check_writable(out_dir)
+    runner.check_writable(out_dir)  # every input checked above: only now is the directory made
     t0 = time.time()
     parts = []
     for robot in chosen:
