@@ -321,12 +321,26 @@ def fuzz_messages(scratch: pathlib.Path) -> list[tuple[str, str | None]]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = []
     for m in BAD_MESSAGES:
-        text = good + "\n" + m.replace("\n", " ") + "\n"
-        p = subprocess.run([sys.executable, "-m", "skinjax.cli", "serve", "--stdin", "--per-message"],
-                           input=text.encode("utf-8", "surrogateescape"), capture_output=True, cwd=scratch, env=env,
-                           timeout=300)
-        err = p.stderr.decode(errors="replace")
-        replies = [json.loads(ln) for ln in p.stdout.decode(errors="replace").splitlines() if ln.startswith("{")]
+        # the good message's reply is awaited before the bad one is sent: sent together, one read
+        # would take both, and a bad state after a good one in one read supersedes it (level 0 at once)
+        p = subprocess.Popen([sys.executable, "-m", "skinjax.cli", "serve", "--stdin", "--per-message"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=scratch,
+                             env=env)
+        p.stdin.write((good + "\n").encode())
+        p.stdin.flush()
+        first = []
+        while not first or not first[-1].startswith(b"{") or b'"fresh":true' not in first[-1]:
+            line = p.stdout.readline()
+            if not line:
+                break
+            first.append(line)
+        try:
+            rest, errb = p.communicate((m.replace("\n", " ") + "\n").encode("utf-8", "surrogateescape"), timeout=300)
+        except BrokenPipeError:
+            rest, errb = p.communicate(timeout=300)
+        err = errb.decode(errors="replace")
+        lines = b"".join(first + [rest]).decode(errors="replace").splitlines()
+        replies = [json.loads(ln) for ln in lines if ln.startswith("{")]
         fresh = [i for i, r in enumerate(replies) if r.get("fresh")]
         after = replies[fresh[0] + 1:] if fresh else replies
         problem = None

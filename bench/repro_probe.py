@@ -2,7 +2,7 @@
 
 Run it on two machines and compare the JSON (``python bench/repro_probe.py OUT.json``): a layer
 whose hash differs is a source of cross-machine differences of ``skinjax reproduce``
-(docs/method.md §16.3). Layers: the C library's libm (through ``math``), numpy's ufuncs, XLA:CPU in
+(docs/method.md §11.1). Layers: the C library's libm (through ``math``), numpy's ufuncs, XLA:CPU in
 float32 and float64 (elementwise, dot products, a solve), MuJoCo C stepping the UR10e, and one
 skinjax rollout on the C backend.
 """

@@ -1,4 +1,4 @@
-"""The same floats from a CPU run on every x86-64 machine with AVX2 (docs/method.md §16.3).
+"""The same floats from a CPU run on every x86-64 machine with AVX2 (docs/method.md §11.1).
 
 XLA:CPU compiles for the host: on an AVX-512 machine it picks other instructions and kernels than
 on an AVX2 one, and runs matrix products through kernels chosen at run time (YNNPACK) and split

@@ -116,6 +116,10 @@ def cmd_thresholds(args) -> int:
         force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set, robot=args.robot)
     q = _floats("--q", args.q, est.n_joints)  # one per joint of the robot
     qd = _floats("--qd", args.qd, est.n_joints)
+    # a typed state the arm cannot be in is a typo to refuse; the live loop answers one with level 0
+    fault = est.state_fault(q + qd)
+    if fault is not None:
+        raise InputError("--q" if fault[1].startswith("q ") else "--qd", fault[1])
     rows = est.table(q, qd)
     if args.json:
         print(json.dumps(rows, indent=1))
@@ -211,9 +215,9 @@ def cmd_pareto(args) -> int:
     from skinjax.sweeps import pareto
 
     by = [c.strip() for c in args.by.split(",") if c.strip()] if args.by else None
-    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel)
-    if r["chunks_done"] < r["chunks_total"]:
-        print(f"note: {r['chunks_done']}/{r['chunks_total']} chunks finished; the summary covers those")
+    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel, partial=args.partial)
+    if r["progress"]:
+        print(f"partial: {r['progress']} done; the summary covers those only")
     cols = [c for c in r["front"].columns if c not in ("peak_force_max_n", "reacted_pct", "timed_out")]
     print(f"front ({len(r['front'])} of {len(r['summary'])} settings; {args.x} vs {args.y}):")
     print(r["front"].sort_values(args.x)[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
@@ -229,7 +233,7 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
                     "or none")
     sp.add_argument("--reps", type=int, default=1)
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
-    sp.add_argument("--out", default=None, help="write every rollout to this parquet file")
+    sp.add_argument("--out", default=None, help="write every rollout to FILE.parquet or FILE.csv")
     sp.add_argument("--v-max", type=float, default=D.V_MAX_M_S, help="TCP speed, m/s")
     sp.add_argument("--human-mass", type=float, default=D.HUMAN_MASS_KG, help="kg")
     sp.add_argument("--stiffness", type=float, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
@@ -366,11 +370,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
     sw.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sw.add_argument("--shard", default=None, help="i/N: run chunk i, i+N, ... (N processes split one sweep)")
-    sw.add_argument("--chunk-size", type=int, default=None, help="rollouts per resumable chunk")
+    sw.add_argument("--chunk-size", type=int, default=None,
+                    help="rollouts per resumable chunk, >= 1 (default: the run's, the spec's, the backend's)")
     sw.add_argument("--ray", default=None, help="run the chunks as Ray tasks: local | auto | ADDRESS")
-    sw.add_argument("--dry-run", action="store_true", help="print the row count and an estimated time")
+    sw.add_argument("--dry-run", action="store_true",
+                    help="print the row count, an estimated time and memory (counted from the axes; no frame built)")
     sw.add_argument("--workers", type=int, default=None,
-                    help="MuJoCo C: worker processes, each with its share of the cores (same rows; docs/method.md §11)")
+                    help="MuJoCo C: worker processes, each with its share of the cores, at most the cores "
+                    "(same rows; docs/method.md §11)")
     sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
     sw.add_argument("--solver-iterations", type=int, default=None,
                     help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")
@@ -383,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--x", default="tasks_per_hour", help="productivity measure (default tasks_per_hour)")
     pr.add_argument("--y", default="over_limit_pct", help="safety measure (default over_limit_pct)")
     pr.add_argument("--panel", default=None, help="one panel per value of this --by column")
+    pr.add_argument("--partial", action="store_true",
+                    help="summarize a run whose chunks are not all done (refused without it); says how partial")
     pr.set_defaults(fn=cmd_pareto)
     _reproduce_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
     return p
@@ -400,6 +409,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except OSError as e:  # a disk that fills or a file removed mid-run: the machine's failure, not the input's
+        print(f"skinjax: error: {e.filename or 'io'}: {e.strerror or e}; finished results are kept", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("skinjax: interrupted; finished results are kept", file=sys.stderr)
         return 130

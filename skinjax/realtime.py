@@ -9,13 +9,16 @@ operations for all pads at once (``PadKinematics`` and the twin; docs/method.md 
 Python and no jitted dispatch, 4x faster than a plain per-pad MuJoCo C + numpy loop in the same run
 (``bench/serve_latency.py``). A policy without a twin, and ``paper_compat`` (chain-truncated
 inertias, docs/method.md §5.6), take the jitted batch function ``policies.thresholds`` on MuJoCo C
-kinematics. It fails safe: a malformed (wrong joint count), non-finite or stale message gives every
-pad level 0 (docs/method.md §5.5).
+kinematics. It fails safe: a malformed (wrong joint count), non-finite, impossible (outside the
+robot's joint range or speed limits, ``state_fault``) or stale message gives every pad level 0
+(docs/method.md §5.5, §13). Its parameters are checked against the parameter table's ranges
+(``params.COLUMNS``), as ``skinjax simulate`` and sweeps check them.
 """
 from __future__ import annotations
 
 import functools
 import math
+import operator
 import pathlib
 import time
 
@@ -23,10 +26,40 @@ import jax
 import mujoco
 import numpy as np
 
-from skinjax import defaults as D, kinematics, policies, system
+from skinjax import defaults as D, kinematics, params as P, policies, system
 from skinjax.errors import InputError
 from skinjax.model import DEFAULT_ROBOT, ModelMeta
 from skinjax.rollout.types import SimConfig
+
+# A measured joint state beyond the robot's joint range or its speed limits by more than these
+# margins is no state the arm can be in (a unit mix-up, a corrupted or forged message, a driver
+# fault): the live path answers it with every pad at level 0 (docs/method.md §13). The margins are
+# slack for what a healthy arm reports at its limits, not extra range.
+JOINT_RANGE_MARGIN_RAD = 0.1  # ~6 deg past a limit: overshoot at a hard stop, encoder and calibration offsets
+VELOCITY_LIMIT_MARGIN = 0.5  # 50 % above the servo's speed limit: more than a transient overshoot of the command
+
+# the estimator's parameters: the parameter table's column that holds each one's range, and the
+# command-line flag an error names (one table of ranges for simulate, sweeps, thresholds and serve)
+PARAM_COLUMNS = (("human_mass_kg", "--human-mass"), ("stiffness_n_m", "--stiffness"),
+                 ("force_limit_n", "--force-limit"))
+
+
+def check_param(column: str, flag: str, value) -> float:
+    """``value`` as a float if the parameter table's column ``column`` allows it, else
+    ``InputError(flag, reason)``."""
+    col = P.COLUMNS[column]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(flag, f"must be a number (got {value!r})"[:200])
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond float range
+        raise InputError(flag, f"must be in {col.valid_range()} {col.unit} (got an integer beyond float "
+                               "range)") from None
+    try:
+        col.check(np.array([v]))
+    except InputError as e:
+        raise InputError(flag, f"{e.reason}; valid {col.valid_range()} {col.unit}") from None
+    return v
 
 
 def _system(robot, mass_set: str | None, paper_compat: bool) -> system.System:
@@ -102,7 +135,7 @@ class PadKinematics:
             if not sq.all():  # a pad at rest: the batch path's stand-in direction
                 u = np.where(sq[:, None] > 0, u, 1.0)
                 sq = (u * u).sum(1)
-            w = (self.jac * u[:, :, None]).sum(1)  # (P, nv) rows J_p^T u
+            w = np.matmul(u[:, None, :], self.jac)[:, 0]  # (P, nv) rows J_p^T u, one batched product
             mujoco.mj_solveM(self.m, self.d, self.x, w)
             self._mass = sq / (self.x * w).sum(1)  # |u|^2 / (u^T J M^-1 J^T u)
         return self._mass
@@ -122,10 +155,10 @@ class ThresholdEstimator:
         self.entry = policies.get(policy)
         self.policy = self.entry.name
         self.policy_id = policies.policy_id(self.policy)
-        for name, v in (("human_mass_kg", human_mass_kg), ("stiffness_n_m", stiffness_n_m),
-                        ("force_limit_n", force_limit_n)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InputError(name, f"must be a positive number (got {v!r})")
+        # before anything casts them to float32 (1e300 kg would overflow there)
+        human_mass_kg, stiffness_n_m, force_limit_n = (
+            check_param(col, flag, v) for (col, flag), v in zip(PARAM_COLUMNS, (human_mass_kg, stiffness_n_m,
+                                                                                 force_limit_n)))
         self.sys = _system(robot, mass_set, paper_compat)
         self.m, self.meta = self.sys.model, self.sys.meta  # read only: the System's model is shared
         meta = self.meta
@@ -147,6 +180,48 @@ class ThresholdEstimator:
         self._kin = jax.tree_util.tree_map(lambda x: x.astype(np.float32), kinematics.empty_batch(meta, 1))
         self._kin_row = jax.tree_util.tree_map(lambda x: x[0], self._kin)
         self._nan = np.full(meta.n_pads, np.nan)
+        self._set_state_limits()
+
+    def _set_state_limits(self) -> None:
+        """The states the arm can be in: each joint's range from the compiled model (``jnt_range``;
+        the description's symmetric range for a joint MuJoCo leaves unlimited) widened by
+        ``JOINT_RANGE_MARGIN_RAD``, each speed up to ``velocity_limit_rad_s`` x (1 +
+        ``VELOCITY_LIMIT_MARGIN``). Stacked as (q, qd), 2n values, for one comparison per message."""
+        m, r = self.m, self.sys.robot
+        lo, hi = [], []
+        for name, rng in zip(self.joint_names, r.joint_range_rad):
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            a, b = (float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])) if m.jnt_limited[j] else (-rng, rng)
+            lo.append(a - JOINT_RANGE_MARGIN_RAD)
+            hi.append(b + JOINT_RANGE_MARGIN_RAD)
+        qd_max = np.asarray(r.velocity_limit_rad_s, np.float64) * (1.0 + VELOCITY_LIMIT_MARGIN)
+        self.state_lo = np.concatenate([lo, -qd_max])
+        self.state_hi = np.concatenate([hi, qd_max])
+        self._lo, self._hi = tuple(self.state_lo.tolist()), tuple(self.state_hi.tolist())
+
+    def state_fault(self, x) -> tuple[str, str] | None:
+        """None if the stacked state ``x`` = (q, qd) (2n floats, the model's joint order; a sequence
+        or an array) is one the arm can be in; else (reason, detail), reason ``nonfinite`` or
+        ``range``. A NaN fails every comparison, so the common case is two passes of C-level
+        compares over plain floats: a third of the time of numpy's when the caches are cold, as
+        between the messages of a 25 Hz loop."""
+        v = x.tolist() if isinstance(x, np.ndarray) else x
+        if all(map(operator.le, self._lo, v)) and all(map(operator.le, v, self._hi)):
+            return None
+        x = np.asarray(v, np.float64)
+        n, lo, hi = self.n_joints, self.state_lo, self.state_hi
+        bad = [int(k) for k in np.flatnonzero(~((lo <= x) & (x <= hi)))]
+        k = next((k for k in bad if not math.isfinite(x[k])), None)
+        if k is not None:
+            return "nonfinite", f"{'q' if k < n else 'qd'} of {self.joint_names[k % n]} is not finite"
+        k = bad[0]
+        name = self.joint_names[k % n]
+        if k < n:
+            return "range", (f"q of {name} is {x[k]:.6g} rad, outside its range [{lo[k]:.4g}, {hi[k]:.4g}] rad "
+                             f"(a {JOINT_RANGE_MARGIN_RAD:g} rad margin included)")
+        return "range", (f"qd of {name} is {x[k]:.6g} rad/s, beyond its limit of "
+                         f"{self.sys.robot.velocity_limit_rad_s[k - n]:g} rad/s by more than the "
+                         f"{VELOCITY_LIMIT_MARGIN:.0%} margin")
 
     def kinematics(self, q, qd) -> kinematics.Kinematics:
         self.d.qpos[self.meta.joint_qpos_adr] = q
@@ -158,8 +233,8 @@ class ThresholdEstimator:
         return policies.PolicyOutput(np.zeros(self.meta.n_pads, np.int32), self._nan, self._nan, self._nan)
 
     def update(self, q, qd, stamp_s: float | None = None, now_s: float | None = None) -> policies.PolicyOutput:
-        """Levels for one joint-state message. Malformed (not n joint values each), non-finite or
-        stale input -> all level 0; never raises on its values."""
+        """Levels for one joint-state message. Malformed (not n joint values each), non-finite,
+        impossible (``state_fault``) or stale input -> all level 0; never raises on its values."""
         try:
             q, qd = np.asarray(q, np.float64).ravel(), np.asarray(qd, np.float64).ravel()
         except (TypeError, ValueError, OverflowError):  # not numbers at all
@@ -169,14 +244,14 @@ class ThresholdEstimator:
             now_s = time.monotonic() if now_s is None else now_s
             stale = not math.isfinite(stamp_s) or now_s - stamp_s > self.max_age_s
         n = self.n_joints
-        # a finite sum means finite entries (one that overflows is refused too: fail safe)
-        if q.shape != (n,) or qd.shape != (n,) or not math.isfinite(sum(q.tolist()) + sum(qd.tolist())):
+        if q.shape != (n,) or qd.shape != (n,) or self.state_fault(np.concatenate([q, qd])) is not None:
             return self.failsafe()
         return self.update_valid(q, qd, stale)
 
     def update_valid(self, q: np.ndarray, qd: np.ndarray, stale: bool = False) -> policies.PolicyOutput:
-        """``update`` for n finite float64 joint angles and velocities already checked: the policy's
-        numpy twin, else the jitted batch function. Same levels as ``policies.thresholds``."""
+        """``update`` for n joint angles and velocities (arrays or float sequences) already checked
+        (``state_fault``): the policy's numpy twin, else the jitted batch function. Same levels as
+        ``policies.thresholds``."""
         live = self._live
         if live is None:
             return self._update_jitted(q, qd, stale)

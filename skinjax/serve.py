@@ -5,23 +5,31 @@ Joint states come in as JSON lines on stdin, UDP datagrams, from a UR controller
 levels, force estimates and robot masses go out as JSON lines on stdout or to a UDP address, at a
 fixed rate or per message. One thread, ``selectors`` for the inputs and the timers.
 
-Fail-safe rules: no fresh joint state for ``WATCHDOG_PERIODS`` output periods (judged on the host's
-monotonic clock at arrival) -> every pad at level 0 until states return; a malformed message
-(bad JSON, not one value per joint of the robot, unknown joint names, an oversize datagram) is
-counted, reported and skipped; a non-finite value drops the current state at once (level 0). The
-loop never exits on bad input; SIGINT/SIGTERM (or the end of stdin / the trace) stop it with a last
-all-level-0 line and the statistics on stderr. Any robot description (``--robot``; its joint
-names and count from the description), any registered policy (``--policy``).
+Fail-safe rules (whatever goes wrong goes to level 0, the most sensitive): a state's age is judged
+from when it arrived (the kernel's receive time of a datagram, ``SO_TIMESTAMPNS`` on Linux; else the
+read), and each wake reads everything queued and evaluates only the newest good state (the ones
+before it are counted as superseded); a state older than the watchdog when it would be answered is
+not used (counted as late). No fresh joint state for ``WATCHDOG_PERIODS`` output periods -> every
+pad at level 0 until states return. A malformed message (bad JSON, not one value per joint of the
+robot, unknown joint names, an oversize datagram) is counted, reported and skipped; a non-finite
+value, or a state outside the robot's joint range or speed limits (``realtime.ThresholdEstimator.
+state_fault``), drops the current state at once (level 0). The loop never exits on bad input;
+SIGINT/SIGTERM (or the end of stdin / the trace) stop it with a last all-level-0 line and the
+statistics on stderr. Any robot description (``--robot``; its joint names, count and limits from
+the description), any registered policy (``--policy``).
 """
 from __future__ import annotations
 
 import collections
+import gc
 import json
 import math
 import os
+import platform
 import selectors
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -62,12 +70,26 @@ def joint_index(name: str, joint_names) -> int | None:
 
 class JointOrder:
     """Maps a message's joint order to the model's by name (UR's ROS driver publishes them sorted
-    alphabetically); remembers each order it has seen."""
+    alphabetically); remembers the orders it has seen."""
+
+    max_orders = 64  # remembered at most: a sender inventing name spellings must not grow memory without end
 
     def __init__(self, joint_names):
         self.joint_names = tuple(joint_names)
         self.n = len(self.joint_names)
         self._perm: dict[tuple, list[int]] = {}
+        self._stacked: dict[tuple, tuple[int, ...]] = {}
+
+    def stacked(self, names) -> tuple[int, ...]:
+        """``permutation`` as an index into the stacked (q, qd) of a message: 2n entries."""
+        ok = type(names) is list and all(type(x) is str for x in names)  # else unhashable: permutation says why
+        idx = self._stacked.get(tuple(names)) if ok else None
+        if idx is None:
+            perm = self.permutation(names)  # raises BadMessage for names it cannot map
+            if len(self._stacked) >= self.max_orders:
+                self._stacked.clear()
+            idx = self._stacked[tuple(names)] = tuple(perm + [self.n + i for i in perm])
+        return idx
 
     def permutation(self, names) -> list[int]:
         n = self.n
@@ -83,19 +105,27 @@ class JointOrder:
         if sorted(idx) != list(range(n)):
             raise BadMessage("name", f"joint names repeat: {list(key)}")
         perm = [idx.index(k) for k in range(n)]  # model joint k is the message's entry perm[k]
+        if len(self._perm) >= self.max_orders:
+            self._perm.clear()
         self._perm[key] = perm
         return perm
 
 
-def _vector(msg: dict, key: str, n: int) -> list[float]:
+_NUMBER_TYPES = frozenset((float, int))  # not bool (an int subclass, not a joint value): type() is exact
+
+
+def _vector(msg: dict, key: str, n: int) -> list:
     v = msg.get(key)
-    if not isinstance(v, list) or len(v) != n:
+    if type(v) is not list or len(v) != n:
         raise BadMessage(key, f"expected a list of {n} numbers, got {_describe(v)}")
-    return [_number(key, x) for x in v]
+    if not _NUMBER_TYPES.issuperset(map(type, v)):  # one C-level pass; the offender found only when there is one
+        x = next(x for x in v if type(x) not in _NUMBER_TYPES)
+        raise BadMessage(key, f"expected numbers, got {x!r}"[:200])
+    return v
 
 
 def _number(key: str, x) -> float:
-    if type(x) not in (float, int):  # bool is an int subclass, not a joint value
+    if type(x) not in _NUMBER_TYPES:
         raise BadMessage(key, f"expected numbers, got {x!r}"[:200])
     try:
         x = float(x)
@@ -110,27 +140,47 @@ def _describe(v) -> str:
     return f"{len(v)} entries" if isinstance(v, list) else ("nothing" if v is None else type(v).__name__)
 
 
-def joint_state(msg, order: JointOrder) -> tuple[float | None, list[float], list[float]]:
+def joint_state(msg, order: JointOrder) -> tuple[float | None, list[float]]:
     """A decoded message ``{"t": s, "name": [n], "q": [n], "qd": [n]}`` (n joints of ``order``'s
-    robot) -> (stamp, q, qd) in the model's joint order. Raises ``BadMessage``."""
-    if not isinstance(msg, dict):
+    robot) -> (stamp, x), x the stacked (q, qd), 2n floats in the model's joint order. Not yet
+    checked for finite values or limits (``ThresholdEstimator.state_fault``). Raises ``BadMessage``.
+    Plain floats, no numpy: numpy's per-call cost dominates a message this small when the caches are cold."""
+    if type(msg) is not dict:
         raise BadMessage("json", "not a JSON object")
-    q, qd = _vector(msg, "q", order.n), _vector(msg, "qd", order.n)
+    n = order.n
+    q, qd = _vector(msg, "q", n), _vector(msg, "qd", n)
+    try:
+        x = list(map(float, q + qd))
+    except OverflowError:  # an integer beyond float range
+        raise BadMessage("nonfinite", "q or qd has a value beyond float range") from None
     names = msg.get("name")
     if names is not None:
-        perm = order.permutation(names)
-        q, qd = [q[i] for i in perm], [qd[i] for i in perm]
+        x = [x[i] for i in order.stacked(names)]
     t = msg.get("t")
     if t is not None:
         try:
             t = _number("t", t)
         except BadMessage:
-            raise BadMessage("t", f"expected a finite number of seconds, got {t!r}"[:200]) from None
-    return t, q, qd
+            t = None
+        # every sender's clock (a controller's uptime, epoch or monotonic time) reads >= 0
+        if t is None or t < 0.0:
+            raise BadMessage("t", f"expected a finite, non-negative number of seconds, got {msg.get('t')!r}"[:200])
+    return t, x
 
 
-def _finite_list(a) -> list:
-    return [x if math.isfinite(x) else None for x in a.tolist()]
+def _json_float(x) -> str:
+    """A time in full (shortest repr: a stamp is echoed exactly), null if None or not finite."""
+    return repr(float(x)) if x is not None and math.isfinite(x) else "null"
+
+
+def _json_numbers(a) -> str:
+    """A float array as the inside of a JSON list, 7 significant digits (float32's; the batch path's
+    precision), null where not finite: half the time of json.dumps's shortest repr, which was a
+    third of a reply's cost."""
+    v = a.tolist()
+    if math.isfinite(sum(v)):  # the common case: no per-value test
+        return ",".join([f"{x:.7g}" for x in v])
+    return ",".join([f"{x:.7g}" if math.isfinite(x) else "null" for x in v])
 
 
 def percentiles_us(values) -> dict:
@@ -141,10 +191,19 @@ def percentiles_us(values) -> dict:
             "max": float(a.max())}
 
 
+# Reasons for which a message reports an undefined or impossible state: the current state is dropped
+# at once (level 0), not kept until the watchdog.
+DROP_REASONS = ("nonfinite", "range", "error")
+
+
 class Loop:
-    """The deployment loop's logic, free of I/O: feed it messages (``handle``) or states
-    (``joint_state``) with their arrival times, call ``tick`` when ``next_wake`` comes; it calls
-    ``emit`` with each output line."""
+    """The deployment loop's logic, free of I/O: feed it what one wake read (``handle_batch``, or
+    ``handle`` for one message) or states (``joint_state``) with their arrival times on ``clock``,
+    call ``tick`` when ``next_wake`` comes; it calls ``emit`` with each output line.
+
+    Of what one wake read only the newest good state is evaluated; every message is still decoded
+    and checked, so each malformed one is counted. A state older than the watchdog (``max_age_s``
+    after its arrival) when its answer is ready is not used: no reply marked fresh rests on it."""
 
     def __init__(self, estimator, emit: Callable[[str], None], *, rate_hz: float = D.SERVE_RATE_HZ,
                  per_message: bool = False, stamp_max_age_s: float | None = None,
@@ -157,8 +216,9 @@ class Loop:
         self.clock = clock
         self.log = log or (lambda text: print(f"skinjax serve: {text}", file=sys.stderr, flush=True))
         self.order = JointOrder(estimator.joint_names)
+        self.n = self.order.n
         self.out = None  # latest output from a fresh state
-        self.fresh_at_s: float | None = None  # host arrival time of that state
+        self.fresh_at_s: float | None = None  # arrival time of that state
         self.stamp_s: float | None = None
         self.last_stamp_s: float | None = None
         self.stale = True  # no state yet: level 0
@@ -166,6 +226,7 @@ class Loop:
         self.counts = collections.Counter()
         self.malformed = collections.Counter()
         self.latency_s = collections.deque(maxlen=D.LATENCY_WINDOW)
+        self.largest_batch = 0  # most messages read in one wake
         self.seq = 0
         self.latency_is = "arrival to reply sent" if per_message else "arrival to update done"
         self.log("every pad at level 0 until the first joint state")
@@ -173,45 +234,110 @@ class Loop:
     # ---- input
     def handle(self, data: bytes, arrival_s: float) -> None:
         """One datagram or line. Never raises: whatever goes wrong with a message is counted."""
-        self.counts["messages"] += 1
-        try:
-            if len(data) > self.max_bytes:
-                raise BadMessage("oversize", f"more than {self.max_bytes} bytes")
+        self.handle_batch(((data, arrival_s),))
+
+    def handle_batch(self, items) -> None:
+        """What one wake read, oldest first: (bytes, arrival time) pairs. Each is decoded and checked
+        (and counted if malformed); the newest good state is evaluated, those before it are superseded.
+        Never raises."""
+        newest = None
+        n = 0
+        for data, arrival_s in items:
+            n += 1
             try:
-                msg = json.loads(data)
-            except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError; deep nesting recurses
-                raise BadMessage("json", "not valid JSON") from None
-            stamp, q, qd = joint_state(msg, self.order)
-            self.joint_state(stamp, q, qd, arrival_s)
-        except BadMessage as e:
-            self.bad(e, arrival_s)
-        except Exception as e:  # a case the checks above missed: fail safe and keep serving
-            self.bad(BadMessage("error", f"{type(e).__name__}: {e}"[:200]), arrival_s)
+                state = self._decode(data, arrival_s)
+            except BadMessage as e:
+                newest = self._reject(e, arrival_s, newest)
+                continue
+            except Exception as e:  # a case the checks missed: fail safe and keep serving
+                newest = self._reject(BadMessage("error", f"{type(e).__name__}: {e}"[:200]), arrival_s, newest)
+                continue
+            if state is not None:
+                if newest is not None:
+                    self.counts["superseded"] += 1
+                newest = state
+        self.counts["messages"] += n
+        if n > self.largest_batch:
+            self.largest_batch = n
+        if newest is not None:
+            self._use(*newest)
 
-    def bad(self, e: BadMessage, arrival_s: float) -> None:
-        n = self.malformed[e.reason] = self.malformed[e.reason] + 1
-        if n == 1 or math.log10(n).is_integer():  # the first, then at 10, 100, ...
-            self.log(f"malformed message ({e.detail}); skipped, {n} of this kind so far")
-        if e.reason in ("nonfinite", "error"):  # an undefined state: do not keep the old one
-            self._enter_stale(arrival_s, "a non-finite joint state" if e.reason == "nonfinite" else
-                              "a message that could not be handled")
+    def _decode(self, data: bytes, arrival_s: float):
+        if len(data) > self.max_bytes:
+            raise BadMessage("oversize", f"more than {self.max_bytes} bytes")
+        try:
+            msg = json.loads(data)
+        except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError; deep nesting recurses
+            raise BadMessage("json", "not valid JSON") from None
+        stamp, x = joint_state(msg, self.order)
+        return self._admit(stamp, x, arrival_s)
 
-    def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
-        """A well-formed state (one finite angle and velocity per joint, in the model's order)."""
+    def _admit(self, stamp, x, arrival_s: float):
+        """A decoded state (stacked q, qd) -> (stamp, x, arrival) if it is a state the robot can be in
+        and a new sample; None for a repeated or stale stamp. Raises ``BadMessage``."""
+        fault = self.est.state_fault(x)
+        if fault is not None:
+            raise BadMessage(*fault)
         if stamp is not None:
             last = self.last_stamp_s
             if last is not None and last - D.STAMP_RESET_S < stamp <= last:
                 self.counts["repeated_stamps"] += 1  # the same sample again, or out of order: not fresh
-                return
+                return None
             if last is not None and stamp <= last:
                 self.counts["stamp_resets"] += 1  # the sender's clock restarted (a rebooted controller)
             self.last_stamp_s = stamp
             if self.stamp_max_age_s is not None and time.time() - stamp > self.stamp_max_age_s:
                 self.counts["stale_stamps"] += 1  # epoch stamps only (--stamp-max-age)
-                return
-        q, qd = np.array(q, np.float64), np.array(qd, np.float64)
-        self.out = self.est.update_valid(q, qd)  # checked: n finite values each
-        self.fresh_at_s, self.stamp_s = arrival_s, stamp
+                return None
+        return stamp, x, arrival_s
+
+    def _reject(self, e: BadMessage, arrival_s: float, newest):
+        """A malformed message within a batch; what stays the newest state after it."""
+        if e.reason in DROP_REASONS and newest is not None:
+            self.counts["superseded"] += 1  # an undefined state came after it: it is not the robot's now
+            newest = None
+        self.bad(e, arrival_s)
+        return newest
+
+    def bad(self, e: BadMessage, arrival_s: float) -> None:
+        n = self.malformed[e.reason] = self.malformed[e.reason] + 1
+        if n == 1 or math.log10(n).is_integer():  # the first, then at 10, 100, ...
+            self.log(f"malformed message ({e.detail}); skipped, {n} of this kind so far")
+        if e.reason in DROP_REASONS:  # an undefined or impossible state: do not keep the old one
+            self._enter_stale(arrival_s, {"nonfinite": "a non-finite joint state",
+                                          "range": "a joint state outside the robot's limits"}.get(
+                                              e.reason, "a message that could not be handled"))
+
+    def joint_state(self, stamp, q, qd, arrival_s: float) -> None:
+        """One state in the model's order (a trace's row, an RTDE sample): the checks of a message
+        (finite, within the robot's limits, a new stamp), then evaluated. Never raises."""
+        try:
+            state = self._admit(stamp, [*map(float, q), *map(float, qd)], arrival_s)
+        except BadMessage as e:
+            self.bad(e, arrival_s)
+            return
+        except Exception as e:
+            self.bad(BadMessage("error", f"{type(e).__name__}: {e}"[:200]), arrival_s)
+            return
+        if state is not None:
+            self._use(*state)
+
+    def _use(self, stamp, x, arrival_s: float) -> None:
+        """Evaluate the newest good state, unless it is older than the watchdog before or after."""
+        now = self.clock()
+        if now - arrival_s >= self.max_age_s:
+            self._late(now, arrival_s)
+            return
+        try:
+            out = self.est.update_valid(x[:self.n], x[self.n:])
+        except Exception as e:  # fail safe and keep serving
+            self.bad(BadMessage("error", f"{type(e).__name__}: {e}"[:200]), arrival_s)
+            return
+        done = self.clock()
+        if done - arrival_s >= self.max_age_s:  # the update itself took it past the watchdog
+            self._late(done, arrival_s)
+            return
+        self.out, self.fresh_at_s, self.stamp_s = out, arrival_s, stamp
         self.counts["fresh"] += 1
         if self.stale:
             self.stale = False
@@ -220,8 +346,15 @@ class Loop:
             else:
                 self.log("first joint state")
         if self.per_message:
-            self._emit(self.out, True, arrival_s)
+            self._emit(out, True, done)
         self.latency_s.append(self.clock() - arrival_s)
+
+    def _late(self, now_s: float, arrival_s: float) -> None:
+        n = self.counts["late"] = self.counts["late"] + 1
+        if n == 1 or math.log10(n).is_integer():
+            self.log(f"a joint state was {(now_s - arrival_s) * 1e3:.0f} ms old when it could be answered (the "
+                     f"watchdog allows {self.max_age_s * 1e3:.0f} ms); not used, {n} so far")
+        self._watchdog(now_s)
 
     # ---- timers
     def next_wake(self, now_s: float) -> float:
@@ -232,10 +365,13 @@ class Loop:
             wake = min(wake, self.fresh_at_s + self.max_age_s)
         return wake
 
-    def tick(self, now_s: float) -> None:
-        """The watchdog, and the output of a rate period that has come."""
+    def _watchdog(self, now_s: float) -> None:
         if not self.stale and now_s - self.fresh_at_s >= self.max_age_s:
             self._enter_stale(now_s, f"no fresh joint state for {(now_s - self.fresh_at_s) * 1e3:.0f} ms")
+
+    def tick(self, now_s: float) -> None:
+        """The watchdog, and the output of a rate period that has come."""
+        self._watchdog(now_s)
         if self.next_tick_s is None or now_s >= self.next_tick_s:
             if self.stale:
                 self._emit(None, False, now_s)
@@ -259,28 +395,33 @@ class Loop:
             self.counts["failsafe_replies"] += 1
         self.seq += 1
         self.counts["replies"] += 1
-        self._emit_line(json.dumps({
-            "seq": self.seq, "t_s": t_s, "stamp_s": self.stamp_s if fresh else None, "fresh": fresh,
-            "levels": out.levels.tolist(), "force_n": _finite_list(out.force_n),
-            "effective_mass_kg": _finite_list(out.effective_mass_kg), "speed_m_s": _finite_list(out.speed_m_s),
-        }, separators=(",", ":")))
+        # written out rather than json.dumps'd: the same object, in half the time (t_s and stamp_s
+        # in full: they are times, and a stamp is echoed exactly)
+        self._emit_line(
+            f'{{"seq":{self.seq},"t_s":{_json_float(t_s)},"stamp_s":{_json_float(self.stamp_s if fresh else None)},'
+            f'"fresh":{"true" if fresh else "false"},"levels":[{",".join(map(str, out.levels.tolist()))}],'
+            f'"force_n":[{_json_numbers(out.force_n)}],"effective_mass_kg":[{_json_numbers(out.effective_mass_kg)}],'
+            f'"speed_m_s":[{_json_numbers(out.speed_m_s)}]}}')
+
+    COUNTS = ("messages", "fresh", "superseded", "late", "kernel_dropped", "replies", "failsafe_replies",
+              "stale_episodes", "stale_stamps", "repeated_stamps", "stamp_resets")
 
     def finish(self, now_s: float, why: str) -> dict:
         """The last line (every pad at level 0: whoever reads it must not keep an old answer) and
         the statistics."""
         self.stamp_s = None
         self._emit(None, False, now_s)
-        stats = {"stopped": why, **{k: self.counts[k] for k in (
-            "messages", "fresh", "replies", "failsafe_replies", "stale_episodes", "stale_stamps", "repeated_stamps",
-            "stamp_resets")},
-            "malformed": sum(self.malformed.values()), "malformed_by_reason": dict(self.malformed),
-            "latency_us": percentiles_us(self.latency_s), "latency_is": self.latency_is}
+        stats = {"stopped": why, **{k: self.counts[k] for k in self.COUNTS}, "largest_batch": self.largest_batch,
+                 "malformed": sum(self.malformed.values()), "malformed_by_reason": dict(self.malformed),
+                 "latency_us": percentiles_us(self.latency_s), "latency_is": self.latency_is}
         lat = stats["latency_us"]
         summary = (f"stopped ({why}): {stats['messages']} messages, {stats['replies']} replies; "
                    + (f"latency p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, max {lat['max']:.0f} us "
                       f"({stats['latency_is']}); " if lat["n"] else "")
                    + f"{stats['malformed']} malformed, {stats['stale_episodes']} stale episodes, "
-                     f"{stats['stale_stamps'] + stats['repeated_stamps']} stale or repeated stamps")
+                     f"{stats['stale_stamps'] + stats['repeated_stamps']} stale or repeated stamps, "
+                     f"{stats['superseded']} superseded by newer states, {stats['late']} too old to answer, "
+                     f"{stats['kernel_dropped']} dropped by the kernel (receive buffer full)")
         self.log(summary)
         print("skinjax serve: stats " + json.dumps(stats), file=sys.stderr, flush=True)
         return stats
@@ -313,8 +454,24 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+# Linux socket options Python does not name (asm-generic values; the few architectures with other
+# numbers get no kernel times and fall back to the read's time, which the log says).
+SO_TIMESTAMPNS = 35  # each datagram's kernel receive time (CLOCK_REALTIME), a struct timespec
+SO_RXQ_OVFL = 40  # the count of datagrams the kernel dropped because the receive buffer was full
+_TIMESPEC = struct.Struct("@ll")
+_UINT32 = struct.Struct("@I")
+_KERNEL_TIMES = sys.platform == "linux" and platform.machine().lower().rstrip("0123456789") not in (
+    "sparc", "parisc", "alpha", "mips")
+
+
 class UdpSource:
-    def __init__(self, host: str, port: int, max_bytes: int):
+    """Datagrams on a UDP socket. Every wake reads all that is queued (up to ``drain_max``), each with
+    its kernel receive time: a burst is answered by its newest state, and a state that sat in the
+    queue is judged by its real age."""
+
+    drain_max = 256  # datagrams per wake at most (~4 ms of checks): a flood must not starve the timers
+
+    def __init__(self, host: str, port: int, max_bytes: int, log: Callable[[str], None] | None = None):
         self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
@@ -324,6 +481,18 @@ class UdpSource:
         self.bufsize = max_bytes + 1  # one byte more shows an oversize datagram
         self.eof = False
         self.name = "udp {}:{}".format(*self.sock.getsockname()[:2])
+        self.kernel_times = False
+        if _KERNEL_TIMES:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                self.kernel_times = self.sock.getsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS) == 1
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            except OSError:
+                pass
+        if not self.kernel_times:
+            (log or (lambda t: print(f"skinjax serve: {t}", file=sys.stderr, flush=True)))(
+                "no kernel receive times on this system: a datagram's age is judged from when it is read")
+        self.ancsize = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_UINT32.size)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -331,20 +500,47 @@ class UdpSource:
     def close(self) -> None:
         self.sock.close()
 
-    burst = 64  # datagrams per wake at most: a flood must not starve the watchdog and the rate
-
     def read(self, loop: Loop) -> None:
-        for _ in range(self.burst):
+        recvmsg, bufsize, ancsize = self.sock.recvmsg, self.bufsize, self.ancsize
+        got = []
+        for _ in range(self.drain_max):
             try:
-                data = self.sock.recv(self.bufsize)
+                data, anc, _flags, _addr = recvmsg(bufsize, ancsize)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # e.g. ICMP port unreachable from an earlier reply: not input
                 continue
-            loop.handle(data, loop.clock())
+            got.append((data, anc))
+        if not got:
+            return
+        # both clocks read together, after the reads: a kernel (realtime) time becomes an age, then a
+        # time on the loop's monotonic clock. A realtime clock stepped back reads as age 0 (as read
+        # now); stepped forward, as old (level 0): never younger than it is, bar the step back.
+        now_real, now = time.time(), loop.clock()
+        items = []
+        for data, anc in got:
+            arrival = now
+            for level, kind, value in anc:
+                if level != socket.SOL_SOCKET:
+                    continue
+                if kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                    sec, ns = _TIMESPEC.unpack_from(value)
+                    age = now_real - (sec + ns * 1e-9)
+                    if age > 0.0:
+                        arrival = now - age
+                elif kind == SO_RXQ_OVFL and len(value) >= _UINT32.size:
+                    loop.counts["kernel_dropped"] = _UINT32.unpack_from(value)[0]  # cumulative, since the bind
+            items.append((data, arrival))
+        loop.handle_batch(items)
 
 
 class StdinSource:
+    """JSON lines on stdin. Every wake reads all that is buffered (up to ``drain_chunks`` reads):
+    the lines of one wake are one batch, answered by its newest state. A pipe has no receive time:
+    a line's age is judged from the read."""
+
+    drain_chunks = 4  # 64 KiB reads per wake at most (a pipe holds 64 KiB): ~20 ms of checks
+
     def __init__(self, max_bytes: int, stream=None):
         self.fd = (stream or sys.stdin.buffer).fileno()
         self.was_blocking = os.get_blocking(self.fd)
@@ -362,32 +558,42 @@ class StdinSource:
         os.set_blocking(self.fd, self.was_blocking)
 
     def read(self, loop: Loop) -> None:
-        try:
-            chunk = os.read(self.fd, 1 << 16)
-        except (BlockingIOError, InterruptedError):
+        chunks = []
+        for _ in range(self.drain_chunks):
+            try:
+                chunk = os.read(self.fd, 1 << 16)
+            except (BlockingIOError, InterruptedError):
+                break
+            if not chunk:
+                self.eof = True
+                chunks.append(b"\n")  # a last line without its newline still counts
+                break
+            chunks.append(chunk)
+        if not chunks:
             return
-        if not chunk:
-            self.eof = True
-            chunk = b"\n"  # a last line without its newline still counts
         now = loop.clock()
-        self.buf += chunk
-        *lines, self.buf = self.buf.split(b"\n")
-        for line in lines:
-            if self.skipping:
-                self.skipping = False
-                continue
-            if line.strip():
-                loop.handle(line, now)
-        if len(self.buf) > self.max_bytes and not self.skipping:
-            loop.handle(self.buf, now)  # counted as oversize
-            self.buf, self.skipping = b"", True
-        elif self.skipping:
-            self.buf = b""
+        lines = []
+        for chunk in chunks:
+            self.buf += chunk
+            *complete, self.buf = self.buf.split(b"\n")
+            for line in complete:
+                if self.skipping:
+                    self.skipping = False
+                    continue
+                if line.strip():
+                    lines.append((line, now))
+            if len(self.buf) > self.max_bytes and not self.skipping:
+                lines.append((self.buf, now))  # counted as oversize
+                self.buf, self.skipping = b"", True
+            elif self.skipping:
+                self.buf = b""
+        loop.handle_batch(lines)
 
 
 class RtdeSource:
     """A UR controller through ``ur_rtde``'s receive interface (actual_q, actual_qd, timestamp only).
-    Polled; its timestamp is the controller's uptime, so freshness is "the stamp advanced"."""
+    Polled; its timestamp is the controller's uptime, so freshness is "the stamp advanced", and a
+    sample's arrival is the poll that saw it advance."""
 
     poll_s = 0.002
 
@@ -428,13 +634,14 @@ class RtdeSource:
                    "qd": [float(x) for x in self.r.getActualQd()]}
         except Exception:  # a connection lost between the calls: nothing fresh, the watchdog decides
             return
+        # ur_rtde keeps only the controller's newest sample: each poll is a batch of one
         loop.counts["messages"] += 1
         try:
-            stamp, q, qd = joint_state(msg, loop.order)
+            stamp, x = joint_state(msg, loop.order)
         except BadMessage as e:
             loop.bad(e, now)
             return
-        loop.joint_state(stamp, q, qd, now)
+        loop.joint_state(stamp, x[:loop.n], x[loop.n:], now)
 
 
 def run_loop(loop: Loop, source) -> dict:
@@ -516,7 +723,7 @@ def read_trace(path: str, n_joints: int = 6):
 def replay(loop: Loop, df, speed: float = 1.0) -> dict:
     """Feed a trace through ``loop`` on the trace's clock. At a rate, the output of a period is the
     state of the first row in it, as the rollout latches its policy (``rollout.common.crossed``);
-    rows whose state is malformed go through the same checks as live messages."""
+    every row goes through the same checks as a live state (finite, within the robot's limits)."""
     t = df["t_s"].to_numpy(np.float64)
     trace_q, trace_qd = trace_columns(loop.order.n)
     Q, QD = df[list(trace_q)].to_numpy(np.float64), df[list(trace_qd)].to_numpy(np.float64)
@@ -534,12 +741,11 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
         if prev is not None and ti - prev > loop.max_age_s and not loop.stale:
             loop.tick(prev + loop.max_age_s + 1e-9)  # a gap in the trace: the watchdog's answer
         clock_t[0] = ti
-        loop.counts["messages"] += 1
-        q, qd = Q[i].tolist(), QD[i].tolist()
-        if not all(map(math.isfinite, q + qd)) or not math.isfinite(ti):
+        loop.counts["messages"] += 1  # each row arrives at its t_s: a batch of one, its age 0 on the trace's clock
+        if not math.isfinite(ti):
             loop.bad(BadMessage("nonfinite", f"row {i} has a non-finite value"), ti)
         else:
-            loop.joint_state(None, q, qd, ti)
+            loop.joint_state(None, Q[i], QD[i], ti)  # the checks of a live state: finite, within the limits
         due = prev is None or math.floor(ti * rate + 1e-4) != math.floor(prev * rate + 1e-4)
         if due and not loop.per_message:
             loop.next_tick_s = None
@@ -602,6 +808,10 @@ def main(args) -> int:
             sys.stdout.flush()
 
     est.update(est.start_pose_rad, np.zeros(est.n_joints))  # one-time costs (the jitted path compiles) first
+    # the heap so far (JAX, MuJoCo, pandas: ~10^6 objects) out of the collector's reach: a full
+    # collection walking it would stall a reply for milliseconds; what the loop allocates is still collected
+    gc.collect()
+    gc.freeze()
     source = None
     if args.stdin:
         source = StdinSource(args.max_bytes)

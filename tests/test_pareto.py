@@ -121,3 +121,121 @@ def test_summary_keeps_a_setting_with_only_nonfinite_rollouts():
                          "exceeded_limit": [False, False], "reacted": [True, False], "nonfinite": [False, True]})
     s = pareto.summarize(rows, ["policy"]).set_index("policy")
     assert s.loc["b", "n"] == 0 and s.loc["b", "n_nonfinite"] == 1
+
+
+# ----------------------------------------------------------------------------- `skinjax pareto` on a run directory
+RUN = """
+name = "p"
+reps = 2
+[axes]
+policy = ["uniform", "effective_mass"]
+v_max_m_s = [0.4, 0.8]
+[fixed]
+scenario = "+y:hand"
+"""  # 8 rows: chunks of 3, 3 and 2
+
+
+def fake_rows(df):
+    """Result rows without physics: the frame and every result column in its dtype."""
+    from skinjax import rollout
+
+    n = len(df)
+    m = {c: np.full(n, 0.5) for c in rollout.METRIC_COLUMNS}
+    for c in ("n_detections", "n_interruptions", "n_continued", "contact_pad", "target_pad", "level_at_impact"):
+        m[c] = np.zeros(n, np.int32)
+    for c in ("reacted", "contact", "exceeded_limit", "timed_out", "nonfinite"):
+        m[c] = np.zeros(n, bool)
+    m["contact"][:] = True
+    m["total_time_s"] = 2.05 / df["v_max_m_s"].to_numpy() + 1.0
+    m["peak_force_n"] = 300 * df["v_max_m_s"].to_numpy()
+    return pd.concat([df.reset_index(drop=True), pd.DataFrame(m)], axis=1)
+
+
+def fake_run(tmp_path, chunk=3):
+    """A sweep directory as `skinjax sweep` leaves it (spec, grid, chunks), written directly."""
+    from skinjax.sweeps import spec as S
+
+    frame = S.parse(RUN).frame
+    out = tmp_path / "run"
+    (out / "chunks").mkdir(parents=True)
+    (out / "spec.toml").write_text(RUN)
+    frame.assign(grid_hash="0", chunk_size=chunk, backend="mujoco").to_parquet(out / "grid.parquet", index=False)
+    rows = fake_rows(frame)
+    for c in range(-(-len(frame) // chunk)):
+        rows.iloc[c * chunk:(c + 1) * chunk].to_parquet(out / "chunks" / f"{c:05d}.parquet", index=False)
+    return out, rows
+
+
+def pareto_cli(capsys, *argv):
+    from skinjax import cli
+
+    rc = cli.main(["pareto", *map(str, argv)])
+    o = capsys.readouterr()
+    return rc, o.out, o.err
+
+
+def refused(rc, err, *says):
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("skinjax: error: DIR: "), err
+    for s in says:
+        assert s in err, err
+
+
+def test_pareto_of_a_whole_run(tmp_path, capsys):
+    out, rows = fake_run(tmp_path)
+    rc, o, e = pareto_cli(capsys, out)
+    assert rc == 0 and "partial" not in o, e
+    summary = pd.read_csv(out / "pareto" / "summary.csv")
+    assert summary["n"].sum() == 8 and summary["tasks_per_hour"].notna().all()
+    assert "Partial" not in (out / "pareto" / "answer.md").read_text()
+
+
+def test_pareto_refuses_a_garbage_grid(tmp_path, capsys):
+    out, _ = fake_run(tmp_path)
+    (out / "grid.parquet").write_bytes(b"garbage, not parquet")
+    refused(*pareto_cli(capsys, out)[::2], f"cannot read {out / 'grid.parquet'} (ArrowInvalid", "rewrite it")
+    assert not (out / "pareto").exists()
+
+
+@pytest.mark.parametrize("how, says", [
+    ("another run's", ["00001.parquet lacks columns ['policy']", "delete it and rerun to recompute it"]),
+    ("no total_time_s", ["00001.parquet lacks columns ['total_time_s']"]),
+    ("none has total_time_s", ["00000.parquet lacks columns ['total_time_s']"]),
+    ("garbage", ["00001.parquet is damaged (ArrowInvalid"]),
+    ("empty", ["00001.parquet is empty (0 bytes)"]),
+    ("stray", ["00007.parquet is not one of this run's 3 chunks"]),
+    ("older", ["00000.parquet and", "00001.parquet have different columns (['n_continued'] in one only"]),
+])
+def test_pareto_refuses_chunks_of_another_schema_or_damaged(tmp_path, capsys, how, says):
+    """A chunk whose columns differ (another run's, one without total_time_s) would be concatenated
+    into NaN (productivity NaN, counts cast from NaN): it is named instead, and nothing written."""
+    out, rows = fake_run(tmp_path)
+    chunk = out / "chunks" / "00001.parquet"
+    if how == "another run's":
+        rows.iloc[3:6].rename(columns={"policy": "threshold_policy"}).to_parquet(chunk)
+    elif how == "no total_time_s":
+        rows.iloc[3:6].drop(columns="total_time_s").to_parquet(chunk)
+    elif how == "none has total_time_s":
+        for c, p in enumerate(sorted((out / "chunks").iterdir())):
+            rows.iloc[3 * c:3 * c + 3].drop(columns="total_time_s").to_parquet(p)
+    elif how == "garbage":
+        chunk.write_bytes(b"PAR1 garbage")
+    elif how == "empty":
+        chunk.write_bytes(b"")
+    elif how == "stray":
+        rows.iloc[:3].to_parquet(out / "chunks" / "00007.parquet")
+    elif how == "older":  # a result column pareto does not read, but the other chunks have
+        rows.iloc[3:6].drop(columns="n_continued").to_parquet(chunk)
+    refused(*pareto_cli(capsys, out)[::2], *says)
+    assert not (out / "pareto").exists()
+
+
+def test_pareto_of_an_unfinished_run_only_when_asked_and_says_how_partial(tmp_path, capsys):
+    out, rows = fake_run(tmp_path)
+    (out / "chunks" / "00001.parquet").unlink()  # a shard still running, or a killed run
+    refused(*pareto_cli(capsys, out)[::2], "is unfinished (2/3 chunks, 5/8 rows done; missing chunks 00001)",
+            "--partial")
+    assert not (out / "pareto").exists()
+    rc, o, e = pareto_cli(capsys, out, "--partial")
+    assert rc == 0 and "partial: 2/3 chunks, 5/8 rows done" in o, (o, e)
+    assert pd.read_csv(out / "pareto" / "summary.csv")["n"].sum() == 5
+    assert "**Partial run**: 2/3 chunks, 5/8 rows done" in (out / "pareto" / "answer.md").read_text()

@@ -68,6 +68,10 @@ BAD_MESSAGES = {
     "inf in q": (np.where(np.arange(6) == 0, np.inf, START_POSE_RAD), QD),
     "NaN in qd": (START_POSE_RAD, np.where(np.arange(6) == 4, np.nan, QD)),
     "-inf in qd": (START_POSE_RAD, np.where(np.arange(6) == 1, -np.inf, QD)),
+    # finite, but no state the arm can be in: outside the joint range or the speed limits (state_fault)
+    "q = 1e308": (np.full(6, 1e308), QD),
+    "a joint at 1e6 rad": (np.where(np.arange(6) == 2, 1e6, START_POSE_RAD), QD),
+    "a speed 25x the limit": (START_POSE_RAD, np.where(np.arange(6) == 1, 50.0, QD)),
 }
 
 
@@ -84,3 +88,63 @@ def test_malformed_or_nonfinite_message_gives_level_0(estimators, what, policy, 
     ref = batch_reference(est, START_POSE_RAD, QD)
     good = est.update(START_POSE_RAD, QD, stamp_s=NOW_S, now_s=NOW_S)
     assert np.asarray(good.levels).tolist() == np.asarray(ref.levels).tolist()
+
+
+@pytest.mark.parametrize("robot", ["nominal", "iiwa14"])
+def test_state_limits_are_the_robots_with_the_stated_margins(robot):
+    est = realtime.ThresholdEstimator("effective_mass", robot=robot)
+    r, n = est.meta.description, est.n_joints
+    ids = [mujoco.mj_name2id(est.m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in est.joint_names]
+    np.testing.assert_allclose(est.state_lo[:n], est.m.jnt_range[ids, 0] - realtime.JOINT_RANGE_MARGIN_RAD)
+    np.testing.assert_allclose(est.state_hi[:n], est.m.jnt_range[ids, 1] + realtime.JOINT_RANGE_MARGIN_RAD)
+    np.testing.assert_allclose(est.m.jnt_range[ids, 1], r.joint_range_rad, rtol=1e-5)  # the description's
+    qd_max = np.asarray(r.velocity_limit_rad_s) * (1 + realtime.VELOCITY_LIMIT_MARGIN)
+    np.testing.assert_allclose(est.state_hi[n:], qd_max)
+    np.testing.assert_allclose(est.state_lo[n:], -qd_max)
+    q0, qd = est.start_pose_rad, np.zeros(n)
+    assert est.state_fault(np.concatenate([q0, qd])) is None
+    for k in range(2 * n):  # each bound, just inside and just outside
+        for side, bound in ((1, est.state_hi[k]), (-1, est.state_lo[k])):
+            x = np.concatenate([q0, qd])
+            x[k] = bound - side * 1e-6
+            assert est.state_fault(x) is None
+            x[k] = bound + side * 1e-6
+            assert est.state_fault(x)[0] == "range"
+    x = np.concatenate([q0, qd])
+    x[n] = np.nan
+    assert est.state_fault(x)[0] == "nonfinite"
+
+
+def test_thresholds_command_refuses_an_impossible_state(capsys):
+    """A typed state the arm cannot be in is refused (one line, exit 2); the live loop, which must
+    not stop, answers the same state with level 0 (tests/test_serve.py)."""
+    from skinjax.cli import main
+
+    for q, qd, field in (("1e308," * 5 + "1e308", "0.4,1.2,-1.6,0.8,0.6,0.4", "--q"),
+                         ("0.143,-1.785,1e6,-0.338,0.142,-0.032", "0.4,1.2,-1.6,0.8,0.6,0.4", "--q"),
+                         ("0.143,-1.785,2.148,-0.338,0.142,-0.032", "0.4,50,-1.6,0.8,0.6,0.4", "--qd")):
+        assert main(["thresholds", "--policy", "effective_mass", "--q", q, "--qd", qd, "--json"]) == 2
+        cap = capsys.readouterr()
+        err = cap.err.strip().splitlines()
+        assert cap.out == "" and len(err) == 1 and err[0].startswith(f"skinjax: error: {field}: "), err
+    assert main(["thresholds", "--policy", "effective_mass", "--q", "0.143,-1.785,2.148,-0.338,0.142,-0.032",
+                 "--qd", "0.4,1.2,-1.6,0.8,0.6,0.4", "--json"]) == 0
+
+
+@pytest.mark.parametrize("kw, field", [
+    ({"human_mass_kg": 1e300}, "--human-mass"), ({"human_mass_kg": 500.1}, "--human-mass"),
+    ({"human_mass_kg": 0.0}, "--human-mass"), ({"stiffness_n_m": 1e300}, "--stiffness"),
+    ({"force_limit_n": 1e300}, "--force-limit"), ({"force_limit_n": float("nan")}, "--force-limit"),
+    ({"force_limit_n": "280"}, "--force-limit"), ({"human_mass_kg": True}, "--human-mass"),
+])
+def test_parameters_take_the_parameter_tables_ranges(kw, field):
+    from skinjax import params as P
+    from skinjax.errors import InputError
+
+    with pytest.raises(InputError) as e:
+        realtime.ThresholdEstimator("effective_mass", **kw)
+    assert e.value.field == field
+    col = P.COLUMNS[next(iter(kw))]
+    if isinstance(next(iter(kw.values())), float):
+        assert col.valid_range() in e.value.reason  # the one table's range, named in the error
+    realtime.ThresholdEstimator("effective_mass", **{next(iter(kw)): col.hi})  # its upper end is allowed

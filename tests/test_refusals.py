@@ -169,3 +169,10 @@ def test_an_os_error_while_writing_is_one_line(capsys, tmp_path, monkeypatch):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and err[0].startswith("skinjax: error: ")
     assert "No space left" in err[0] and "r.parquet" in err[0]
+
+
+def test_an_empty_sweep_spec_is_refused(capsys, tmp_path):
+    spec = tmp_path / "empty.toml"
+    spec.write_text("# nothing yet\n")
+    line = refused(capsys, str(spec), "sweep", str(spec), "--out", str(tmp_path / "o"), "--dry-run")
+    assert "empty" in line and not (tmp_path / "o").exists()

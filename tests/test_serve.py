@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 
 import jax
 import numpy as np
@@ -184,12 +185,18 @@ BAD_MESSAGES = {
     "unknown joint name": (json.dumps({**GOOD, "name": ["a", "b", "c", "d", "e", "f"]}).encode(), "name"),
     "repeated joint name": (json.dumps({**GOOD, "name": ["elbow"] * 6}).encode(), "name"),
     "stamp not a number": (json.dumps({**GOOD, "t": "now"}).encode(), "t"),
+    "a negative stamp": (json.dumps({**GOOD, "t": -1e308}).encode(), "t"),
     "oversize datagram": (json.dumps({**GOOD, "pad": "x" * 5000}).encode(), "oversize"),
     "not UTF-8": (b"\xff\xfe\x00", "json"),
     "deeply nested JSON": (b"[" * 4000, "json"),
     "an integer beyond float range": (json.dumps({**GOOD, "q": [10**400, *GOOD["q"][1:]]}).encode(), "nonfinite"),
     "names not strings": (json.dumps({**GOOD, "name": [[1], {}, 2, 3, 4, 5]}).encode(), "name"),
+    # finite, but no state the arm can be in (its joint range, its speed limits; realtime.state_fault)
+    "q = 1e308 everywhere": (json.dumps({**GOOD, "q": [1e308] * 6}).encode(), "range"),
+    "a joint at 1e6 rad": (json.dumps({**GOOD, "q": [*GOOD["q"][:2], 1e6, *GOOD["q"][3:]]}).encode(), "range"),
+    "a speed 25x the limit": (json.dumps({**GOOD, "qd": [QD[0], 50.0, *QD[2:]]}).encode(), "range"),
 }
+DROPS_STATE = ("nonfinite", "range")  # an undefined or impossible state: level 0 at once, not at the watchdog
 
 
 def test_survives_each_bad_message_and_keeps_answering(udp):
@@ -197,7 +204,7 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
     want = udp.answer(START_POSE_RAD, QD)["levels"]
     for what, (payload, _) in BAD_MESSAGES.items():
         udp.send(payload)
-        if BAD_MESSAGES[what][1] == "nonfinite":  # an undefined state: a level-0 line before the watchdog
+        if BAD_MESSAGES[what][1] in DROPS_STATE:  # a level-0 line before the watchdog
             r = udp.recv(timeout=0.3)  # the watchdog would take 0.4 s
             assert not r["fresh"] and r["levels"] == [0] * 11, what
         assert udp.answer(START_POSE_RAD, QD)["levels"] == want, what
@@ -218,6 +225,7 @@ def test_survives_each_bad_message_and_keeps_answering(udp):
 
 
 def test_stdin_lines_and_a_last_level_0_line_at_end_of_input(capsys, monkeypatch):
+    """The lines come in one read: one batch, answered by its newest state; each line still checked."""
     lines = [json.dumps({"t": 1.0, **GOOD}), '{"q": [1, 2', json.dumps({"t": 1.0, **GOOD}),
              json.dumps({"t": 2.0, **GOOD})]  # the repeated stamp is the same sample: not fresh
     r, w = os.pipe()
@@ -229,11 +237,127 @@ def test_stdin_lines_and_a_last_level_0_line_at_end_of_input(capsys, monkeypatch
     cap = capsys.readouterr()
     out = [json.loads(x) for x in cap.out.splitlines()]
     fresh = [x for x in out if x["fresh"]]
-    assert [x["stamp_s"] for x in fresh] == [1.0, 2.0]
+    assert [x["stamp_s"] for x in fresh] == [2.0]  # t = 1 was superseded by t = 2 in the same read
     assert fresh[0]["levels"] == batch_outputs("link_velocity", [START_POSE_RAD], [QD]).levels[0].tolist()
     assert out[-1]["levels"] == [0] * 11 and not out[-1]["fresh"]
     stats = json.loads(cap.err.split("skinjax serve: stats ")[1])
     assert stats["malformed_by_reason"] == {"json": 1} and stats["repeated_stamps"] == 1
+    assert stats["messages"] == 4 and stats["superseded"] == 1 and stats["fresh"] == 1 and stats["largest_batch"] == 4
+
+
+def recv_all(sock, until=lambda r: False, timeout_s=5.0) -> list[dict]:
+    """The datagrams on ``sock`` up to the first for which ``until`` holds, or all that came within
+    ``timeout_s`` (the rate's lines never stop)."""
+    out, deadline = [], time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sock.settimeout(max(1e-3, deadline - time.monotonic()))
+        try:
+            out.append(json.loads(sock.recv(65536)))
+        except TimeoutError:
+            break
+        if until(out[-1]):
+            break
+    return out
+
+
+def test_a_flood_is_answered_by_its_newest_states_never_by_old_ones():
+    """Datagrams queued while the server could not read (stopped: the extreme of busy) are judged by
+    their kernel receive time, so none of them is answered fresh; a flood while it runs is answered
+    by its newest states only. Each message's stamp is its send time on the host's monotonic clock,
+    the server's clock too, so a reply's age is t_s - stamp_s."""
+    if not serve.UdpSource("127.0.0.1", 0, 4096, log=lambda t: None).kernel_times:
+        pytest.skip("no kernel receive times (SO_TIMESTAMPNS) here")
+    rate_hz = 25.0
+    max_age_s = 2 / rate_hz
+    s = UdpServer("--rate", str(rate_hz))
+    s.rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # keep the replies until read
+    last = [0.0]
+
+    def send(n):
+        for _ in range(n):
+            t = last[0] = max(time.monotonic(), last[0] + 1e-6)  # stamps must advance
+            s.send({"t": t, **GOOD})
+
+    try:
+        send(1)
+        assert recv_all(s.rx, until=lambda r: r["fresh"])[-1]["fresh"]
+        os.kill(s.proc.pid, signal.SIGSTOP)
+        try:
+            send(3000)  # the kernel queues what fits in the receive buffer and drops the rest
+            time.sleep(0.3)  # the queued states are older than the watchdog now
+        finally:
+            os.kill(s.proc.pid, signal.SIGCONT)
+        send(2000)  # as fast as this process can, while the server works through the queue
+        time.sleep(0.2)
+        send(1)  # one last state on an idle server: answered
+        replies = recv_all(s.rx, until=lambda r: r["fresh"] and r["stamp_s"] == last[0])
+        stats = s.stop()
+    finally:
+        if s.proc.poll() is None:
+            os.kill(s.proc.pid, signal.SIGCONT)
+            s.proc.kill()
+    fresh = [r for r in replies if r["fresh"]]
+    ages_s = np.array([r["t_s"] - r["stamp_s"] for r in fresh])
+    assert len(fresh) >= 2 and fresh[-1]["stamp_s"] == last[0]
+    # the slack: the sender's own time from reading its clock to sendto (the unfixed loop: ~0.3 s)
+    assert ages_s.max() <= max_age_s + 0.005, np.sort(ages_s)[-5:]
+    assert stats["messages"] == stats["fresh"] + stats["superseded"] + stats["late"]  # none lost or doubled
+    assert stats["late"] >= 1 and stats["superseded"] >= 100 and stats["largest_batch"] > 1
+    assert stats["stale_episodes"] >= 1 and stats["malformed"] == 0
+    assert stats["kernel_dropped"] > 0 and stats["messages"] + stats["kernel_dropped"] <= 5002  # the kernel's count
+    assert "superseded by newer states" in "".join(s.err)
+
+
+IMPOSSIBLE = {  # finite values, but no state the UR10e can be in
+    "q = 1e308 everywhere": ([1e308] * 6, QD),
+    "a joint at 1e6 rad": ([*START_POSE_RAD[:2], 1e6, *START_POSE_RAD[3:]], QD),
+    "the elbow past its range and the margin": ([*START_POSE_RAD[:2], math.pi + 0.11, *START_POSE_RAD[3:]], QD),
+    "a speed 25x the limit": (START_POSE_RAD, [QD[0], 50.0, *QD[2:]]),
+    "a speed just past the limit and the margin": (START_POSE_RAD, [2.094 * 1.51, *QD[1:]]),
+    "a speed -1e300": (START_POSE_RAD, [*QD[:5], -1e300]),
+}
+
+
+def test_an_impossible_joint_state_gives_level_0_at_once_and_is_not_fresh():
+    lines, now = [], [10.0]
+    loop = serve.Loop(realtime.ThresholdEstimator(), lines.append, per_message=True, clock=lambda: now[0],
+                      log=lambda s: None)
+    out = lambda: [json.loads(x) for x in lines]
+    for i, (what, (q, qd)) in enumerate(IMPOSSIBLE.items()):
+        now[0] += 0.01
+        loop.handle(json.dumps({"t": 2.0 * i, **GOOD}).encode(), now[0])
+        assert out()[-1]["fresh"] and out()[-1]["levels"] == [2, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1], what
+        n = len(lines)
+        loop.handle(json.dumps({"t": 2.0 * i + 1, "q": list(q), "qd": list(qd)}).encode(), now[0])
+        assert len(lines) == n + 1 and loop.stale, what  # at once, not at the watchdog
+        assert not out()[-1]["fresh"] and out()[-1]["levels"] == [0] * 11, what
+        loop.tick(now[0])  # and the rate's lines too, until a good state comes
+        assert not out()[-1]["fresh"] and out()[-1]["levels"] == [0] * 11, what
+    assert loop.malformed == {"range": len(IMPOSSIBLE)} and loop.counts["fresh"] == len(IMPOSSIBLE)
+    # within the stated margins: a state at the limits is a state (answered)
+    lim = START_POSE_RAD.copy()
+    lim[2] = math.pi + 0.09
+    loop.handle(json.dumps({"q": lim.tolist(), "qd": [2.094 * 1.49, *QD[1:]]}).encode(), now[0])
+    assert out()[-1]["fresh"]
+    # one impossible state in a batch drops the good one before it; a good one after it counts
+    good = json.dumps({**GOOD}).encode()
+    bad = json.dumps({**GOOD, "q": [1e308] * 6}).encode()
+    loop.handle_batch([(good, now[0]), (bad, now[0])])
+    assert loop.stale and not out()[-1]["fresh"]
+    loop.handle_batch([(bad, now[0]), (good, now[0])])
+    assert not loop.stale and out()[-1]["fresh"]
+    # the other inputs take the same checks: a trace's row, an RTDE sample
+    df = pd.DataFrame({"t_s": [0.0, 0.01, 0.02], **{f"q{i}_rad": [START_POSE_RAD[i]] * 3 for i in range(6)},
+                       **{f"qd{i}_rad_s": [QD[i], 50.0 if i == 1 else QD[i], QD[i]] for i in range(6)}})
+    rlines = []
+    stats = serve.replay(serve.Loop(realtime.ThresholdEstimator(), rlines.append, per_message=True,
+                                    log=lambda s: None), df, speed=0)
+    assert [json.loads(x)["fresh"] for x in rlines][:3] == [True, False, True] and stats["malformed"] == 1
+    fake = FakeRtde()
+    fake.getActualQ = lambda: [1e308] * 6
+    rtde_loop = serve.Loop(realtime.ThresholdEstimator(), rlines.append, per_message=True, log=lambda s: None)
+    serve.RtdeSource("ur", module=fake).poll(rtde_loop)
+    assert rtde_loop.malformed == {"range": 1} and rtde_loop.counts["fresh"] == 0 and rtde_loop.stale
 
 
 class FakeRtde:
@@ -376,7 +500,16 @@ BAD_CLI = [
     (["serve", "--stdin", "--max-bytes", "10"], "--max-bytes"),
     (["serve", "--stdin", "--stamp-max-age", "-1"], "--stamp-max-age"),
     (["serve", "--stdin", "--policy", "nope"], "policy"),
-    (["serve", "--stdin", "--human-mass", "-1"], "human_mass_kg"),
+    (["serve", "--stdin", "--human-mass", "-1"], "--human-mass"),
+    # the parameter table's ranges (params.COLUMNS), as simulate and sweeps apply them: no float32 overflow
+    (["serve", "--stdin", "--human-mass", "1e300"], "--human-mass"),
+    (["serve", "--stdin", "--force-limit", "1e300"], "--force-limit"),
+    (["serve", "--stdin", "--stiffness", "1e300"], "--stiffness"),
+    (["serve", "--stdin", "--human-mass", "501"], "--human-mass"),
+    (["thresholds", "--policy", "effective_mass", "--q", "0,0,0,0,0,0", "--qd", "0,0,0,0,0,0", "--human-mass",
+      "1e300"], "--human-mass"),
+    (["thresholds", "--policy", "effective_mass", "--q", "0,0,0,0,0,0", "--qd", "0,0,0,0,0,0", "--force-limit",
+      "1e300"], "--force-limit"),
     (["serve", "--replay", "/nonexistent/trace.csv"], "--replay"),
     (["run", "--speed", "-1"], "--speed"),
     (["run", "--record", "out.avi"], "--record"),
@@ -391,7 +524,9 @@ BAD_CLI = [
 
 @pytest.mark.parametrize("argv,field", BAD_CLI, ids=[" ".join(a) for a, _ in BAD_CLI])
 def test_bad_options_give_one_error_line(capsys, argv, field):
-    assert main(argv) == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused before anything casts 1e300 to float32 and overflows
+        assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"skinjax: error: {field}: "), err
 

@@ -233,14 +233,26 @@ def test_resume_after_a_kill_and_shards(tmp_path, capsys, monkeypatch):
     (["--backend", "mjx", "--workers", "2"], "--workers"),
     (["--backend", "mjx", "--impl", "bullet"], "--impl"),
     (["--backend", "mjx", "--ls-iterations", "0"], "--ls-iterations"),
+    (["--chunk-size", "0"], "--chunk-size"),  # not the default in disguise
+    (["--backend", "mujoco", "--workers", "100000"], "--workers"),  # more than the cores
 ])
 def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, field):
     out = tmp_path / "run"
     rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--out", out, *argv)
     assert rc == 2 and e.startswith(f"skinjax: error: {field}:") and e.count("\n") == 1, e
-    assert not (out / "chunks").exists()
-    if "--shard" not in argv and "--chunk-size" not in argv:  # backend options: checked before anything is written
-        assert not out.exists()
+    assert not out.exists()  # every option is checked before anything is written
+
+
+def test_workers_are_bounded_by_the_cores_this_process_may_use(tmp_path, capsys, monkeypatch):
+    from skinjax.sweeps import sweep
+
+    monkeypatch.setattr(sweep, "usable_cores", lambda: 3)
+    rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--dry-run", "--backend", "mujoco", "--workers", "4")
+    assert rc == 2 and e == "skinjax: error: --workers: must be at most 3, the cores this process may use (got 4)\n"
+    rc, o, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--dry-run", "--backend", "mujoco", "--workers", "3")
+    assert rc == 0 and "8 rollouts" in o, e
+    monkeypatch.undo()  # the real one: the affinity mask's cores
+    assert 1 <= sweep.usable_cores() <= (__import__("os").cpu_count() or 1)
 
 
 def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, capsys, monkeypatch):
@@ -462,3 +474,164 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
     (tmp_path / "b" / "grid.parquet").write_bytes(b"not parquet")
     with pytest.raises(InputError, match="cannot read"):
         runner.prepare(df, tmp_path / "b", cfg, 8)
+
+
+# ----------------------------------------------------------------------------- damaged runs, huge specs
+def fake_run_frame(df, *args, **kwargs):
+    """``runner.run_frame`` without physics: the frame and every result column, in the result dtypes."""
+    from skinjax import rollout
+
+    n = len(df)
+    m = {c: np.full(n, 0.5) for c in rollout.METRIC_COLUMNS}
+    for c in ("n_detections", "n_interruptions", "n_continued", "contact_pad", "target_pad", "level_at_impact"):
+        m[c] = np.zeros(n, np.int32)
+    for c in ("reacted", "contact", "exceeded_limit", "timed_out", "nonfinite"):
+        m[c] = np.zeros(n, bool)
+    m["total_time_s"] = 2.05 / df["v_max_m_s"].to_numpy() + 1.0
+    return pd.concat([df.reset_index(drop=True), pd.DataFrame(m)], axis=1)
+
+
+def files(d):
+    return {p: p.read_bytes() for p in pathlib.Path(d).rglob("*") if p.is_file()}
+
+
+def damage(path, how):
+    if how == "garbage":
+        path.write_bytes(b"PAR1 this is not a parquet file")
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "other columns":  # another run's chunk: its own columns, the same number of rows
+        pd.DataFrame({"policy": ["uniform"] * 3, "speed": [0.1, 0.2, 0.3]}).to_parquet(path)
+    elif how == "short":  # this run's columns, the rows of another chunking
+        pd.read_parquet(path).iloc[:2].to_parquet(path)
+
+
+@pytest.mark.parametrize("how, says", [("garbage", "is damaged (ArrowInvalid"), ("empty", "is empty (0 bytes)"),
+                                       ("other columns", "lacks columns"), ("short", "holds 2 rows, not chunk 1's 3")])
+def test_a_resume_over_a_damaged_chunk_is_refused_and_rewrites_nothing(tmp_path, capsys, monkeypatch, how, says):
+    """A garbage, empty or foreign chunk is named with what to do, before the run's provenance (its
+    command and wall time), spec or grid is rewritten; deleting it, as told, recomputes it."""
+    monkeypatch.setattr(runner, "run_frame", fake_run_frame)
+    spec, out = write(tmp_path, TINY), tmp_path / "run"
+    assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
+    prov = __import__("json").loads((out / "provenance.json").read_text())
+    assert "command" in prov and "wall_s" in prov
+    chunk = out / "chunks" / "00001.parquet"
+    good = pd.read_parquet(chunk)
+    damage(chunk, how)
+    before = files(out)
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", out)
+    assert rc == 2 and e.count("\n") == 1 and e.startswith(f"skinjax: error: --out: {chunk} "), e
+    assert says in e and "delete it and rerun to recompute it" in e, e
+    assert files(out) == before  # provenance.json byte for byte, and everything else
+    chunk.unlink()
+    assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
+    pd.testing.assert_frame_equal(pd.read_parquet(chunk), good)
+
+
+def _peak_of(fn):
+    """(result or InputError, seconds, tracemalloc peak bytes, peak-RSS growth bytes) of ``fn()``."""
+    import resource
+    import time
+    import tracemalloc
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    tracemalloc.start()
+    t = time.perf_counter()
+    try:
+        out = fn()
+    finally:
+        dt = time.perf_counter() - t
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return out, dt, peak, (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) * 1024
+
+
+GRID_40M = """
+name = "grid40m"
+[axes]
+policy = "all"
+v_max_m_s = {start = 0.1, stop = 1.0, num = 100}
+human_mass_kg = {start = 1, stop = 20, num = 100}
+stiffness_n_m = {start = 1e4, stop = 1e5, num = 1000, scale = "log"}
+"""
+SOBOL_40M = """
+name = "sobol40m"
+[axes]
+v_max_m_s = {start = 0.1, stop = 1.0}
+level0 = {start = 0.02, stop = 0.1}
+[sample]
+n = 40_000_000
+"""
+GRID_8M = """
+name = "grid8m"
+[axes]
+policy = "all"
+reaction = "all"
+scenario = "all"
+region = ["hand_fingers", "lower_arm_wrist"]
+v_max_m_s = {start = 0.1, stop = 1.0, num = 100}
+level1 = {start = 0.3, stop = 0.6, num = 370}
+"""
+
+
+@pytest.mark.parametrize("text, rows, field", [(GRID_40M, 40_000_000, "axes"), (SOBOL_40M, 40_000_000, "sample.n"),
+                                               (GRID_8M, 7_992_000, None)])
+def test_a_dry_run_counts_a_huge_sweep_without_building_it(tmp_path, capsys, text, rows, field):
+    """The rows are counted from the axes' sizes and the values checked on a bounded probe, so a
+    dry run of 40 M rows takes no more memory than one of 8: it reports the count, the time and the
+    memory a run would take, then refuses what is over the row limit (one line, nothing written)."""
+    warm = write(tmp_path, "[axes]\nv_max_m_s = {start = 0.1, stop = 1.0}\n[sample]\nn = 4\n", "warm.toml")
+    run_cli(capsys, "sweep", warm, "--dry-run", "--out", tmp_path / "warm")  # imports (scipy's qmc), the model
+    spec, out = write(tmp_path, text), tmp_path / "run"
+    rc, dt, peak, rss = _peak_of(lambda: cli.main(["sweep", str(spec), "--dry-run", "--out", str(out)]))
+    o, e = capsys.readouterr()
+    # measured: 0.08 s, 0.3 MB traced, < 1 MB of peak RSS each (built, 8 M rows took 6 GB)
+    assert dt < 5 and peak < 50e6 and rss < 200e6, (dt, peak, rss)
+    assert f"{rows} rollouts in" in o and "estimated" in o and "a run holds about" in o, o
+    if field is None:
+        assert rc == 0 and e == "" and rows <= S.MAX_ROWS
+    else:
+        assert rc == 2 and e.startswith(f"skinjax: error: {field}: {rows} rows is more than the {S.MAX_ROWS}"), e
+        assert e.count("\n") == 1
+    assert not out.exists()
+
+
+def test_a_huge_range_num_is_refused_before_anything_is_allocated(tmp_path, capsys):
+    spec = write(tmp_path, "[axes]\nv_max_m_s = {start = 0.1, stop = 1.0, num = 1_000_000_000}\n")
+    rc, dt, peak, _ = _peak_of(lambda: cli.main(["sweep", str(spec), "--dry-run"]))
+    e = capsys.readouterr().err
+    assert rc == 2 and e.count("\n") == 1
+    assert e.startswith("skinjax: error: v_max_m_s.num: 1000000000 values is more than"), e
+    assert dt < 5 and peak < 20e6, (dt, peak)
+    with pytest.raises(InputError, match="more than"):
+        S.parse("[axes]\nv_max_m_s = {start = 0.1, stop = 1.0, num = 100_000_000}\n")
+
+
+def test_a_dry_run_probe_finds_what_the_whole_frame_would_refuse():
+    """Over ``PROBE_ROWS`` rows a dry run validates a probe, not every row; it still finds the
+    constraints between columns (a region's contact type, a clamp's scenario, ordered thresholds)."""
+    big = "v_max_m_s = {start = 0.1, stop = 1.0, num = 1000}\nhuman_mass_kg = {start = 1, stop = 20, num = 100}\n"
+    for extra, field in [('region = ["hand_fingers", "face"]', "region"),
+                         ('scenario = ["+y:hand", "none"]\ncontact_type = "all"', "contact_type"),
+                         ("level0 = {start = 0.05, stop = 0.5, num = 5}\nlevel1 = {start = 0.3, stop = 0.6, num = 5}",
+                          "level_fractions"),
+                         ("pad_stiffness_n_m = [1e4, 1e12]", "pad_stiffness_n_m")]:
+        plan = S.parse_plan("[axes]\n" + big + extra)
+        assert plan.n_rows > S.PROBE_ROWS
+        with pytest.raises(InputError) as e:
+            S.check(plan)
+        assert e.value.field == field, str(e.value)
+    ok = S.parse_plan('[axes]\n' + big + 'region = ["hand_fingers", "chest"]')
+    assert "probe rows" in S.check(ok)
+
+
+@pytest.mark.parametrize("name", ["speed_region", "sampled_gpu_74k"])
+def test_the_frame_built_from_the_axes_is_the_committed_runs(name):
+    """The frame is made column by column from the axes' values; the committed runs' grids (made
+    row by row by an earlier version) are reproduced exactly, so their hashes and resumes hold."""
+    root = pathlib.Path(__file__).resolve().parents[1] / "results" / "sweeps" / name
+    sp = S.load(root / "spec.toml")
+    grid = pd.read_parquet(root / "grid.parquet")
+    pd.testing.assert_frame_equal(sp.frame, grid[[c for c in grid.columns if c not in runner.GRID_ONLY]])
+    assert len(sp.frame) == sp.plan.n_rows

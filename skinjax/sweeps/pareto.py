@@ -124,19 +124,33 @@ def plot(summary: pd.DataFrame, mask: np.ndarray, x: str, y: str, panel: str | N
     plt.close(fig)
 
 
+# the result columns ``productivity_safety`` reads (the grid gives region_force_limit_n)
+NEEDS = ("total_time_s", "peak_force_n", "contact", "exceeded_limit", "reacted", "timed_out", "nonfinite")
+
+
 def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: str = "over_limit_pct",
-           panel: str | None = None) -> dict:
-    """``skinjax pareto``: summaries, the front and figures for a sweep directory (into ``DIR/pareto``)."""
+           panel: str | None = None, partial: bool = False) -> dict:
+    """``skinjax pareto``: summaries, the front and figures for a sweep directory (into ``DIR/pareto``).
+    A run with chunks still missing is refused unless ``partial``; then the report says how much of
+    it it covers (``progress``: chunks and rows done / in all). Every chunk is checked first
+    (``runner.read_run``: damaged, foreign or short of a column ``NEEDS`` is refused), and nothing is
+    written before all of it is accepted."""
     import pathlib
 
     from skinjax.errors import InputError
     from skinjax.sweeps import runner
 
-    out_dir = pathlib.Path(out_dir)
-    rows, done, total = runner.collect(out_dir)
     for name, m in (("--x", x), ("--y", y)):
         if m not in MEASURES:
             raise InputError(name, f"unknown measure {m!r}; choose from {', '.join(MEASURES)}")
+    out_dir = pathlib.Path(out_dir)
+    run = runner.read_run(out_dir, needs=NEEDS)
+    if not run.complete and not partial:
+        first = ", ".join(f"{c:05d}" for c in run.missing[:3]) + (" ..." if len(run.missing) > 3 else "")
+        raise InputError("DIR", f"{str(out_dir)!r} is unfinished ({run.progress()} done; missing chunks {first}); "
+                                "finish it (`skinjax sweep SPEC --out DIR` resumes it) or pass --partial "
+                                "to summarize what is done")
+    rows = run.rows
     by = by or setting_columns(rows)
     missing = [c for c in by if c not in rows]
     if missing:
@@ -153,9 +167,11 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
     ans = answer(summary, [c for c in by if c in CONDITIONS])
     runner.atomic_write_text(ans.to_csv(index=False), dest / "answer.csv")
-    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y), dest / "answer.md")
-    return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": done, "chunks_total": total,
-            "dir": dest}
+    progress = None if run.complete else run.progress()
+    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y, progress), dest / "answer.md")
+    return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": run.chunks_done,
+            "chunks_total": run.chunks_total, "rows_done": run.rows_done, "rows_total": run.rows_total,
+            "progress": progress, "dir": dest}
 
 
 def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
@@ -179,8 +195,9 @@ def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str) -> str:
-    """The answer table with what produced it (spec, command, wall time, device) from provenance."""
+def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, progress: str | None = None) -> str:
+    """The answer table with what produced it (spec, command, wall time, device) from provenance;
+    ``progress``: how much of an unfinished run it covers (``Run.progress``)."""
     import glob
     import json
     import pathlib
@@ -194,6 +211,8 @@ def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str) -> 
                      f" wall {p.get('wall_s', '?')} s on {dev.get('kind')} ({dev.get('platform')}, "
                      f"{dev.get('cpu_count')} CPU cores), {p.get('backend')} backend,"
                      f" git {str(p.get('git_revision'))[:10]}")
+    if progress:
+        lines.append(f"- **Partial run**: {progress} done; the answer covers those only.")
     lines += [f"- {n_rows} rollouts read; settings compared on {x} vs {y}; scenarios and repetitions averaged.",
               "- Safe: no contact with a peak tissue-spring force over the row's ISO/TS 15066 limit.", ""]
     if len(ans):

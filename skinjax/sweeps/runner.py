@@ -2,10 +2,13 @@
 
 A run directory holds ``grid.parquet`` (the full parameter frame, with a content hash) and
 ``chunks/NNNNN.parquet``. Restarting with the same grid skips finished chunks; a different
-grid in the same directory is refused rather than mixed in.
+grid in the same directory is refused rather than mixed in, and so is a chunk that is damaged, empty,
+of other columns or of another count of rows (``check_chunks``: from its footer, before anything
+runs or is written). ``read_run`` reads a run for a report with the same checks.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -17,33 +20,9 @@ from tqdm.auto import tqdm
 
 from skinjax import backends, params as P, rollout, system
 from skinjax.errors import InputError
+from skinjax.files import atomic_write, atomic_write_bytes, atomic_write_parquet, atomic_write_text  # noqa: F401
 
-
-def atomic_write(path: pathlib.Path, write) -> None:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place, so
-    a reader (or a killed run) sees the old file or the new one, never half of one."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def atomic_write_parquet(df: pd.DataFrame, path: pathlib.Path) -> None:
-    atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
-
-
-def atomic_write_text(text: str, path: pathlib.Path) -> None:
-    atomic_write(path, lambda tmp: pathlib.Path(tmp).write_text(text))
-
-
-def atomic_write_bytes(data: bytes, path: pathlib.Path) -> None:
-    atomic_write(path, lambda tmp: pathlib.Path(tmp).write_bytes(data))
+# the writers live in skinjax.files (umask, atomic rename); sweeps and reports import them from here too
 
 
 def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
@@ -165,15 +144,74 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
         try:
             old = pd.read_parquet(grid_path, columns=["grid_hash"]) if _has_hash(grid_path) else None
         except Exception as e:  # a damaged grid file is bad input, never a traceback
-            raise InputError("--out", f"cannot read {grid_path}: {type(e).__name__}") from None
+            raise InputError("--out", f"cannot read {grid_path} ({_one_line(e)}); delete it and rerun the same "
+                                      "spec to rewrite it, or run into a new directory") from None
         if old is None or old["grid_hash"].iloc[0] != h:  # no hash: an unknown run, refused too
             raise InputError("--out", f"{str(out_dir)!r} holds a different run; choose another directory or remove it")
         ran_on = _run_backend(out_dir)
         if ran_on not in (None, backend):  # the other physics: its chunks must not mix with these
             raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
-    else:
+    paths = chunk_paths(out_dir, len(df), chunk_size)
+    # the chunks already there are this run's, whole, before anything is written or run
+    check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size)
+    if not grid_path.exists():
         atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
-    return v, chunk_paths(out_dir, len(df), chunk_size)
+    return v, paths
+
+
+def _one_line(e: BaseException) -> str:
+    return f"{type(e).__name__}: {' '.join(str(e).split())}"
+
+
+def _chunk_file(path: pathlib.Path, field: str):
+    """A result file's parquet footer (``pyarrow.parquet.ParquetFile``), or the one-line error
+    naming it: an empty or damaged file is recomputed by deleting it and running again."""
+    import pyarrow.parquet as pq
+
+    try:
+        if path.stat().st_size == 0:
+            raise InputError(field, f"{path} is empty (0 bytes); delete it and rerun to recompute it")
+        return pq.ParquetFile(path)
+    except InputError:
+        raise
+    except Exception as e:  # not parquet, truncated, unreadable: never a traceback
+        raise InputError(field, f"{path} is damaged ({_one_line(e)}); delete it and rerun to recompute it") from None
+
+
+def _chunk_rows(c: int, n_rows: int, chunk_size: int) -> int:
+    return min(chunk_size, n_rows - c * chunk_size)
+
+
+def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chunk_size: int,
+                 field: str = "--out") -> list[list[str] | None]:
+    """Every chunk file already there (of ``paths``) is readable parquet with ``columns`` and its
+    chunk's count of rows (from its footer: nothing else is read); returns each one's columns
+    (None where it is missing). Else the one-line error naming the chunk and what to do."""
+    names = []
+    for c, path in enumerate(paths):
+        if not path.exists():
+            names.append(None)
+            continue
+        f = _chunk_file(path, field)
+        have = f.schema_arrow.names
+        missing = [k for k in columns if k not in have]
+        if missing:  # another version's metrics or another run's columns: they must not mix with these
+            raise InputError(field, f"{path} lacks columns {missing[:3]}{' ...' if len(missing) > 3 else ''} "
+                                    "(another run or an older skinjax wrote it); delete it and rerun to recompute "
+                                    "it, or run into a new directory")
+        want = _chunk_rows(c, n_rows, chunk_size)
+        if f.metadata.num_rows != want:
+            raise InputError(field, f"{path} holds {f.metadata.num_rows} rows, not chunk {c}'s {want} (another run "
+                                    "wrote it); delete it and rerun to recompute it")
+        names.append(have)
+    return names
+
+
+def _read_chunk(path: pathlib.Path, field: str) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:  # damaged since it was checked
+        raise InputError(field, f"{path} is damaged ({_one_line(e)}); delete it and rerun to recompute it") from None
 
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
@@ -197,13 +235,8 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
         for c in mine:
             path = paths[c]
             rows = v.rows(c * chunk_size, (c + 1) * chunk_size)  # its slice of the validated params
-            if path.exists():
-                part = pd.read_parquet(path)
-                missing = [c for c in rollout.METRIC_COLUMNS if c not in part.columns]
-                if missing:  # another version's metrics: resuming would mix two controllers' rows
-                    raise InputError("--out", f"{path} lacks result columns {missing[:3]} (an older skinjax "
-                                              "wrote it); run into a new directory")
-                parts.append(part)
+            if path.exists():  # checked by ``prepare``: this run's columns and rows
+                parts.append(_read_chunk(path, "--out"))
                 bar.update(len(rows))
             else:
                 start = bar.n
@@ -252,26 +285,86 @@ def run_chunk_size(out_dir: pathlib.Path) -> int | None:
     return None if size is None else int(size)
 
 
-def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
-    """All finished chunks of a run directory, in frame order: (rows, chunks done, chunks in all)."""
+GRID_ONLY = ("grid_hash", "chunk_size", "backend")  # the grid's own columns, not the rows'
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """What a run directory holds (``read_run``): its finished rows in frame order, how many of its
+    chunks and rows are done, and which chunks are missing."""
+
+    rows: pd.DataFrame
+    chunks_done: int
+    chunks_total: int
+    rows_total: int
+    missing: list[int]
+
+    @property
+    def rows_done(self) -> int:
+        return len(self.rows)
+
+    @property
+    def complete(self) -> bool:
+        return self.chunks_done == self.chunks_total
+
+    def progress(self) -> str:
+        return (f"{self.chunks_done}/{self.chunks_total} chunks, {self.rows_done}/{self.rows_total} rows")
+
+
+def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> Run:
+    """A run directory's finished chunks (or its ``rollouts.parquet`` alone, a finished run kept
+    without them), each checked first from its footer: readable, with the grid's columns, the
+    result columns ``needs`` and every column another chunk has, and its chunk's count of rows.
+    A damaged, empty or foreign file is refused (``InputError`` naming it), never mixed in."""
+    import pyarrow.parquet as pq
+
     out_dir = pathlib.Path(out_dir)
     grid_path = out_dir / "grid.parquet"
     if not grid_path.exists():
         raise InputError("DIR", f"{str(out_dir)!r} holds no run (no grid.parquet)")
-    done = sorted((out_dir / "chunks").glob("[0-9]*.parquet"))
-    whole = not done and (out_dir / "rollouts.parquet").exists()
-    if whole:  # a finished run kept without its chunks (results/sweeps/)
-        done = [out_dir / "rollouts.parquet"]
-    if not done:
-        raise InputError("DIR", f"{str(out_dir)!r} has no finished chunk yet")
     try:
-        rows = pd.concat([pd.read_parquet(p) for p in done], ignore_index=True)
-    except Exception as e:  # a foreign or damaged file: name it, keep everything else
-        raise InputError("DIR", f"cannot read the chunks in {str(out_dir)!r} ({type(e).__name__}: {e})") from None
-    g = pd.read_parquet(grid_path, columns=["chunk_size"]) if "chunk_size" in _schema(grid_path) else None
-    size = int(g["chunk_size"].iloc[0]) if g is not None else len(pd.read_parquet(done[0]))
-    total = -(-len(g if g is not None else pd.read_parquet(grid_path)) // size)
-    return rows, (total if whole else len(done)), total
+        grid = pq.ParquetFile(grid_path)
+        names, n_rows = grid.schema_arrow.names, grid.metadata.num_rows
+        size = int(pd.read_parquet(grid_path, columns=["chunk_size"])["chunk_size"].iloc[0]) \
+            if "chunk_size" in names else None
+    except Exception as e:  # not a sweep's grid: name it, never a traceback
+        raise InputError("DIR", f"cannot read {grid_path} ({_one_line(e)}); rerun the sweep "
+                                f"(`skinjax sweep {out_dir / 'spec.toml'} --out {out_dir}`) to rewrite it") from None
+    columns = [c for c in names if c not in GRID_ONLY] + [c for c in needs if c not in names]
+    chunk_dir = out_dir / "chunks"
+    found = sorted(chunk_dir.glob("[0-9]*.parquet")) if chunk_dir.is_dir() else []
+    whole = out_dir / "rollouts.parquet"
+    if not found and whole.exists():  # a finished run kept without its chunks (results/sweeps/)
+        check_chunks([whole], columns, n_rows, max(n_rows, 1), "DIR")
+        rows = _read_chunk(whole, "DIR")
+        return Run(rows, 1, 1, n_rows, [])
+    if not found:
+        raise InputError("DIR", f"{str(out_dir)!r} has no finished chunk yet")
+    if size is None:  # an older grid: the chunk size is the first chunk's
+        size = _chunk_file(found[0], "DIR").metadata.num_rows or 1
+    paths = chunk_paths(out_dir, n_rows, size)
+    strays = sorted(set(found) - set(paths))
+    if strays:
+        raise InputError("DIR", f"{strays[0]} is not one of this run's {len(paths)} chunks (another run wrote it); "
+                                "delete it")
+    have = check_chunks(paths, columns, n_rows, size, "DIR")
+    done = [(p, h) for p, h in zip(paths, have) if h is not None]
+    for path, h in done[1:]:
+        odd = sorted(set(h) ^ set(done[0][1]))
+        if odd:  # concatenated, a column one of them lacks would be NaN in its rows
+            raise InputError("DIR", f"{done[0][0]} and {path} have different columns ({odd[:3]} in one only; another "
+                                    "run or an older skinjax wrote one of them); delete that one and rerun to "
+                                    "recompute it")
+    done = [p for p, _ in done]
+    rows = pd.concat([_read_chunk(p, "DIR") for p in done], ignore_index=True)
+    return Run(rows, len(done), len(paths), n_rows, [c for c, h in enumerate(have) if h is None])
+
+
+def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:
+    """All finished chunks of a run directory, in frame order: (rows, chunks done, chunks in all)
+    (``read_run``)."""
+    r = read_run(out_dir)
+    return r.rows, r.chunks_done, r.chunks_total
 
 
 def finite_rows(df: pd.DataFrame) -> pd.DataFrame:

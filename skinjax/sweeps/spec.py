@@ -20,7 +20,9 @@
 Without ``[sample]`` the frame is the full grid over all axes. With it, the range axes are drawn
 as one seeded quasi-random design of ``n`` points (``scipy.stats.qmc``) and crossed with the list
 axes, so every policy (say) sees the same speeds. Everything is checked here, before anything
-compiles; a problem raises ``InputError`` naming the field.
+compiles; a problem raises ``InputError`` naming the field. ``parse_plan`` checks the spec and
+counts its rows from the axes' sizes (a ``Plan``; nothing is made per row, which is all
+``--dry-run`` needs), ``build`` makes and validates the frame, within ``MAX_ROWS``.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import pathlib
 
 import numpy as np
@@ -40,7 +43,19 @@ from skinjax.rollout.types import RolloutParams
 
 TOP_KEYS = {"name", "reps", "axes", "fixed", "sample", "sim", "chunk_size"}
 SAMPLE_METHODS = ("lhs", "sobol")
-MAX_ROWS = 50_000_000
+# The row limit: what one run holds in memory (docs/method.md §16). A run holds its frame (254 bytes
+# a row built, pandas' deep size) and its params (108), hashes and writes its grid (``runner.prepare``),
+# then holds its result rows (363 bytes a row) and reads them all again to write ``rollouts.parquet``
+# (``sweep.finish``). Measured over a whole `skinjax sweep` (MuJoCo C backend, the physics replaced
+# by a copy of a real result row; pandas 3.1, pyarrow 26): peak RSS growth 768 MiB at 0.5 M rows,
+# 2,707 MiB at 2 M, 5,235 MiB at 4 M (1,611, 1,419, 1,372 bytes a row; 1,325-1,355 between them).
+# Within a stated budget of 16 GiB, what the 24 GiB development machine holds beside the rest: 11 M
+# rows. A larger study is split into specs.
+RUN_BYTES_PER_ROW = 1_450
+MEMORY_BUDGET_BYTES = 16 * 2**30
+MAX_ROWS = MEMORY_BUDGET_BYTES // RUN_BYTES_PER_ROW // 1_000_000 * 1_000_000  # 11,000,000
+# ``--dry-run`` builds no more rows than this to check a spec's values (``check``)
+PROBE_ROWS = 20_000
 
 
 def text_hash(text: str) -> str:
@@ -59,6 +74,7 @@ class Spec:
     chunk_size: int
     text: str
     params: RolloutParams | None = dataclasses.field(default=None, repr=False, compare=False)
+    plan: Plan | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def hash(self) -> str:
@@ -70,7 +86,33 @@ class Spec:
         return P.Validated(self.frame, self.params) if self.params is not None else P.validate(self.frame, self.cfg)
 
 
-def _range(field: str, r: dict) -> np.ndarray:
+@dataclasses.dataclass(frozen=True)
+class GridRange:
+    """A range axis of a grid: ``num`` values from ``start`` to ``stop``, linear or log, made only
+    when the frame is built (``values``); counted, probed and averaged over without them."""
+
+    start: float
+    stop: float
+    num: int
+    scale: str
+
+    def __len__(self) -> int:
+        return self.num
+
+    def values(self) -> np.ndarray:
+        a, b = self.start, self.stop
+        return np.geomspace(a, b, self.num) if self.scale == "log" else np.linspace(a, b, self.num)
+
+    def at(self, i: np.ndarray) -> np.ndarray:
+        """The values at indices ``i`` (as ``values()[i]``, to rounding; the ends exact)."""
+        i = np.asarray(i, np.float64)
+        t = i / (self.num - 1) if self.num > 1 else np.zeros_like(i)
+        a, b = self.start, self.stop
+        v = np.exp(np.log(a) + t * (np.log(b) - np.log(a))) if self.scale == "log" else a + t * (b - a)
+        return np.where(i == 0, a, np.where(i == self.num - 1, b, v))
+
+
+def _range(field: str, r: dict) -> tuple[np.ndarray, str]:
     unknown = set(r) - {"start", "stop", "num", "scale"}
     if unknown:
         raise InputError(f"{field}.{sorted(unknown)[0]}", "unknown key; a range has start, stop, num, scale")
@@ -89,15 +131,18 @@ def _range(field: str, r: dict) -> np.ndarray:
     return np.asarray([r["start"], r["stop"]], float), scale
 
 
-def _grid_values(field: str, r: dict) -> list[float]:
+def _grid_range(field: str, r: dict) -> GridRange:
     (a, b), scale = _range(field, r)
     num = r.get("num")
+    # refused before anything is allocated: a grid axis of more values than a run holds rows
     if not isinstance(num, int) or isinstance(num, bool) or num < 1:
         raise InputError(f"{field}.num", f"must be an integer >= 1 (got {num!r}); ranges need num without [sample]")
+    if num > MAX_ROWS:
+        raise InputError(f"{field}.num", f"{num} values is more than the {MAX_ROWS} rows one run holds in memory "
+                                         "(docs/method.md §16); split the sweep")
     if num > 1 and a == b:
         raise InputError(field, "empty range: start == stop with num > 1")
-    v = np.geomspace(a, b, num) if scale == "log" else np.linspace(a, b, num)
-    return v.tolist()
+    return GridRange(float(a), float(b), num, scale)
 
 
 def _list_values(field: str, v, columns=None) -> list:
@@ -116,34 +161,44 @@ def _list_values(field: str, v, columns=None) -> list:
     return vals
 
 
-def _sample(axes: dict[str, dict], sample: dict) -> pd.DataFrame:
-    from scipy.stats import qmc
-
+def _sample_plan(axes: dict[str, dict], sample: dict) -> tuple[tuple[str, int, int], dict[str, tuple]]:
+    """``[sample]`` checked: ((method, n, seed), {field: (start, stop, scale)}); nothing drawn."""
     unknown = set(sample) - {"method", "n", "seed"}
     if unknown:
         raise InputError(f"sample.{sorted(unknown)[0]}", "unknown key; [sample] has method, n, seed")
     method = sample.get("method", "sobol")
     if method not in SAMPLE_METHODS:
         raise InputError("sample.method", f"unknown {method!r}; choose {' or '.join(SAMPLE_METHODS)}")
-    n = sample.get("n")
-    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_ROWS:
-        raise InputError("sample.n", f"must be an integer in [1, {MAX_ROWS}] (got {n!r})")
+    n = sample.get("n")  # at most MAX_ROWS: ``check_rows``, after a dry run has counted it
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise InputError("sample.n", f"must be an integer >= 1 (got {n!r})")
     seed = sample.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise InputError("sample.seed", f"must be an integer >= 0 (got {seed!r})")
     if not axes:
         raise InputError("sample", "no range axis to sample ([axes] values given as {start, stop})")
-    d = len(axes)
-    eng = qmc.Sobol(d, scramble=True, seed=seed) if method == "sobol" else qmc.LatinHypercube(d, seed=seed)
-    u = eng.random(n)
-    cols = {}
-    for j, (field, r) in enumerate(axes.items()):
+    ranges = {}
+    for field, r in axes.items():
         (a, b), scale = _range(field, r)
+        ranges[field] = (float(a), float(b), scale)
+    return (method, n, seed), ranges
+
+
+def _draw(sample: tuple[str, int, int], ranges: dict[str, tuple], n: int | None = None) -> dict[str, np.ndarray]:
+    """The seeded design's first ``n`` points (default: all of them), one array per sampled axis."""
+    from scipy.stats import qmc
+
+    method, n_all, seed = sample
+    d = len(ranges)
+    eng = qmc.Sobol(d, scramble=True, seed=seed) if method == "sobol" else qmc.LatinHypercube(d, seed=seed)
+    u = eng.random(n_all if n is None else min(n, n_all))
+    cols = {}
+    for j, (field, (a, b, scale)) in enumerate(ranges.items()):
         if scale == "log":
             cols[field] = np.exp(np.log(a) + u[:, j] * (np.log(b) - np.log(a)))
         else:
             cols[field] = a + u[:, j] * (b - a)
-    return pd.DataFrame(cols)
+    return cols
 
 
 def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
@@ -163,10 +218,77 @@ def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
         raise InputError(f"sim.{e.field}", e.reason) from None
 
 
-def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None) -> Spec:
-    """TOML text -> ``Spec``; raises ``InputError`` (field: reason) on any problem. ``[sim]`` may name
-    a robot (``robot = "FILE.toml"``) and a task (``task = "FILE.toml"``), relative to ``base_dir``."""
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A spec checked but not built: its axes, sample and fixed values, from which ``n_rows`` is
+    counted (no row is made), ``--dry-run`` describes, estimates and probes it, and ``build``
+    makes the frame. ``axes``: the crossed axes in frame order (a list of values or a
+    ``GridRange``); ``sampled``: the ranges drawn as one design (field -> (start, stop, scale)) of
+    ``sample`` = (method, n, seed)."""
+
+    name: str
+    cfg: SimConfig
+    chunk_size: int
+    text: str
+    reps: int
+    axes: dict
+    sampled: dict
+    sample: tuple | None
+    fixed: dict
+    columns: dict = dataclasses.field(repr=False, compare=False, default=None)
+
+    @property
+    def hash(self) -> str:
+        return text_hash(self.text)
+
+    @property
+    def n_points(self) -> int:
+        return self.sample[1] if self.sample else 1
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the frame: sample points x the product of the axes' sizes x reps (a Python int)."""
+        return self.n_points * math.prod(len(v) for v in self.axes.values()) * self.reps
+
+    def mean(self, field: str, f) -> float:
+        """The mean over the frame's rows of ``f`` (numpy, elementwise) of column ``field``, from
+        the axes alone: a grid axis's values each take the same share of the rows, a sampled
+        one's are uniform over its (log) range (its design fills it), a fixed one's is its value."""
+        if field in self.fixed:
+            return float(np.mean(f(np.asarray([self.fixed[field]], float))))
+        ax = self.axes.get(field)
+        if isinstance(ax, GridRange):
+            block, total = 1 << 20, 0.0
+            for s in range(0, ax.num, block):
+                total += float(np.sum(f(ax.at(np.arange(s, min(ax.num, s + block))))))
+            return total / ax.num
+        if ax is not None:
+            return float(np.mean(f(np.asarray(ax, float))))
+        if field in self.sampled:
+            a, b, scale = self.sampled[field]
+            t = (np.arange(4096) + 0.5) / 4096
+            v = np.exp(np.log(a) + t * (np.log(b) - np.log(a))) if scale == "log" else a + t * (b - a)
+            return float(np.mean(f(v)))
+        return float(np.mean(f(np.asarray([P.DEFAULTS[field]], float))))
+
+
+def check_rows(plan: Plan) -> None:
+    """The row limit (``MAX_ROWS``, what one run holds in memory), from the count alone."""
+    n = plan.n_rows
+    if n > MAX_ROWS:
+        raise InputError("sample.n" if plan.n_points > MAX_ROWS else "axes",
+                         f"{n} rows is more than the {MAX_ROWS} one run holds in memory "
+                                 f"(~{RUN_BYTES_PER_ROW} bytes a row within {MEMORY_BUDGET_BYTES / 2**30:g} GiB; "
+                                 "docs/method.md §16); split the sweep")
+
+
+def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = None) -> Plan:
+    """TOML text -> ``Plan``: every check of the spec itself (keys, types, values, ranges, counts),
+    nothing made per row; raises ``InputError`` (field: reason). ``[sim]`` may name a robot
+    (``robot = "FILE.toml"``) and a task (``task = "FILE.toml"``), relative to ``base_dir``."""
     doc = _toml.loads(text, source, "the spec")
+    if not doc:  # an empty or all-comment file is a mistake, not a sweep of one default rollout
+        raise InputError(source, "the spec is empty; give at least [axes], [fixed], [sample] or reps (see examples/)")
     unknown = set(doc) - TOP_KEYS
     if unknown:
         raise InputError(sorted(unknown)[0], f"unknown key; a spec has {', '.join(sorted(TOP_KEYS))}")
@@ -197,46 +319,131 @@ def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None)
         if P.COLUMNS[f].choices is not None:
             raise InputError(f, "a text column takes a list, not a range")
     lists = {f: _list_values(f, v, columns) for f, v in axes.items() if f not in ranges}
-    sampled = "sample" in doc
-    if sampled:
-        base = _sample(ranges, doc["sample"])
+    sample, sampled = (None, {})
+    if "sample" in doc:
+        sample, sampled = _sample_plan(ranges, doc["sample"])
     else:
-        lists = {**{f: _grid_values(f, r) for f, r in ranges.items()}, **lists}
-        base = pd.DataFrame([{}])
-    n_rows = len(base) * int(np.prod([len(v) for v in lists.values()])) * reps
-    if n_rows > MAX_ROWS:
-        raise InputError("axes", f"{n_rows} rows is more than {MAX_ROWS}; split the sweep")
-    combos = pd.DataFrame(list(itertools.product(*lists.values())), columns=list(lists))
-    if not lists:
-        combos = pd.DataFrame([{}])
-    df = base.merge(combos, how="cross").merge(pd.DataFrame({"rep": range(reps)}), how="cross")
+        lists = {**{f: _grid_range(f, r) for f, r in ranges.items()}, **lists}
+    fixed_values = {}
     for f, v in fixed.items():
         if isinstance(v, (list, dict)):
             raise InputError(f"fixed.{f}", "takes one value; lists and ranges go in [axes]")
-        df[f] = _list_values(f, v, columns)[0]
-    # defaults and regions applied (``params.apply_regions``: k, m_H and the limits of a region
-    # together) and every value checked against its column's range (the scenarios its task's), once
-    v = P.validate(df, cfg)
-    return Spec(name=name, frame=v.frame, cfg=cfg, chunk_size=chunk, text=text, params=v.params)
+        fixed_values[f] = _list_values(f, v, columns)[0]
+    return Plan(name=name, cfg=cfg, chunk_size=chunk, text=text, reps=reps, axes=lists, sampled=sampled,
+                sample=sample, fixed=fixed_values, columns=columns)
 
 
-def load(path: str | pathlib.Path) -> Spec:
-    path = pathlib.Path(path)
+def _frame(plan: Plan) -> pd.DataFrame:
+    """The frame before ``params.validate``: the design's points (or one row) x the axes' product
+    (the last axis fastest) x reps (fastest), then the fixed values; each column made from its
+    axis's values by index, never row by row."""
+    sizes = [len(v) for v in plan.axes.values()]
+    n_points, reps = plan.n_points, plan.reps
+    n_combo = math.prod(sizes)
+    cols = {}
+    if plan.sample:
+        for f, v in _draw(plan.sample, plan.sampled).items():
+            cols[f] = np.repeat(v, n_combo * reps)
+    for j, (f, ax) in enumerate(plan.axes.items()):
+        inner, outer = math.prod(sizes[j + 1:]) * reps, n_points * math.prod(sizes[:j])
+        codes = np.tile(np.repeat(np.arange(sizes[j]), inner), outer)
+        vals = pd.Series(ax.values() if isinstance(ax, GridRange) else ax)  # the dtype a list of them infers
+        cols[f] = vals.take(codes).reset_index(drop=True)
+        del codes
+    cols["rep"] = np.tile(np.arange(reps, dtype=np.int64), n_points * n_combo)
+    df = pd.DataFrame(cols)
+    for f, v in plan.fixed.items():
+        df[f] = v
+    return df
+
+
+def build(plan: Plan) -> Spec:
+    """The frame of a ``Plan`` (within ``MAX_ROWS``), validated once (``params.validate``: defaults
+    and regions applied, every value checked against its column, the scenarios its task's)."""
+    check_rows(plan)
+    v = P.validate(_frame(plan), plan.cfg)
+    return Spec(name=plan.name, frame=v.frame, cfg=plan.cfg, chunk_size=plan.chunk_size, text=plan.text,
+                params=v.params, plan=plan)
+
+
+def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None) -> Spec:
+    """TOML text -> ``Spec``; raises ``InputError`` (field: reason) on any problem (``plan``, then
+    ``build``)."""
+    return build(parse_plan(text, source, base_dir))
+
+
+PROBE_VALUES = 64  # per range axis: its ends and evenly spaced values between; sampled: the first points
+
+
+def _probe(plan: Plan) -> pd.DataFrame:
+    """At most ~``PROBE_ROWS`` rows of a plan's frame for ``--dry-run`` to validate: a base row
+    (every axis at its first value), every value of every axis with the others at the base (a
+    range: ``PROBE_VALUES`` of them, its ends included), every combination of the text axes (the
+    ones whose columns constrain each other: region and contact type, contact type and scenario)
+    when they fit, else each alone, the first design points, every axis at its last value and the
+    last repetition."""
+    vals = {}
+    for f, ax in plan.axes.items():
+        if isinstance(ax, GridRange):
+            vals[f] = ax.at(np.unique(np.round(np.linspace(0, ax.num - 1, min(ax.num, PROBE_VALUES)))))
+        else:
+            vals[f] = list(dict.fromkeys(ax))
+    points = pd.DataFrame(_draw(plan.sample, plan.sampled, PROBE_VALUES)) if plan.sample else pd.DataFrame([{}])
+    base = {**points.iloc[0].to_dict(), **{f: v[0] for f, v in vals.items()}, "rep": 0}
+    rows = [base, {**points.iloc[-1].to_dict(), **{f: v[-1] for f, v in vals.items()}, "rep": plan.reps - 1}]
+    text = [f for f in vals if plan.columns[f].choices is not None]
+    if math.prod(len(vals[f]) for f in text) <= PROBE_ROWS // 2:
+        rows += [{**base, **dict(zip(text, combo))} for combo in itertools.product(*(vals[f] for f in text))]
+    else:
+        rows += [{**base, f: v} for f in text for v in vals[f]]
+    rows += [{**base, f: v} for f in vals if f not in text for v in vals[f][1:]]
+    rows += [{**base, **p} for p in points.to_dict("records")[1:]]
+    df = pd.DataFrame(rows)
+    for f, v in plan.fixed.items():
+        df[f] = v
+    return df
+
+
+def check(plan: Plan) -> str:
+    """Validate a plan's values without building more than ``PROBE_ROWS`` rows (``--dry-run``):
+    its whole frame when it has no more rows, else a probe (``_probe``). Returns what was checked."""
+    if plan.n_rows <= PROBE_ROWS:
+        P.validate(_frame(plan), plan.cfg)
+        return "every row checked"
+    probe = _probe(plan)
+    P.validate(probe, plan.cfg)
+    return (f"every axis value checked in {len(probe)} probe rows"
+            f"{' (the first design points)' if plan.sample else ''}; every row is checked when it runs")
+
+
+def _read(path: pathlib.Path) -> str:
     try:
-        text = path.read_text()
+        return path.read_text()
     except OSError as e:
         raise InputError("spec", f"cannot read {str(path)!r} ({e.strerror or e})") from None
     except UnicodeDecodeError:
         raise InputError("spec", f"{str(path)!r} is not a text file") from None
-    return parse(text, source=str(path), base_dir=path.parent)
 
 
-def describe(spec: Spec) -> str:
-    """A short summary for ``--dry-run``: rows and what varies."""
-    df = spec.frame
-    varying = [c for c in df.columns if df[c].nunique(dropna=False) > 1 and c != "rep"]
-    parts = [f"{c} ({df[c].nunique()})" for c in varying]
-    return f"{spec.name}: {len(df)} rollouts; varying {', '.join(parts) or 'nothing'}; reps {df['rep'].nunique()}"
+def load_plan(path: str | pathlib.Path) -> Plan:
+    """A spec file's ``Plan`` (checked, not built)."""
+    path = pathlib.Path(path)
+    return parse_plan(_read(path), source=str(path), base_dir=path.parent)
+
+
+def load(path: str | pathlib.Path) -> Spec:
+    return build(load_plan(path))
+
+
+def describe(plan: Plan | Spec) -> str:
+    """A short summary for ``--dry-run``: rows and what varies, from the axes (no frame)."""
+    plan = plan.plan if isinstance(plan, Spec) else plan
+    parts = [f"{f} ({plan.n_points} sampled)" for f in plan.sampled]
+    for f, ax in plan.axes.items():
+        k = len(ax) if isinstance(ax, GridRange) else len(dict.fromkeys(ax))
+        if k > 1:
+            parts.append(f"{f} ({k}{', with its k, m_H and limits' if f == 'region' else ''})")
+    return f"{plan.name}: {plan.n_rows} rollouts; varying {', '.join(parts) or 'nothing'}; reps {plan.reps}"
 
 
 def provenance(spec: Spec, backend: str) -> dict:

@@ -3,7 +3,9 @@
 A sweep directory holds ``spec.toml`` (the spec as given), ``provenance.json`` (spec hash, git
 revision, package versions, device), ``grid.parquet`` and ``chunks/NNNNN.parquet``; once every chunk
 is there, ``rollouts.parquet`` (all rows in frame order). A different spec in the same directory is
-refused; a killed run resumes at its first missing chunk.
+refused; a killed run resumes at its first missing chunk. A damaged or foreign chunk is refused by
+name before anything is written (``runner.prepare``); the provenance is written once a run is
+accepted.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import os
 import pathlib
 import time
 
+import numpy as np
 import pandas as pd
 
 from skinjax.errors import InputError
@@ -36,12 +39,14 @@ def _backend(name: str | None) -> str:
     return b
 
 
-def estimate_s(spec: Spec, backend: str) -> float:
+def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
     """Rough wall time: simulated physics steps / a measured rate (results/bench/sweep.json for the
-    platform when present, else ~70 k env-steps/s per CPU core or 2 M on a GPU)."""
-    df = spec.frame
-    sim_s = (TASK_LENGTH_M / df["v_max_m_s"] + OVERHEAD_S).clip(upper=spec.cfg.max_time_s)
-    steps = float(sim_s.sum()) * spec.cfg.control_hz * spec.cfg.substeps
+    platform when present, else ~70 k env-steps/s per CPU core or 2 M on a GPU). The steps come
+    from the plan's axes (``Plan.mean`` of the task time over the speeds), not from its rows."""
+    plan = plan.plan if isinstance(plan, Spec) else plan
+    cfg = plan.cfg
+    task_s = plan.mean("v_max_m_s", lambda v: np.minimum(TASK_LENGTH_M / v + OVERHEAD_S, cfg.max_time_s))
+    steps = task_s * plan.n_rows * cfg.control_hz * cfg.substeps
     rate = 7e4 * (os.cpu_count() or 1) if backend == "mujoco" else 2e6
     bench = pathlib.Path(__file__).resolve().parents[2] / "results" / "bench" / "sweep.json"
     key = "mujoco_c_backend" if backend == "mujoco" else "refill_mjx"
@@ -53,6 +58,33 @@ def estimate_s(spec: Spec, backend: str) -> float:
     except (OSError, KeyError, ValueError, TypeError):
         pass
     return steps / rate
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the OS tells it, else all)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def machine_memory_bytes() -> int | None:
+    """This machine's physical memory (None where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def _size(n_bytes: float) -> str:
+    return f"{n_bytes / 2**30:.1f} GiB" if n_bytes >= 2**30 else f"{max(1.0, n_bytes / 2**20):.0f} MiB"
+
+
+def _memory_note(n_rows: int) -> str:
+    """What a run of ``n_rows`` holds at its peak (``S.RUN_BYTES_PER_ROW``) beside this machine's memory."""
+    have = machine_memory_bytes()
+    return (f"a run holds about {_size(n_rows * S.RUN_BYTES_PER_ROW)} in memory (limit {S.MAX_ROWS} rows"
+            + (f"; this machine has {_size(have)})" if have else ")"))
 
 
 def _check_dir(out: pathlib.Path, sp: Spec) -> None:
@@ -86,7 +118,19 @@ def _options(backend: str, options: dict | None) -> dict:
         backends.CHECKS[backend](**given)
     except InputError as e:  # named by the flag the user typed
         raise InputError(_flag(e.field) if e.field in given else e.field, e.reason) from None
+    cores = usable_cores()
+    if given.get("workers", 0) > cores:  # each worker gets its share of the cores: at least one
+        raise InputError("--workers", f"must be at most {cores}, the cores this process may use "
+                                      f"(got {given['workers']})")
     return given
+
+
+def _check_memory(n_rows: int) -> None:
+    """A run this machine cannot hold is refused before it starts (``S.RUN_BYTES_PER_ROW``)."""
+    need, have = n_rows * S.RUN_BYTES_PER_ROW, machine_memory_bytes()
+    if have is not None and need > have:
+        raise InputError("axes", f"{n_rows} rows hold about {_size(need)} in memory, more than this "
+                                 f"machine's {_size(have)}; split the sweep")
 
 
 def run(spec_path: str, out: str | None = None, backend: str | None = None, shard: str | None = None,
@@ -94,37 +138,54 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
         options: dict | None = None) -> pd.DataFrame | None:
     """Validate, then run (or resume) a sweep. Returns this process's rows (None for a dry run).
     ``options``: backend options (``workers`` for MuJoCo C; ``impl``, ``solver_iterations``,
-    ``ls_iterations`` for MJX); those that change the physics are part of the run's hash."""
-    sp = S.load(spec_path)
+    ``ls_iterations`` for MJX); those that change the physics are part of the run's hash.
+    A dry run counts the rows from the spec's axes and checks its values on at most
+    ``S.PROBE_ROWS`` rows (``S.check``), so its memory does not grow with the sweep."""
+    plan = S.load_plan(spec_path)
     b = _backend(backend)
     opts = _options(b, options)
     i, n = runner.parse_shard(shard)
-    out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / sp.name
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
+        raise InputError("--chunk-size", f"must be an integer >= 1 (got {chunk_size!r}); "
+                                         "leave it out for the run's or the backend's")
+    out_dir = pathlib.Path(out) if out else DEFAULT_ROOT / plan.name
+    n_rows = plan.n_rows
     # asked for, else the run's being resumed (its spec is this one: _check_dir), else the spec's,
     # else the backend's
-    chunk = chunk_size or runner.run_chunk_size(out_dir) or sp.chunk_size or min(CHUNK[b], len(sp.frame))
-    if chunk < 1:
-        raise InputError("--chunk-size", f"must be >= 1 (got {chunk})")
-    n_chunks = -(-len(sp.frame) // chunk)
+    chunk = chunk_size or runner.run_chunk_size(out_dir) or plan.chunk_size or min(CHUNK[b], n_rows)
+    n_chunks = -(-n_rows // chunk)
     if dry_run:
+        checked = S.check(plan)
         mine = len(range(i, n_chunks, n))
-        est = estimate_s(sp, b) * mine / n_chunks
-        print(S.describe(sp))
-        print(f"{len(sp.frame)} rollouts in {n_chunks} chunks of {chunk}; shard {i}/{n} runs {mine} chunks;"
+        est = estimate_s(plan, b) * mine / n_chunks
+        print(S.describe(plan))
+        print(f"{n_rows} rollouts in {n_chunks} chunks of {chunk}; shard {i}/{n} runs {mine} chunks;"
               f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
-              f" results would go to {out_dir}")
+              f" {_memory_note(n_rows)}; results would go to {out_dir}")
+        print(f"values: {checked}")
+        S.check_rows(plan)  # a run of it would be refused: said after the count
+        _check_memory(n_rows)
         return None
+    S.check_rows(plan)
+    _check_memory(n_rows)
+    sp = S.build(plan)
     if ray is not None:
         from skinjax.sweeps import ray_runner
 
         ray_runner.require_ray()
     runner.check_writable(out_dir)
     _check_dir(out_dir, sp)
-    # another run there is refused before anything is written
+    # another run there, another backend's, or a damaged or foreign chunk is refused before anything
+    # is written (spec, provenance, grid)
     prepared = runner.prepare(sp.validated, out_dir, sp.cfg, chunk, opts, b)  # validated by the spec
     runner.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
-    prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts}
+    command = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
+                       + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
+                       + ["--chunk-size", str(chunk)] + (["--ray", ray] if ray is not None else [])
+                       + [f"{_flag(k)}={v}" for k, v in opts.items()])
+    prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts,
+                                  "command": command}
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     t0 = time.perf_counter()
     if ray is not None:
@@ -134,10 +195,6 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
                                     options=opts, prepared=prepared)
     # this invocation's wall time (a resumed run counts only what it ran), for the report
     prov["wall_s"] = round(time.perf_counter() - t0, 1)
-    prov["command"] = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
-                               + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
-                               + ["--chunk-size", str(chunk)] + (["--ray", ray] if ray is not None else [])
-                               + [f"{_flag(k)}={v}" for k, v in opts.items()])
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)
     return rows
