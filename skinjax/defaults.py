@@ -15,7 +15,7 @@ QUASI_STATIC_FORCE_LIMIT_N = 140.0  # hand, quasi-static: what a clamping contac
 HUMAN_MASS_LIMIT_KG = 500.0
 STIFFNESS_LIMIT_N_M = 1e6
 FORCE_LIMIT_LIMIT_N = 1e4
-PRESSURE_RANGE_LIMIT_N = 1e4  # a pad saturating above this is no skin; keeps every product in float32
+PRESSURE_RANGE_LIMIT_N = 1e9  # above it float32 products overflow; 1e7 is the tests' "a skin that never fires"
 
 # --- task (§2)
 V_MAX_M_S = 0.5

@@ -458,7 +458,7 @@ def is_loopback(host: str) -> bool:
 # numbers get no kernel times and fall back to the read's time, which the log says).
 SO_TIMESTAMPNS = 35  # each datagram's kernel receive time (CLOCK_REALTIME), a struct timespec
 SO_RXQ_OVFL = 40  # the count of datagrams the kernel dropped because the receive buffer was full
-_TIMESPEC = struct.Struct("@ll")
+_TIME_NS_STRUCT = struct.Struct("@ll")
 _UINT32 = struct.Struct("@I")
 _KERNEL_TIMES = sys.platform == "linux" and platform.machine().lower().rstrip("0123456789") not in (
     "sparc", "parisc", "alpha", "mips")
@@ -492,7 +492,7 @@ class UdpSource:
         if not self.kernel_times:
             (log or (lambda t: print(f"skinjax serve: {t}", file=sys.stderr, flush=True)))(
                 "no kernel receive times on this system: a datagram's age is judged from when it is read")
-        self.ancsize = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_UINT32.size)
+        self.ancsize = socket.CMSG_SPACE(_TIME_NS_STRUCT.size) + socket.CMSG_SPACE(_UINT32.size)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -523,8 +523,8 @@ class UdpSource:
             for level, kind, value in anc:
                 if level != socket.SOL_SOCKET:
                     continue
-                if kind == SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
-                    sec, ns = _TIMESPEC.unpack_from(value)
+                if kind == SO_TIMESTAMPNS and len(value) >= _TIME_NS_STRUCT.size:
+                    sec, ns = _TIME_NS_STRUCT.unpack_from(value)
                     age = now_real - (sec + ns * 1e-9)
                     if age > 0.0:
                         arrival = now - age

@@ -208,8 +208,9 @@ def test_serve_the_iiwa_and_a_registered_policy(monkeypatch, capsys, example):
     rc, out, err = serve_stdin(monkeypatch, capsys, lines, "--robot", "iiwa14", "--policy", "half_limit")
     assert rc == 0, err
     fresh = [x for x in out if x["fresh"]]
-    assert [x["stamp_s"] for x in fresh] == [1.0, 3.0]
+    # the three lines arrive in one read: only the newest good state is answered (the first is superseded)
+    assert [x["stamp_s"] for x in fresh] == [3.0]
     assert all(x["levels"] == want for x in fresh) and len(want) == 5 and want != [0] * 5
     assert out[-1]["levels"] == [0] * 5 and not out[-1]["fresh"]
     stats = json.loads(err.split("skinjax serve: stats ")[1])
-    assert stats["malformed_by_reason"] == {"q": 1}
+    assert stats["malformed_by_reason"] == {"q": 1} and stats["superseded"] == 1

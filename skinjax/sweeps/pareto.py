@@ -148,7 +148,7 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     if not run.complete and not partial:
         first = ", ".join(f"{c:05d}" for c in run.missing[:3]) + (" ..." if len(run.missing) > 3 else "")
         raise InputError("DIR", f"{str(out_dir)!r} is unfinished ({run.progress()} done; missing chunks {first}); "
-                                "finish it (`skinjax sweep SPEC --out DIR` resumes it) or pass --partial "
+                                "finish it (`skinjax sweep FILE.toml --out DIR` resumes it) or pass --partial "
                                 "to summarize what is done")
     rows = run.rows
     by = by or setting_columns(rows)
