@@ -82,6 +82,7 @@ class Setting:
     jacobian: str = "auto"  # auto = dense for this model (nv = 13 < 60), as MJX
     integrator: str = "implicitfast"
     axis: str = "default"
+    coarse_substeps: int = 0  # > 0: phase-adaptive stepping, the contact-free phases at this many steps per tick
 
     @property
     def substeps(self) -> int:
@@ -92,7 +93,9 @@ class Setting:
     def option(self) -> dict:
         return {"timestep": self.timestep_s, "iterations": self.iterations, "ls_iterations": self.ls_iterations,
                 "tolerance": self.tolerance, "ls_tolerance": self.ls_tolerance, "jacobian": self.jacobian,
-                "integrator": self.integrator, "substeps": self.substeps}
+                "integrator": self.integrator, "substeps": self.substeps,
+                "stepping": "adaptive" if self.coarse_substeps else "uniform",
+                "coarse_timestep": CONTROL_DT_S / self.coarse_substeps if self.coarse_substeps else None}
 
 
 REFERENCE = Setting("reference", timestep_s=0.0001, iterations=100, ls_iterations=50, tolerance=1e-12,
@@ -104,6 +107,10 @@ AXES = [
     *(Setting(f"ls{i}", ls_iterations=i, axis="ls_iterations") for i in (2, 4)),
     Setting("sparse", jacobian="sparse", axis="jacobian"),
     Setting("euler", integrator="euler", axis="integrator"),
+    # phase-adaptive stepping (docs/method.md §12.1): the full model at 0.5 ms while a body part is
+    # present, the contact-free one at a coarse step otherwise; a coarse step must divide the 10 ms
+    # tick (4 ms does not: 2.5 and 3.33 ms stand beside it)
+    *(Setting(f"adaptive{CONTROL_DT_S / n * 1e3:.3g}", coarse_substeps=n, axis="adaptive") for n in (10, 5, 4, 3, 2)),
 ]
 
 
@@ -159,7 +166,8 @@ def run_setting(s: Setting, df: pd.DataFrame, nthread: int) -> tuple[dict, dict]
     COMPILE_S[0] = 0.0
     try:
         t = time.perf_counter()
-        res = mujoco_c.run(prm, cfg, nthread=nthread)
+        res = mujoco_c.run(prm, cfg, nthread=nthread, stepping="adaptive" if s.coarse_substeps else "uniform",
+                           coarse_substeps=s.coarse_substeps or None)
         wall = time.perf_counter() - t
     finally:
         mujoco_c._step_fns = orig
@@ -388,6 +396,10 @@ def markdown(out: dict) -> str:
         lines += ["", f"Passing (2 % worst case, no flip): {out.get('passing') or 'none'}. As good as the default "
                   f"(worst within max(2 %, 1.1 x default's), no more flips): "
                   f"{out.get('as_good_as_default') or 'none'}.", "", f"Chosen: {out.get('chosen')}", ""]
+        if "chosen_coarse" in out:
+            lines += ["Phase-adaptive stepping (`adaptiveN`: N ms contact-free step, the full model at 0.5 ms while "
+                      f"a body part is present): holding the default's errors: {out['adaptive_holding'] or 'none'}; "
+                      f"chosen coarse step: {out['chosen_coarse']}.", ""]
     if out.get("mjx"):
         lines += ["## MJX (float32, 0.5 ms) against the same reference", "",
                   f"Device: {out['machine'].get('device')}.", "",
@@ -488,7 +500,13 @@ def main() -> None:
     base = out["settings"]["default"]["errors"]
     out["as_good_as_default"] = [n for n, r in out["settings"].items()
                                  if n != "default" and as_good_as(r["errors"], base)]
-    out["chosen"] = (min(cheaper, key=key)[0] if cheaper else "default (nothing cheaper passes)")
+    out["chosen"] = (min(cheaper, key=key)[0] if cheaper and not all(
+        out["settings"][n]["axis"] == "adaptive" for n, _ in cheaper) else "default (nothing cheaper passes)")
+    # adaptive stepping: the coarsest contact-free step that holds the default's errors (as_good_as)
+    holding = [n for n in out["as_good_as_default"] if out["settings"][n]["axis"] == "adaptive"]
+    out["adaptive_holding"] = holding
+    out["chosen_coarse"] = (max(holding, key=lambda n: out["settings"][n]["option"]["coarse_timestep"])
+                            if holding else "none holds")
     write(out, args.out)
 
 

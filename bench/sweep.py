@@ -5,7 +5,10 @@
     reactions; useful env-steps/s = simulated physics steps of rollouts still running / wall time;
 (b) the lock-step MJX pipeline's per-step rate (equal 50-tick rollouts, bench/throughput.py);
 (c) raw ``mujoco.rollout`` of the same model on all host cores, no controller;
-(d) the MuJoCo C backend (with slots) on a slice of the same workload.
+(d) the MuJoCo C backend (with slots) on a slice of the same workload;
+(e) ``--stepping uniform,adaptive``: (d) per stepping (docs/method.md §12.1), interleaved ``--reps``
+    times, its rollouts/s and simulated s per wall s against uniform's in the same run, and the rows
+    of the two compared (``agreement``).
 Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms physics step.
 
     python bench/sweep.py                       # sizes chosen by platform
@@ -16,6 +19,7 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --rows 32768 --slots 16384 --solvers 1/4,2/4 --skip b,d --out results/bench/sweep_solvers.json
         # (a) again per MJX solver cap (Newton / line-search iterations), its rows against (a)'s
     python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
+    python bench/sweep.py --skip a,b,c,d --stepping uniform,adaptive --c-rows 192 --c-slots 64 --reps 2  # (e)
     python bench/sweep.py --rows 65536 --slots 16384 --impl warp,jax --skip b,d  # (a) per impl, rows compared
 """
 from __future__ import annotations
@@ -126,7 +130,8 @@ def raw_mujoco(batch: int, steps: int, nthread: int) -> dict:
     return {"batch": batch, "steps": steps, "nthread": nthread, "env_steps_per_s": batch * steps / dt}
 
 
-def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, workers: int | None = None) -> dict:
+def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, workers: int | None = None,
+              stepping: str = "uniform", keep_rows: bool = False) -> dict:
     """(d); ``workers`` > 1: worker processes, whose compile time (not seen here) counts as run time."""
     from skinjax.backends.mujoco_c import default_groups, default_workers, worker_share
 
@@ -136,9 +141,17 @@ def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, wo
     groups = groups or default_groups(*worker_share(slots, nthread, workers))
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
-    res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups, workers=workers)
+    res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups, workers=workers,
+                       stepping=stepping)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
-    st = res.stage_s
+    st = dict(res.stage_s)
+    out["stepping"] = stepping
+    out["sim_s_per_wall_s"] = float(np.asarray(res.state.ticks).astype(np.int64).sum() * cfg.dt_s / out["run_s"])
+    if "full_slot_ticks" in st:  # adaptive: the share of slot-ticks on the full (contact) model
+        full, free = st.pop("full_slot_ticks"), st.pop("free_slot_ticks")
+        out.update(full_slot_ticks=full, free_slot_ticks=free, contact_phase_share=full / max(full + free, 1))
+    if keep_rows:
+        out["_rows"] = rollout.results(res.state, prm)
     # per group tick: physics (MuJoCo threads), post (sensors, kinematics, controller), refill
     out.update(slots=slots, nthread=nthread, groups=groups, workers=workers, group_ticks=int(st["ticks"]),
                stage_ms_per_group_tick={k: 1e3 * v / max(st["ticks"], 1) for k, v in st.items() if k != "ticks"})
@@ -166,6 +179,7 @@ def main() -> None:
     ap.add_argument("--c-groups", default="",
                     help="comma list of C backend slot groups, one (d) run each (default: mujoco_c.default_groups)")
     ap.add_argument("--skip", default="", help="comma list of a,b,c,d to skip")
+    ap.add_argument("--stepping", default="", help="(e): comma list of C backend steppings, e.g. uniform,adaptive")
     ap.add_argument("--cpu", action="store_true", help="only the CPU parts (c, d): the same as --skip a,b")
     ap.add_argument("--reps", type=int, default=1,
                     help="repeat (c) and (d) alternately; each ratio against the raw runs before and after it")
@@ -251,6 +265,32 @@ def main() -> None:
         for c, r in zip(cs, ratios):
             print(f"C backend slots {c['slots']} groups {c['groups']} workers {c['workers']} nthread {c['nthread']}: "
                   f"{c['useful_env_steps_per_s']:.0f} useful env-steps/s = {r:.3f} of raw mujoco.rollout", flush=True)
+    steppings = [x for x in args.stepping.split(",") if x]
+    if steppings:
+        runs = {k: [] for k in steppings}
+        for _, st in itertools.product(range(max(1, args.reps)), steppings):  # interleaved: drift hits both
+            runs[st].append(c_backend(c_rows, args.c_slots or min(c_rows, 256 if gpu else 64), nthread,
+                                      c_groups[0], c_workers[0], stepping=st, keep_rows=True))
+            print("C backend", st, {k: v for k, v in runs[st][-1].items() if k != "_rows"}, flush=True)
+        base = steppings[0]
+        sec = {"command": "python bench/sweep.py " + " ".join(sys.argv[1:]), "rows": c_rows,
+               "workload": "bench/sweep.py's mixed workload (seed 1): paper grid, v ~ U(0.1, 1) m/s, "
+                           "m_H ~ U(0.6, 40) kg, k ~ U(10, 150) N/mm"}
+        for st in steppings:
+            best = max(runs[st][1:] or runs[st], key=lambda r: r["rollouts_per_s_excl_compile"])  # warm runs
+            sec[st] = {**{k: v for k, v in best.items() if k != "_rows"},
+                       "rollouts_per_s_runs": [r["rollouts_per_s_excl_compile"] for r in runs[st]]}
+        for st in steppings[1:]:
+            pairs = list(zip(runs[base], runs[st]))[1:] or list(zip(runs[base], runs[st]))
+            sec[f"{st}_over_{base}_rollouts_per_s"] = [
+                b["rollouts_per_s_excl_compile"] / a["rollouts_per_s_excl_compile"] for a, b in pairs]
+            sec[f"{st}_vs_{base}_rows"] = agreement(runs[base][0]["_rows"], runs[st][0]["_rows"])
+        sec["device"] = info
+        print({k: v for k, v in sec.items() if "_over_" in k})
+        # its own section: a stepping-only run leaves the platform's other measurements as they are
+        print(write_section(args.out, f"{info['platform']}_stepping", sec))
+        if skip >= {"a", "b", "c", "d"}:
+            return
     print({k: v for k, v in out.items() if k.endswith(("_over_lockstep_step_rate", "_over_raw_mujoco"))})
     print(write_section(args.out, info["platform"], out))
 

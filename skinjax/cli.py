@@ -207,7 +207,7 @@ def cmd_sweep(args) -> int:
     sweep.run(args.spec, out=args.out, backend=args.backend, shard=args.shard, dry_run=args.dry_run,
               ray=args.ray, chunk_size=args.chunk_size,
               options={"workers": args.workers, "impl": args.impl, "solver_iterations": args.solver_iterations,
-                       "ls_iterations": args.ls_iterations})
+                       "ls_iterations": args.ls_iterations, "stepping": args.stepping})
     return 0
 
 
@@ -378,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, default=None,
                     help="MuJoCo C: worker processes, each with its share of the cores, at most the cores "
                     "(same rows; docs/method.md §11)")
+    sw.add_argument("--stepping", default=None,
+                    help="MuJoCo C: uniform (default; every tick at 0.5 ms) | adaptive (a contact-free 2 ms step "
+                    "while no body part is present; docs/method.md §12.1)")
     sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
     sw.add_argument("--solver-iterations", type=int, default=None,
                     help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")

@@ -24,6 +24,10 @@ V_MAX_LIMIT_M_S = 3.0  # the largest TCP speed a parameter row may ask for
 # --- control loop (§2, §6)
 CONTROL_RATE_HZ = 100.0
 SUBSTEPS = 20  # physics steps of 0.5 ms per control tick; with build.TIMESTEP_S, chosen in docs/method.md §12
+# phase-adaptive stepping (docs/method.md §12.1): while no body part is present a rollout steps a
+# contact-free model at this many physics steps per tick (2 ms), chosen by bench/convergence.py
+COARSE_SUBSTEPS = 5
+STEPPINGS = ("uniform", "adaptive")
 MAX_TIME_S = 20.0
 MAX_TIME_LIMIT_S = 3600.0  # longest simulated rollout a config may ask for
 POLICY_RATE_HZ = 25.0

@@ -18,9 +18,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skinjax import kinematics, rollout, system
+from skinjax import defaults as D, kinematics, rollout, system
 from skinjax.backends import scheduler
-from skinjax.backends.common import apply_human, options_of, reduce_sensors, sensing_torques
+from skinjax.backends.common import PARK_QPOS, apply_human, options_of, reduce_sensors, sensing_torques
 from skinjax.backends.result import Result
 from skinjax.backends.scheduler import longest_first  # a module global: tests shorten the queue through it
 from skinjax.model import set_human
@@ -90,16 +90,18 @@ def _refill(cs, kin, cs0, kin0, free, params, rows):
             jax.tree_util.tree_map(lambda x: x[rows], params))
 
 
-def last_constraint_force(g: _Slots, n: int, x0_spec) -> np.ndarray:
-    """qfrc_constraint (n, nv) of each active slot's last substep of the tick: ``mujoco.rollout``
-    records states and sensors only, so the forward of that substep (the state before it, its
-    command) is run again on the group's first MjData (its threads are idle now). MJX keeps the
-    same field of its last step."""
+def last_constraint_force(g: _Slots, slots: np.ndarray, st: np.ndarray, x0: np.ndarray, ctrl: np.ndarray,
+                          x0_spec) -> np.ndarray:
+    """qfrc_constraint (n, nv) of each of ``slots``' last substep of the tick (``st``, ``x0``, ``ctrl``:
+    their rollout buffers, n rows): ``mujoco.rollout`` records states and sensors only, so the forward
+    of that substep (the state before it, its command) is run again on the group's first MjData (its
+    threads are idle now). MJX keeps the same field of its last step."""
+    n = slots.size
     d, out = g.datas[0], np.empty((n, g.datas[0].qfrc_constraint.size))
-    before = g.st[:n, -2] if g.st.shape[1] > 1 else g.x0[:n]
-    for k, s in enumerate(g.active):
+    before = st[:n, -2] if st.shape[1] > 1 else x0[:n]
+    for k, s in enumerate(slots):
         mujoco.mj_setState(g.models[s], d, before[k], x0_spec)
-        d.ctrl[:] = g.ctrl[k, -1]
+        d.ctrl[:] = ctrl[k, -1]
         mujoco.mj_forward(g.models[s], d)
         out[k] = d.qfrc_constraint
     return out
@@ -144,6 +146,11 @@ class MujocoOptions:
             queue each), each running ``run`` with its share of the threads and slots
             (``worker_share``), so the controllers run in parallel (None: ``default_workers``; 1
             with ``trace`` or ``on_tick``).
+        stepping: ``"uniform"``: every tick on the full model at its step; ``"adaptive"``: while no
+            body part is present, a slot steps the contact-free model at ``coarse_substeps`` per
+            tick (docs/method.md §12.1).
+        coarse_substeps: physics steps per tick of the contact-free phases (None:
+            ``defaults.COARSE_SUBSTEPS``).
     """
 
     nthread: int | None = None
@@ -153,14 +160,18 @@ class MujocoOptions:
     trace: bool = False
     on_tick: Callable[[TickView], None] | None = None
     workers: int | None = None
+    stepping: str = "uniform"
+    coarse_substeps: int | None = None
 
     def __post_init__(self):
         from skinjax.errors import InputError
 
-        for name in ("slots", "groups", "nthread", "workers"):
+        for name in ("slots", "groups", "nthread", "workers", "coarse_substeps"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InputError(name, f"must be an integer >= 1 (got {v!r})")
+        if self.stepping not in D.STEPPINGS:
+            raise InputError("stepping", f"unknown {self.stepping!r}; choose one of {', '.join(D.STEPPINGS)}")
 
 
 class _ProgressReader:
@@ -244,7 +255,8 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     order = longest_first(params.task.v_max_m_s, B)
     shards = [np.sort(order[w::workers]) for w in range(workers)]
     per_slots, each = worker_share(opts.slots, nthread, workers)
-    share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1)
+    share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1, stepping=opts.stepping,
+                          coarse_substeps=opts.coarse_substeps)
     reader, env = _ProgressReader(workers, opts.progress), _worker_env()
     with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
         procs, readers = [], []
@@ -293,11 +305,14 @@ class _Slots:
         p: the params of the slots' rows (on the device).
         active: the slots stepped this tick (running, not done).
         st, sd, ctrl, x0: ``mujoco.rollout``'s states, sensor data, controls and initial states.
+        n_full: the first ``n_full`` of ``active`` step the full model; the others (adaptive
+            stepping) the contact-free one, with their own buffers ``st_c, sd_c, ctrl_c``.
+        coarse: (S,) bool, the slot's MjModel is set to the contact-free phase.
         datas: the group's MjData, one per MuJoCo thread.
         nthread: the group's MuJoCo threads.
     """
 
-    def __init__(self, n: int, m, s0, kin0, cs0, nstep: int, nthread: int):
+    def __init__(self, n: int, m, s0, kin0, cs0, nstep: int, nthread: int, nstep_c: int = 0):
         self.kin = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape[1:]), kin0)
         cs = jax.tree_util.tree_map(lambda x: np.repeat(x, n, axis=0), cs0)
         self.cs = dataclasses.replace(cs, done=np.ones(n, bool))  # every slot starts free
@@ -310,8 +325,19 @@ class _Slots:
         self.sd = np.empty((n, nstep, m.nsensordata))
         self.ctrl = np.empty((n, nstep, m.nu))
         self.x0 = np.empty((n, s0.size))
+        self.n_full = 0
+        self.coarse = np.zeros(n, bool)
+        if nstep_c:
+            self.st_c = np.empty((n, nstep_c, s0.size))
+            self.sd_c = np.empty((n, nstep_c, m.nsensordata))
+            self.ctrl_c = np.empty((n, nstep_c, m.nu))
         self.datas = [mujoco.MjData(m) for _ in range(nthread)]
         self.nthread = nthread
+
+
+class ContactFreeStepError(RuntimeError):
+    """A slot was about to step the contact-free model with its body part present: a contact could
+    be missed. The adaptive engine checks every free slot's body part before every tick."""
 
 
 STAGES = ("physics", "post", "refill")
@@ -334,8 +360,11 @@ class _Engine:
         qa, va: qpos and qvel in the FULLPHYSICS layout (time, qpos, qvel, ...).
     """
 
-    def __init__(self, params: RolloutParams, cfg: SimConfig):
+    def __init__(self, params: RolloutParams, cfg: SimConfig, stepping: str = "uniform",
+                 coarse_substeps: int | None = None):
         self.params, self.cfg = params, cfg
+        self.adaptive = stepping == "adaptive"
+        self.nstep_c = (coarse_substeps or D.COARSE_SUBSTEPS) if self.adaptive else 0
         self.m, self.meta, _, self.step, self.init, self.kin_update = _step_fns(cfg)
         m, meta = self.m, self.meta
         d, self.s0 = start_state(m, meta)
@@ -349,9 +378,17 @@ class _Engine:
         self.cs0_dev, self.params_dev = jax.device_put((self.cs0, params))
         self.torques = sensing_torques(meta)  # no skin: the joint torques of each tick (docs/method.md §15.3)
         self.limit = rollout.time_limit(cfg)
+        # the contact-free phase: the same model with contacts off (only pad-body-part contacts
+        # exist, docs/method.md §1; joint limits stay) at the coarse step, the tick's length kept
+        self.dt_full = float(m.opt.timestep)
+        self.dt_c = self.dt_full * cfg.substeps / self.nstep_c if self.adaptive else self.dt_full
+        self.park = np.asarray(PARK_QPOS[:3])
+        self.human_pos = slice(self.qa + meta.human_qpos_adr, self.qa + meta.human_qpos_adr + 3)
+        self.phase_ticks = np.zeros(2, np.int64)  # slot-ticks stepped on the (full, contact-free) model
+        self.phase_lock = threading.Lock()  # the groups' threads count into it
 
     def slots(self, n: int, nthread: int) -> _Slots:
-        return _Slots(n, self.m, self.s0, self.kin0_dev, self.cs0, self.cfg.substeps, nthread)
+        return _Slots(n, self.m, self.s0, self.kin0_dev, self.cs0, self.cfg.substeps, nthread, self.nstep_c)
 
     def record(self) -> Record:
         """A slot table's ``Record`` layout (one row): what the scheduler banks."""
@@ -364,11 +401,42 @@ class _Engine:
                                   lambda: jax.tree_util.tree_map(np.asarray, rollout.record(g.cs)))
         if take.any():
             self.reset(g, take)
-        done, qd_cmd = jax.device_get((g.cs.done, g.cs.qd_cmd))
-        g.active = np.nonzero(~done & (g.row >= 0))[0]
-        n = g.active.size
-        g.ctrl[:n] = qd_cmd[g.active][:, None, :]
+        if not self.adaptive:
+            done, qd_cmd = jax.device_get((g.cs.done, g.cs.qd_cmd))
+            g.active = np.nonzero(~done & (g.row >= 0))[0]
+            n = g.n_full = g.active.size
+            g.ctrl[:n] = qd_cmd[g.active][:, None, :]
+            g.x0[:n] = g.state[g.active]
+            return
+        done, qd_cmd, spawned, removed = jax.device_get((g.cs.done, g.cs.qd_cmd, g.cs.human.spawned,
+                                                         g.cs.human.removed))
+        run = ~done & (g.row >= 0)
+        # present from the tick after the spawn (the body part is placed before it) until the tick
+        # after its withdrawal (parked before it): exact events of the rollout, no guess
+        present = spawned & ~removed
+        full, free = np.nonzero(run & present)[0], np.nonzero(run & ~present)[0]
+        if free.size and np.abs(g.state[free, self.human_pos] - self.park).max() > 0.0:
+            bad = free[np.abs(g.state[free, self.human_pos] - self.park).max(axis=1) > 0.0]
+            raise ContactFreeStepError(f"rows {g.row[bad].tolist()}: the body part is not parked but the slot "
+                                       "would step the contact-free model")
+        self.set_phase(g, full, False)
+        self.set_phase(g, free, True)
+        g.active, g.n_full = np.concatenate([full, free]), full.size
+        nf, n = full.size, g.active.size
+        g.ctrl[:nf] = qd_cmd[full][:, None, :]
+        g.ctrl_c[:n - nf] = qd_cmd[free][:, None, :]
         g.x0[:n] = g.state[g.active]
+        with self.phase_lock:
+            self.phase_ticks += (nf, n - nf)
+
+    def set_phase(self, g: _Slots, slots: np.ndarray, coarse: bool) -> None:
+        """The slots' MjModels to the contact-free phase (contacts off, the coarse step) or back."""
+        off = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        for s in slots[g.coarse[slots] != coarse]:  # only the slots that change phase
+            o = g.models[s].opt
+            o.disableflags = (o.disableflags | off) if coarse else (o.disableflags & ~off)
+            o.timestep = self.dt_c if coarse else self.dt_full
+            g.coarse[s] = coarse
 
     def reset(self, g: _Slots, take: np.ndarray) -> None:
         """The refilled slots at the start: their rows' MjModels, the start state, the initial
@@ -376,7 +444,9 @@ class _Engine:
         hp = self.params.human
         for s in np.flatnonzero(take):  # one MjModel per slot
             i = g.row[s]
-            g.models[s].opt.disableflags = self.m.opt.disableflags  # the servos on again (passive_arm)
+            g.models[s].opt.disableflags = self.m.opt.disableflags  # the servos on again (passive_arm), contacts on
+            g.models[s].opt.timestep = self.dt_full
+            g.coarse[s] = False
             set_human(g.models[s], self.meta, float(hp.mass_kg[i]), float(hp.stiffness_n_m[i]),
                       float(hp.pad_stiffness_n_m[i]), int(hp.contact_type[i]))
         g.state[take] = self.s0
@@ -385,25 +455,36 @@ class _Engine:
 
     def physics(self, g: _Slots, runner) -> None:
         """One control tick of the group's active rollouts on the MuJoCo threads."""
-        n = g.active.size
-        if n:
-            runner.rollout([g.models[i] for i in g.active], g.datas, g.x0[:n], g.ctrl[:n],
+        n, nf = g.active.size, g.n_full
+        if nf:
+            runner.rollout([g.models[i] for i in g.active[:nf]], g.datas, g.x0[:nf], g.ctrl[:nf],
                            control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True,
-                           nstep=self.cfg.substeps, state=g.st[:n], sensordata=g.sd[:n])
+                           nstep=self.cfg.substeps, state=g.st[:nf], sensordata=g.sd[:nf])
+        if n > nf:  # adaptive stepping: the contact-free slots at the coarse step
+            runner.rollout([g.models[i] for i in g.active[nf:]], g.datas, g.x0[nf:n], g.ctrl_c[:n - nf],
+                           control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True,
+                           nstep=self.nstep_c, state=g.st_c[:n - nf], sensordata=g.sd_c[:n - nf])
 
     def post(self, g: _Slots) -> TickView:
         """Sensors, kinematics, controller and spawn / park after the physics tick."""
         cfg, meta, m, qa, va = self.cfg, self.meta, self.m, self.qa, self.va
-        active, n = g.active, g.active.size
-        dt_phys = m.opt.timestep
-        last = g.st[:n, -1, :]
-        # MuJoCo C resets unstable data (time jumps back): mark as non-finite (np.isclose, inlined)
+        active, n, nf = g.active, g.active.size, g.n_full
+        dt_phys = self.dt_full
+        last = g.st[:nf, -1, :] if n == nf else np.concatenate([g.st[:nf, -1, :], g.st_c[:n - nf, -1, :]])
+        # MuJoCo C resets unstable data (time jumps back): mark as non-finite (np.isclose, inlined);
+        # both phases advance one tick
         expected_t = g.x0[:n, 0] + cfg.substeps * dt_phys
         unstable = ~(np.abs(last[:, 0] - expected_t) <= 1e-9 + 1e-5 * np.abs(expected_t)) | ~np.isfinite(
             last).all(axis=1)
         g.state[active] = last
-        qfrc = last_constraint_force(g, n, mujoco.mjtState.mjSTATE_FULLPHYSICS) if self.torques else None
-        red = reduce_sensors(g.sd[:n], meta, dt_phys, cfg.contact_threshold_n, qfrc_constraint=qfrc)
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        qfrc = last_constraint_force(g, active[:nf], g.st, g.x0, g.ctrl, spec) if self.torques else None
+        red = reduce_sensors(g.sd[:nf], meta, dt_phys, cfg.contact_threshold_n, qfrc_constraint=qfrc)
+        if n > nf:  # the contact-free slots' sensors, reduced over their coarse substeps
+            qfrc_c = (last_constraint_force(g, active[nf:], g.st_c, g.x0[nf:], g.ctrl_c, spec)
+                      if self.torques else None)
+            red_c = reduce_sensors(g.sd_c[:n - nf], meta, self.dt_c, cfg.contact_threshold_n, qfrc_constraint=qfrc_c)
+            red = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b]), red, red_c)
         sens = jax.tree_util.tree_map(lambda v: np.zeros((g.row.size,) + v.shape[1:], np.float32), red)  # idle: 0
         for full, part in zip(jax.tree_util.tree_leaves(sens), jax.tree_util.tree_leaves(red)):
             full[active] = part
@@ -506,7 +587,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions
         return _run_workers(params, cfg, opts, W, nthread)
     S = B if (opts.slots is None or opts.trace) else min(opts.slots, B)
     G = 1 if watched else min(opts.groups or default_groups(S, nthread), S)
-    eng = _Engine(params, cfg)
+    eng = _Engine(params, cfg, opts.stepping, opts.coarse_substeps)
     # rows in the order slots take them; with a slot per row (traces too: slot = row) in row order
     queue = scheduler.HostQueue(longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B), B,
                                 eng.record(), opts.progress)
@@ -515,4 +596,6 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions
     # equal groups: one compiled step for all (a few free slots more than asked at most)
     groups = [eng.slots(-(-S // G), nthread) for _ in range(G)]
     stage_s = _run_groups(groups, lambda g, stop: eng.serve(g, queue, observers, stop))
+    if eng.adaptive:
+        stage_s["full_slot_ticks"], stage_s["free_slot_ticks"] = (int(x) for x in eng.phase_ticks)
     return Result(queue.result(stage_s["ticks"]), params, trace.stacked() if trace else None, stage_s)

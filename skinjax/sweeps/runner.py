@@ -53,7 +53,7 @@ def jax_device_count() -> int:
 
 # backend options that change a rollout's numbers (another physics), so a run's grid hash holds them;
 # the others (workers, slots, threads) give the same rows and may differ between resumes
-RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations")
+RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations", "stepping")
 
 
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
@@ -111,6 +111,8 @@ def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
     phys = {k: v for k, v in sorted((options or {}).items()) if k in RESULT_OPTIONS and v is not None}
     if phys.get("impl") == "jax":
         del phys["impl"]
+    if phys.get("stepping") == "uniform":
+        del phys["stepping"]
     if "solver_iterations" in phys or "ls_iterations" in phys:
         opt = system.build(cfg).model.opt  # the run's model, compiled once (``prepare``, the backend)
         for k, model_v in (("solver_iterations", opt.iterations), ("ls_iterations", opt.ls_iterations)):
