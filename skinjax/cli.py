@@ -215,14 +215,46 @@ def cmd_pareto(args) -> int:
     from skinjax.sweeps import pareto
 
     by = [c.strip() for c in args.by.split(",") if c.strip()] if args.by else None
-    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel, partial=args.partial)
+    if args.export:  # checked before any work
+        from skinjax.files import check_file
+        from skinjax.sweeps import setting
+
+        check_file(args.export, "--export", (".toml",))
+        setting._condition(args.condition)
+    elif args.condition:
+        raise InputError("--condition", "only with --export")
+    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel, partial=args.partial,
+                      max_bound=args.max_bound)
     if r["progress"]:
         print(f"partial: {r['progress']} done; the summary covers those only")
     cols = [c for c in r["front"].columns if c not in ("peak_force_max_n", "reacted_pct", "timed_out")]
     print(f"front ({len(r['front'])} of {len(r['summary'])} settings; {args.x} vs {args.y}):")
     print(r["front"].sort_values(args.x)[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"wrote summary.csv, front.csv and a figure to {r['dir']}")
+    if args.export:
+        e = setting.export(r, args.export, args.condition)
+        c = e["claim"]
+        print(f"exported {e['path']}: {e['setting'].get('policy')} / {e['setting'].get('reaction')} at "
+              f"{e['setting'].get('v_max_m_s')} m/s, {c['over']} of {c['contacts']} contacts over the limit, "
+              f"95 % bound {c['over_limit_bound_pct']:.2f} %; check it with `skinjax verify {e['path']}`")
     return 0
+
+
+def cmd_verify(args) -> int:
+    from tqdm.auto import tqdm
+
+    from skinjax.sweeps import setting
+
+    with tqdm(total=max(args.contacts, 0), desc="verify", unit="rollout", disable=None) as bar:
+        rc, r = setting.verify(args.setting, contacts=args.contacts, backend=args.backend,
+                               seed=setting.VERIFY_SEED if args.seed is None else args.seed, out=args.out,
+                               progress=lambda k: bar.update(k - bar.n))
+    print(f"{r['setting']}: {r['over']} of {r['contacts']} contacts over the limit (worst peak / limit "
+          f"{r['peak_over_limit_max']:.3f}); 95 % upper bound on P(over) {100 * r['over_limit_bound']:.2f} % "
+          f"against max_bound {100 * r['max_bound']:g} %: {'holds' if r['holds'] else 'DOES NOT HOLD'}")
+    print(f"tasks/h {r['tasks_per_hour']:.1f} (95 %: {r['tasks_per_hour_95'][0]:.1f}-{r['tasks_per_hour_95'][1]:.1f}); "
+          f"{r['nonfinite']} non-finite, {r['timed_out']} timed out; scenarios {', '.join(r['scenarios'])}")
+    return rc
 
 
 def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
@@ -393,9 +425,22 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--x", default="tasks_per_hour", help="productivity measure (default tasks_per_hour)")
     pr.add_argument("--y", default="over_limit_pct", help="safety measure (default over_limit_pct)")
     pr.add_argument("--panel", default=None, help="one panel per value of this --by column")
+    pr.add_argument("--max-bound", type=float, default=None,
+                    help="safe = the 95 %% upper bound on P(contact over the limit) at most this (e.g. 0.05) "
+                    "instead of none seen")
+    pr.add_argument("--export", default=None, help="write the most productive safe setting to SETTING.toml")
+    pr.add_argument("--condition", default=None,
+                    help="with --export: which condition's setting, COLUMN=VALUE[,...] (default: the first)")
     pr.add_argument("--partial", action="store_true",
                     help="summarize a run whose chunks are not all done (refused without it); says how partial")
     pr.set_defaults(fn=cmd_pareto)
+    vf = sub.add_parser("verify", help="re-simulate an exported setting over fresh contacts; exit 0 if its bound holds")
+    vf.add_argument("setting", help="SETTING.toml (skinjax pareto --export)")
+    vf.add_argument("--contacts", type=int, default=200, help="rollouts, one contact each (default 200)")
+    vf.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    vf.add_argument("--seed", type=int, default=None, help="first seed (default: one no sweep uses)")
+    vf.add_argument("--out", default=None, help="also write the report to FILE.json")
+    vf.set_defaults(fn=cmd_verify)
     _reproduce_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
     return p
 

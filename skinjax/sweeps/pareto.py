@@ -47,6 +47,7 @@ MEASURES = {
     "tasks_per_hour": ("tasks per hour (with detection penalties)", True),
     "total_time_s": ("mean total time, s", False),
     "over_limit_pct": ("contacts over the limit, %", False),
+    "over_limit_bound_pct": ("95 % upper bound on P(contact over the limit), %", False),
     "peak_over_limit_p95": ("p95 peak force / limit", False),
     "peak_over_limit_max": ("worst peak force / limit", False),
 }
@@ -55,6 +56,37 @@ MEASURES = {
 DESIGN = ("policy", "reaction", "v_max_m_s", "level0", "level1", "level2", "upper_arm_level", "lower_arm_level",
           "hand_level", "pressure_range_n", "pressure_tau_s", "noise_std", "force_limit_n")
 CONDITIONS = ("region", "contact_type", "human_mass_kg", "stiffness_n_m", "pad_stiffness_n_m", "region_force_limit_n")
+
+
+CONFIDENCE = 0.95  # of the bound on the over-limit probability and of the tasks/h interval
+
+
+def over_limit_bound(over, contacts, confidence: float = CONFIDENCE) -> np.ndarray:
+    """One-sided Clopper-Pearson upper bound on the probability that a contact exceeds its limit,
+    from ``over`` of ``contacts`` seen (docs/method.md §16.1): the ``confidence`` quantile of
+    Beta(k + 1, n - k); 1 where every contact was over, NaN with no contact. With 0 of n it is
+    1 - (1 - confidence)^(1/n), about 3/n at 95 %."""
+    from scipy import stats
+
+    k, n = np.asarray(over, float), np.asarray(contacts, float)
+    some = (n > 0) & (k < n)
+    ub = np.full(np.broadcast(k, n).shape, np.nan)
+    ub[some] = stats.beta.ppf(confidence, (k + 1)[some] if k.ndim else k + 1, (n - k)[some] if n.ndim else n - k)
+    ub[(n > 0) & (k >= n)] = 1.0
+    return ub
+
+
+def tasks_per_hour_interval(mean_s, std_s, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
+    """The two-sided ``confidence`` interval of tasks/h = 3600 / mean total time, from Student's t
+    interval of the mean over the setting's rollouts (its scenarios and repetitions); NaN for n < 2."""
+    from scipy import stats
+
+    mean_s, std_s, n = (np.asarray(x, float) for x in (mean_s, std_s, n))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        half = stats.t.ppf(0.5 + confidence / 2, np.maximum(n - 1, 1)) * std_s / np.sqrt(n)
+        lo = np.where(n >= 2, 3600.0 / (mean_s + half), np.nan)
+        hi = np.where(n >= 2, np.where(mean_s - half > 0, 3600.0 / (mean_s - half), np.inf), np.nan)
+    return lo, hi
 
 
 def setting_columns(rows: pd.DataFrame) -> list[str]:
@@ -75,18 +107,24 @@ def productivity_safety(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     good["_over"] = (good["exceeded_limit"].astype(bool) & good["contact"].astype(bool)).astype(float)
     good["_contact"] = good["contact"].astype(bool)
     g = good.groupby(by, sort=True, dropna=False)
-    out = g.agg(total_time_s=("total_time_s", "mean"), n=("total_time_s", "size"), contacts=("_contact", "sum"),
+    out = g.agg(total_time_s=("total_time_s", "mean"), total_time_std_s=("total_time_s", "std"),
+                n=("total_time_s", "size"), contacts=("_contact", "sum"),
                 over=("_over", "sum"), peak_over_limit_p95=("_ratio", lambda s: s.quantile(0.95)),
                 peak_over_limit_max=("_ratio", "max"), peak_force_max_n=("peak_force_n", "max"),
                 reacted_pct=("reacted", lambda s: 100 * s.astype(bool).mean()),
                 timed_out=("timed_out", "sum")).reset_index()
     out["tasks_per_hour"] = 3600.0 / out["total_time_s"]
     out["over_limit_pct"] = 100.0 * out["over"] / out["contacts"].where(out["contacts"] > 0)
+    out["over_limit_bound_pct"] = 100.0 * over_limit_bound(out["over"].to_numpy(), out["contacts"].to_numpy())
+    out["tasks_per_hour_lo"], out["tasks_per_hour_hi"] = tasks_per_hour_interval(
+        out["total_time_s"], out["total_time_std_s"], out["n"])
     flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, dropna=False).size().rename("n_nonfinite")
     out = out.merge(flagged.reset_index(), on=by, how="outer").fillna({"n_nonfinite": 0, "n": 0})
-    cols = by + ["tasks_per_hour", "total_time_s", "over_limit_pct", "peak_over_limit_p95", "peak_over_limit_max",
+    out["over"] = out["over"].fillna(0)
+    cols = by + ["tasks_per_hour", "tasks_per_hour_lo", "tasks_per_hour_hi", "total_time_s", "over_limit_pct",
+                 "over_limit_bound_pct", "over", "peak_over_limit_p95", "peak_over_limit_max",
                  "peak_force_max_n", "reacted_pct", "contacts", "n", "n_nonfinite", "timed_out"]
-    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int})
+    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int, "over": int})
 
 
 def front(summary: pd.DataFrame, x: str, y: str) -> np.ndarray:
@@ -129,7 +167,7 @@ NEEDS = ("total_time_s", "peak_force_n", "contact", "exceeded_limit", "reacted",
 
 
 def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: str = "over_limit_pct",
-           panel: str | None = None, partial: bool = False) -> dict:
+           panel: str | None = None, partial: bool = False, max_bound: float | None = None) -> dict:
     """``skinjax pareto``: summaries, the front and figures for a sweep directory (into ``DIR/pareto``).
     A run with chunks still missing is refused unless ``partial``; then the report says how much of
     it it covers (``progress``: chunks and rows done / in all). Every chunk is checked first
@@ -165,19 +203,31 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     runner.atomic_write_text(summary.to_csv(index=False), dest / "summary.csv")
     runner.atomic_write_text(summary[mask].sort_values(x).to_csv(index=False), dest / "front.csv")
     plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
-    ans = answer(summary, [c for c in by if c in CONDITIONS])
+    if max_bound is not None and not (isinstance(max_bound, (int, float)) and 0 < max_bound < 1):
+        raise InputError("--max-bound", f"must be a probability in (0, 1) (got {max_bound!r})")
+    ans = answer(summary, [c for c in by if c in CONDITIONS], max_bound)
     runner.atomic_write_text(ans.to_csv(index=False), dest / "answer.csv")
     progress = None if run.complete else run.progress()
-    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y, progress), dest / "answer.md")
+    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y, progress, max_bound), dest / "answer.md")
     return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": run.chunks_done,
             "chunks_total": run.chunks_total, "rows_done": run.rows_done, "rows_total": run.rows_total,
-            "progress": progress, "dir": dest}
+            "progress": progress, "dir": dest, "rows": rows, "by": by, "max_bound": max_bound}
 
 
-def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
-    """Per condition (e.g. body region): the most productive setting with no contact over the
-    limit, beside the most productive such UNIFORM setting and the ratio of their tasks per hour."""
-    safe = summary[(summary["over_limit_pct"].fillna(0) == 0) & (summary["n"] > 0)]
+def safe_settings(summary: pd.DataFrame, max_bound: float | None = None) -> pd.DataFrame:
+    """The settings counted safe: no contact over the limit seen (``max_bound`` None), or the 95 %
+    upper bound on the over-limit probability at most ``max_bound`` (a setting with no contact has
+    no bound and is not safe by it)."""
+    if max_bound is None:
+        return summary[(summary["over_limit_pct"].fillna(0) == 0) & (summary["n"] > 0)]
+    return summary[(summary["over_limit_bound_pct"] <= 100.0 * max_bound) & (summary["n"] > 0)]
+
+
+def answer(summary: pd.DataFrame, conditions: list[str], max_bound: float | None = None) -> pd.DataFrame:
+    """Per condition (e.g. body region): the most productive safe setting (``safe_settings``),
+    beside the most productive such UNIFORM setting and the ratio of their tasks per hour; with
+    the contacts behind each verdict and the bound."""
+    safe = safe_settings(summary, max_bound)
     groups = safe.groupby(conditions, sort=True) if conditions else [((), safe)]
     out = []
     for key, g in groups:
@@ -187,7 +237,10 @@ def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
         ub = uni.loc[uni["tasks_per_hour"].idxmax()] if len(uni) else None
         row = dict(zip(conditions, key))
         row.update({f"best_{c}": best[c] for c in ("policy", "reaction", "v_max_m_s") if c in best})
-        row.update(best_tasks_per_hour=best["tasks_per_hour"], best_peak_over_limit_max=best["peak_over_limit_max"],
+        row.update(best_tasks_per_hour=best["tasks_per_hour"], best_tasks_per_hour_lo=best["tasks_per_hour_lo"],
+                   best_contacts=int(best["contacts"]), best_over=int(best["over"]),
+                   best_over_limit_bound_pct=best["over_limit_bound_pct"],
+                   best_peak_over_limit_max=best["peak_over_limit_max"],
                    uniform_v_max_m_s=ub["v_max_m_s"] if ub is not None and "v_max_m_s" in ub else np.nan,
                    uniform_tasks_per_hour=ub["tasks_per_hour"] if ub is not None else np.nan)
         row["gain_over_uniform"] = row["best_tasks_per_hour"] / row["uniform_tasks_per_hour"]
@@ -195,7 +248,8 @@ def answer(summary: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, progress: str | None = None) -> str:
+def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, progress: str | None = None,
+                    max_bound: float | None = None) -> str:
     """The answer table with what produced it (spec, command, wall time, device) from provenance;
     ``progress``: how much of an unfinished run it covers (``Run.progress``)."""
     import glob
@@ -214,7 +268,12 @@ def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, pro
     if progress:
         lines.append(f"- **Partial run**: {progress} done; the answer covers those only.")
     lines += [f"- {n_rows} rollouts read; settings compared on {x} vs {y}; scenarios and repetitions averaged.",
-              "- Safe: no contact with a peak tissue-spring force over the row's ISO/TS 15066 limit.", ""]
+              ("- Safe: no contact with a peak tissue-spring force over the row's ISO/TS 15066 limit."
+               if max_bound is None else
+               f"- Safe: the 95 % upper bound (Clopper-Pearson) on the probability that a contact's peak "
+               f"tissue-spring force exceeds its ISO/TS 15066 limit is at most {100 * max_bound:g} %."),
+              "- `best_contacts`: the contacts behind the verdict; `best_over_limit_bound_pct`: the 95 % upper "
+              "bound on P(over the limit) from them (0 of n gives about 300/n %).", ""]
     if len(ans):
         lines.append("| " + " | ".join(ans.columns) + " |")
         lines.append("|" + "---|" * len(ans.columns))

@@ -1,0 +1,196 @@
+"""A sweep's chosen setting as a file an integrator can keep, and its re-check (docs/method.md §16.1).
+
+``skinjax pareto DIR --export SETTING.toml`` writes the most productive safe setting of one condition
+(``--condition region=hand``): every parameter column the setting's rollouts held fixed (policy,
+reaction, speed, level fractions, the region and its limit, ...), the claim it was chosen on (its
+contacts, over-limit count, 95 % bound, tasks/h) and where it came from (the run, its command and git
+revision). ``skinjax verify SETTING.toml`` simulates that setting over a fresh coverage set: its
+scenarios, trigger points spread over each phase (``trigger_progress`` 0.1-0.9), fresh seeds, and
+exits 0 if the bound holds the file's ``max_bound``, 1 if not, 2 on bad input.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+
+import numpy as np
+import pandas as pd
+
+from skinjax import params as P
+from skinjax.errors import InputError
+from skinjax.sweeps import pareto
+
+# columns of a rollout that are its disturbances or bookkeeping, not part of a setting
+NOT_SETTING = ("scenario", "seed", "rep", "trigger_progress", "trigger_jitter", "trigger_delay_s")
+DEFAULT_MAX_BOUND = 0.05  # the bound a verify must hold unless the file says otherwise
+VERIFY_SEED = 1_000_003  # verify's seeds start here: never the sweep's own (0, 1, ...)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return json.dumps(str(v))  # a TOML basic string
+
+
+def _table(name: str, d: dict) -> list[str]:
+    return [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in d.items()] + [""]
+
+
+def _condition(text: str | None) -> dict:
+    if not text:
+        return {}
+    out = {}
+    for part in text.split(","):
+        if "=" not in part:
+            raise InputError("--condition", f"expected COLUMN=VALUE[,COLUMN=VALUE], got {part!r}")
+        k, v = (x.strip() for x in part.split("=", 1))
+        out[k] = v
+    return out
+
+
+def export(rep: dict, path: str, condition: str | None = None) -> dict:
+    """The most productive safe setting of ``rep`` (``pareto.report``'s result) for ``condition``
+    (COLUMN=VALUE pairs of the answer's conditions; default: the answer's first row) into ``path``."""
+    from skinjax.files import atomic_write_text, check_file
+
+    dest = check_file(path, "--export", (".toml",))
+    ans, rows, by = rep["answer"], rep["rows"], rep["by"]
+    if not len(ans):
+        raise InputError("--export", "no setting is safe in this run: nothing to export")
+    want = _condition(condition)
+    pick = ans
+    for k, v in want.items():
+        if k not in ans:
+            conds = [c for c in ans.columns if not c.startswith(("best_", "uniform_", "gain_"))]
+            raise InputError("--condition", f"{k!r} is not a condition of this answer ({', '.join(conds) or 'none'})")
+        pick = pick[pick[k].astype(str) == v]
+    if not len(pick):
+        raise InputError("--condition", f"no safe setting for {condition!r}")
+    a = pick.iloc[0]
+    key = {c: a[c] for c in by if c in ans}  # the condition
+    key.update({c: a[f"best_{c}"] for c in ("policy", "reaction", "v_max_m_s") if f"best_{c}" in a})
+    sel = np.ones(len(rows), bool)
+    for c, v in key.items():
+        sel &= (rows[c] == v).to_numpy()
+    mine = rows[sel]
+    setting = {}
+    for name in P.COLUMNS:
+        if name in NOT_SETTING or name not in mine:
+            continue
+        vals = pd.unique(mine[name])
+        if len(vals) == 1:  # held fixed for this setting: part of it
+            setting[name] = vals[0].item() if hasattr(vals[0], "item") else vals[0]
+    scenarios = sorted(pd.unique(mine["scenario"]).tolist())
+    prov = {}
+    for p in sorted(pathlib.Path(rep["dir"]).parent.glob("provenance*.json")):
+        prov = json.loads(p.read_text())
+        break
+    claim = {"max_bound": rep.get("max_bound") or DEFAULT_MAX_BOUND, "contacts": int(a["best_contacts"]),
+             "over": int(a["best_over"]), "over_limit_bound_pct": float(a["best_over_limit_bound_pct"]),
+             "tasks_per_hour": float(a["best_tasks_per_hour"]), "scenarios": scenarios}
+    sim = {k: v for k, v in (prov.get("sim") or {}).items() if k in ("robot", "task", "paper_compat", "mass_set")}
+    provenance = {"run": str(pathlib.Path(rep["dir"]).parent), "command": prov.get("command", ""),
+                  "git_revision": prov.get("git_revision", ""), "backend": prov.get("backend", "")}
+    text = "\n".join(["# skinjax setting: `skinjax verify` re-checks it; docs/method.md §16.1", ""]
+                     + _table("setting", setting) + _table("claim", claim) + (_table("sim", sim) if sim else [])
+                     + _table("provenance", provenance))
+    atomic_write_text(text, dest)
+    return {"setting": setting, "claim": claim, "path": str(dest)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """A setting file, checked (``load``).
+
+    Attributes:
+        values: the parameter columns the setting fixes (``params.COLUMNS`` names).
+        scenarios: the scenarios its claim covered.
+        max_bound: the bound on P(over the limit) a verify must hold.
+        sim: ``SimConfig`` fields (robot, task).
+    """
+
+    values: dict
+    scenarios: tuple[str, ...]
+    max_bound: float
+    sim: dict
+
+
+def load(path: str) -> Setting:
+    from skinjax import _toml
+
+    data = _toml.load_path(path, "SETTING")
+    if not isinstance(data.get("setting"), dict) or not data["setting"]:
+        raise InputError("setting", f"{path}: no [setting] table")
+    values = data["setting"]
+    unknown = [k for k in values if k not in P.COLUMNS or k in NOT_SETTING]
+    if unknown:
+        raise InputError(f"setting.{unknown[0]}", "not a setting's parameter column (skinjax params lists them)")
+    claim = data.get("claim", {})
+    scen = claim.get("scenarios", [])
+    if not (isinstance(scen, list) and scen and all(isinstance(s, str) for s in scen)):
+        raise InputError("claim.scenarios", "expected a non-empty list of scenario names")
+    bad = [s for s in scen if s not in P.SCENARIOS]
+    if bad:
+        raise InputError("claim.scenarios", f"unknown scenario {bad[0]!r}")
+    mb = claim.get("max_bound", DEFAULT_MAX_BOUND)
+    if isinstance(mb, bool) or not isinstance(mb, (int, float)) or not 0 < mb < 1:
+        raise InputError("claim.max_bound", f"must be a probability in (0, 1) (got {mb!r})")
+    sim = data.get("sim", {})
+    if not isinstance(sim, dict) or any(k not in ("robot", "task", "paper_compat", "mass_set") for k in sim):
+        raise InputError("sim", "only robot, task, paper_compat and mass_set may be given")
+    return Setting(values=values, scenarios=tuple(scen), max_bound=float(mb), sim=sim)
+
+
+def coverage(s: Setting, contacts: int, seed: int = VERIFY_SEED) -> pd.DataFrame:
+    """``contacts`` rows of the setting: its scenarios in turn, each at trigger points spread evenly
+    over (0.1, 0.9) of its phase, with fresh seeds (from ``seed``)."""
+    if isinstance(contacts, bool) or not isinstance(contacts, int) or not 1 <= contacts <= 1_000_000:
+        raise InputError("--contacts", f"must be an integer in [1, 1000000] (got {contacts!r})")
+    i = np.arange(contacts)
+    n_s = len(s.scenarios)
+    per = -(-contacts // n_s)  # trigger points per scenario
+    df = pd.DataFrame({"scenario": np.asarray(s.scenarios, object)[i % n_s],
+                       "trigger_progress": 0.1 + 0.8 * ((i // n_s) + 0.5) / per,
+                       "seed": seed + i, "rep": 0})
+    for k, v in s.values.items():
+        df[k] = v
+    return df
+
+
+def verify(path: str, contacts: int = 200, backend: str | None = None, seed: int = VERIFY_SEED,
+           out: str | None = None, progress=None) -> tuple[int, dict]:
+    """Re-simulate a setting file over a fresh coverage set. Returns (exit code, report): 0 if the
+    95 % bound on P(over the limit) is at most the file's ``max_bound``, 1 if not."""
+    from skinjax import rollout, system
+    from skinjax.files import atomic_write_text, check_file
+    from skinjax.sweeps import runner
+
+    s = load(path)
+    dest = check_file(out, "--out", (".json",)) if out else None
+    df = coverage(s, contacts, seed)
+    cfg = rollout.SimConfig(**s.sim)
+    v = P.validate(df, system.build(cfg))
+    res = runner.run_frame(v.frame, cfg, backend=backend, progress=progress, params=v.params)
+    res = res.assign(_all="setting")
+    summ = pareto.productivity_safety(res, ["_all"]).iloc[0]
+    rep = {"setting": path, "contacts_asked": contacts, "rollouts": int(summ["n"]), "contacts": int(summ["contacts"]),
+           "over": int(summ["over"]), "over_limit_bound": float(summ["over_limit_bound_pct"]) / 100.0,
+           "max_bound": s.max_bound, "peak_over_limit_max": float(summ["peak_over_limit_max"]),
+           "tasks_per_hour": float(summ["tasks_per_hour"]), "tasks_per_hour_95": [float(summ["tasks_per_hour_lo"]),
+                                                                                  float(summ["tasks_per_hour_hi"])],
+           "nonfinite": int(summ["n_nonfinite"]), "timed_out": int(summ["timed_out"]), "seed": seed,
+           "scenarios": list(s.scenarios)}
+    holds = bool(rep["contacts"] > 0 and rep["over_limit_bound"] <= s.max_bound)
+    rep["holds"] = holds
+    if dest is not None:
+        atomic_write_text(json.dumps(rep, indent=1), dest)
+    return (0 if holds else 1), rep

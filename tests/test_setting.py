@@ -1,0 +1,96 @@
+"""From a sweep's answer to a setting file and its re-check (docs/method.md §16.1): the confidence
+bound against known counts, export -> verify, and a setting built to be unsafe failing verify."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from skinjax import params as P
+from skinjax.cli import main
+from skinjax.sweeps import pareto, setting, sweep
+
+
+def test_the_bound_against_known_counts():
+    b = pareto.over_limit_bound
+    # 0 of n: 1 - 0.05^(1/n) (the "rule of three": about 3/n)
+    for n in (1, 10, 59, 100, 1000):
+        assert b(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-12)
+    assert b(0, 1000) == pytest.approx(3 / 1000, rel=0.01)
+    # tabulated one-sided 95 % Clopper-Pearson upper limits
+    for k, n, want in ((1, 10, 0.39416), (2, 20, 0.28262)):
+        assert b(k, n) == pytest.approx(want, abs=5e-5)
+    # by its definition: P(X <= k | p = bound) = 5 %
+    from scipy import stats
+
+    for k, n in ((3, 40), (0, 7), (12, 15)):
+        assert stats.binom.cdf(k, n, b(k, n)) == pytest.approx(0.05, abs=1e-9)
+    got = b(np.array([4, 0, 3]), np.array([4, 0, 5]))
+    assert got[0] == 1.0 and math.isnan(got[1]) and 0 < got[2] < 1
+    lo, hi = pareto.tasks_per_hour_interval([10.0], [1.0], [20])
+    half = stats.t.ppf(0.975, 19) * 1.0 / math.sqrt(20)
+    assert lo[0] == pytest.approx(3600 / (10 + half)) and hi[0] == pytest.approx(3600 / (10 - half))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    sweep.run("examples/tiny.toml", out=str(out), options={"stepping": "adaptive"})
+    return out
+
+
+def test_export_then_verify(tiny_run, tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    assert main(["pareto", str(tiny_run), "--export", str(path)]) == 0
+    s = setting.load(str(path))
+    rows = P.table(setting.coverage(s, 4))
+    # the setting is the sweep's most productive safe one, every column it held fixed
+    ans = np.genfromtxt(tiny_run / "pareto" / "answer.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    assert s.values["policy"] == str(ans["best_policy"]) and s.values["v_max_m_s"] == float(ans["best_v_max_m_s"])
+    assert s.values["reaction"] == "stop" and s.scenarios == ("-x:hand",)
+    assert set(rows["scenario"]) == {"-x:hand"} and rows["seed"].min() >= setting.VERIFY_SEED
+    assert np.allclose(np.sort(rows["trigger_progress"]), [0.2, 0.4, 0.6, 0.8])
+    # 6 contacts cannot show a 5 % bound (0 of 6: 39 %): exit 1; with max_bound 0.5 in the file: exit 0
+    capsys.readouterr()
+    assert main(["verify", str(path), "--contacts", "6"]) == 1
+    assert "DOES NOT HOLD" in capsys.readouterr().out
+    path.write_text(path.read_text().replace("max_bound = 0.05", "max_bound = 0.5"))
+    rc, rep = setting.verify(str(path), contacts=6)
+    assert rc == 0 and rep["contacts"] == 6 and rep["over"] == 0
+    assert rep["over_limit_bound"] == pytest.approx(1 - 0.05 ** (1 / 6))
+
+
+def test_verify_fails_a_setting_built_to_be_unsafe(tmp_path):
+    """A 1 N limit: every contact is over it, whatever the bound asked."""
+    path = tmp_path / "unsafe.toml"
+    path.write_text('[setting]\npolicy = "uniform"\nreaction = "stop"\nv_max_m_s = 1.0\n'
+                    'region_force_limit_n = 1.0\n\n[claim]\nmax_bound = 0.99\nscenarios = ["+y:lower"]\n')
+    rc, rep = setting.verify(str(path), contacts=3)
+    assert rc == 1 and rep["over"] == rep["contacts"] == 3 and rep["over_limit_bound"] == 1.0
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["verify", "examples/tiny.toml"], "setting"),
+    (["pareto", "results/sweeps/speed_region", "--condition", "region=hand"], "--condition"),
+    (["pareto", "results/sweeps/speed_region", "--export", "x.csv"], "--export"),
+    (["pareto", "results/sweeps/speed_region", "--max-bound", "2"], "--max-bound"),
+])
+def test_bad_setting_input_gives_one_line(argv, field, capsys, tmp_path):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"skinjax: error: {field}"), err
+
+
+def test_verify_refuses_a_bad_setting_file(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    for text, field in (('[setting]\nseed = 3\n[claim]\nscenarios = ["+y:lower"]\n', "setting.seed"),
+                        ('[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["nowhere"]\n', "claim.scenarios"),
+                        ('[setting]\npolicy = "uniform"\n[claim]\nmax_bound = 1.5\nscenarios = ["+y:lower"]\n',
+                         "claim.max_bound")):
+        p.write_text(text)
+        assert main(["verify", str(p)]) == 2
+        assert capsys.readouterr().err.startswith(f"skinjax: error: {field}: ")
+    p.write_text('[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["+y:lower"]\n')
+    assert main(["verify", str(p), "--contacts", "0"]) == 2
+    assert capsys.readouterr().err.startswith("skinjax: error: --contacts: ")
