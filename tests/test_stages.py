@@ -618,7 +618,8 @@ def test_unknown_backend_option_is_an_error():
         backends.run(prm, backend="mjx", nthread=2)
     with pytest.raises(InputError, match="backend"):
         backends.run(prm, backend="bullet")
-    assert backends.options("mujoco") == ("nthread", "slots", "groups", "progress", "trace", "on_tick", "workers")
+    assert backends.options("mujoco") == ("nthread", "slots", "groups", "progress", "trace", "on_tick", "workers",
+                                          "stepping", "coarse_substeps")
     assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace",
                                        "solver_iterations", "ls_iterations")
 

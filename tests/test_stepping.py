@@ -52,11 +52,10 @@ def assert_slot_ticks_add_up(out) -> None:
 
 
 def test_adaptive_agrees_with_uniform_on_paper_contacts():
-    """A CI-sized subset of the paper grid's contact cases (the full 72 in the slow tier), slots
-    fewer than rows so refills and phase changes mix."""
-    df = P.grid(policy=["effective_mass", "uniform"], reaction=["stop", "avoid"],
-                scenario=["+y:lower", "-z:hand", "-x:upper"])
-    out = both(df, slots=5)
+    """A CI-sized subset of the paper grid's contact cases (6 rows; the full 72 in the slow tier),
+    slots fewer than rows so refills and phase changes mix."""
+    df = P.grid(policy=["effective_mass"], reaction=["stop", "avoid"], scenario=["+y:lower", "-z:hand", "-x:upper"])
+    out = both(df, slots=4)
     assert_agree(out)
     assert_slot_ticks_add_up(out)
     assert np.asarray(out["adaptive"][0]["contact"]).all()
