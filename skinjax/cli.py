@@ -337,6 +337,9 @@ def _serve_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--max-bytes", type=int, default=D.MAX_MESSAGE_BYTES, help="largest datagram or line")
     sp.add_argument("--speed", type=_num, default=1.0, help="--replay pace (default 1; 0: as fast as possible)")
     sp.add_argument("--rtde-frequency", type=_num, default=D.RTDE_FREQUENCY_HZ, help="Hz (default -1: the robot's)")
+    sp.add_argument("--config", default=None,
+                    help="SETTING.toml (skinjax pareto --export): its policy, mass, stiffness, limit, robot and "
+                    "per-part levels; each reply adds the pads' pressure thresholds (threshold_n)")
     sp.set_defaults(fn=cmd_serve)
 
 

@@ -151,7 +151,7 @@ class ThresholdEstimator:
     def __init__(self, policy: str = "effective_mass", human_mass_kg: float = D.HUMAN_MASS_KG,
                  stiffness_n_m: float = D.STIFFNESS_N_M, force_limit_n: float = D.FORCE_LIMIT_N,
                  paper_compat: bool = False, mass_set: str | None = None, max_age_s: float = 0.1,
-                 robot: str = DEFAULT_ROBOT, use_twin: bool = True):
+                 robot: str = DEFAULT_ROBOT, use_twin: bool = True, body_part_levels=D.BODY_PART_LEVELS):
         self.entry = policies.get(policy)
         self.policy = self.entry.name
         self.policy_id = policies.policy_id(self.policy)
@@ -159,6 +159,12 @@ class ThresholdEstimator:
         human_mass_kg, stiffness_n_m, force_limit_n = (
             check_param(col, flag, v) for (col, flag), v in zip(PARAM_COLUMNS, (human_mass_kg, stiffness_n_m,
                                                                                  force_limit_n)))
+        bpl = list(body_part_levels) if isinstance(body_part_levels, (list, tuple, np.ndarray)) else None
+        if bpl is None or len(bpl) != 3 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                                                   and 0 <= v <= 2 for v in bpl):
+            raise InputError("body_part_levels", f"expected 3 levels in 0..2 (upper arm, lower arm, hand), "
+                                                 f"got {body_part_levels!r}"[:200])
+        self.body_part_levels = tuple(int(v) for v in bpl)
         self.sys = _system(robot, mass_set, paper_compat)
         self.m, self.meta = self.sys.model, self.sys.meta  # read only: the System's model is shared
         meta = self.meta
@@ -166,9 +172,10 @@ class ThresholdEstimator:
         self.n_joints = meta.n_joints
         self.joint_names: tuple[str, ...] = self.sys.robot.joint_names
         self.start_pose_rad = np.array(self.sys.robot.start_pose_rad, np.float64)
-        self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, paper_compat=paper_compat)
+        self.params = policies.policy_params(human_mass_kg, stiffness_n_m, force_limit_n, self.body_part_levels,
+                                             paper_compat=paper_compat)
         self.live_params = policies.LiveParams(float(human_mass_kg), float(stiffness_n_m), float(force_limit_n),
-                                               np.asarray(D.BODY_PART_LEVELS, np.int32))
+                                               np.asarray(self.body_part_levels, np.int32))
         self.max_age_s = max_age_s
         # the twins are of the default mode; paper_compat's truncated chains need every body's Jacobian
         self._live = self.entry.live if use_twin and not paper_compat else None

@@ -208,7 +208,7 @@ class Loop:
     def __init__(self, estimator, emit: Callable[[str], None], *, rate_hz: float = D.SERVE_RATE_HZ,
                  per_message: bool = False, stamp_max_age_s: float | None = None,
                  max_bytes: int = D.MAX_MESSAGE_BYTES, clock: Callable[[], float] = time.monotonic,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, pad_thresholds_n=None):
         self.est, self._emit_line = estimator, emit
         self.period_s = 1.0 / rate_hz
         self.max_age_s = D.WATCHDOG_PERIODS * self.period_s
@@ -216,6 +216,9 @@ class Loop:
         self.clock = clock
         self.log = log or (lambda text: print(f"skinjax serve: {text}", file=sys.stderr, flush=True))
         self.order = JointOrder(estimator.joint_names)
+        # a setting's level -> pressure threshold (N of contact force, level fraction x pressure range):
+        # each reply then says what to write to the skin controller per pad (docs/method.md §16.1)
+        self.pad_thresholds_n = None if pad_thresholds_n is None else np.asarray(pad_thresholds_n, np.float64)
         self.n = self.order.n
         self.out = None  # latest output from a fresh state
         self.fresh_at_s: float | None = None  # arrival time of that state
@@ -401,7 +404,9 @@ class Loop:
             f'{{"seq":{self.seq},"t_s":{_json_float(t_s)},"stamp_s":{_json_float(self.stamp_s if fresh else None)},'
             f'"fresh":{"true" if fresh else "false"},"levels":[{",".join(map(str, out.levels.tolist()))}],'
             f'"force_n":[{_json_numbers(out.force_n)}],"effective_mass_kg":[{_json_numbers(out.effective_mass_kg)}],'
-            f'"speed_m_s":[{_json_numbers(out.speed_m_s)}]}}')
+            f'"speed_m_s":[{_json_numbers(out.speed_m_s)}]'
+            + ("" if self.pad_thresholds_n is None else
+               f',"threshold_n":[{_json_numbers(self.pad_thresholds_n[np.clip(out.levels, 0, 2)])}]') + "}")
 
     COUNTS = ("messages", "fresh", "superseded", "late", "kernel_dropped", "replies", "failsafe_replies",
               "stale_episodes", "stale_stamps", "repeated_stamps", "stamp_resets")
@@ -757,9 +762,35 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
 
 
 # ----------------------------------------------------------------------------- command
+SETTING_FLAGS = (("policy", "policy", "effective_mass"), ("human_mass", "human_mass_kg", D.HUMAN_MASS_KG),
+                 ("stiffness", "stiffness_n_m", D.STIFFNESS_N_M), ("force_limit", "force_limit_n", D.FORCE_LIMIT_N),
+                 ("robot", None, "nominal"))
+
+
+def apply_setting(args) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """``--config SETTING.toml`` (``skinjax pareto --export``): the policy, mass, stiffness, force limit,
+    robot and per-part levels from the file (a flag given beside it is refused: one source of truth);
+    returns each level's pressure threshold (N) and the per-part levels."""
+    from skinjax import params as P
+    from skinjax.sweeps import setting
+
+    s = setting.load(args.config)
+    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
+    for flag, col, default in SETTING_FLAGS:
+        if getattr(args, flag, default) != default:
+            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {args.config}; leave it out")
+        setattr(args, flag, s.sim.get("robot", default) if col is None else v[col])
+    levels = (int(v["upper_arm_level"]), int(v["lower_arm_level"]), int(v["hand_level"]))
+    fractions = np.array([v["level0"], v["level1"], v["level2"]], np.float64)
+    return fractions * float(v["pressure_range_n"]), levels
+
+
 def main(args) -> int:
     from skinjax import policies, realtime
 
+    thresholds_n, levels = None, D.BODY_PART_LEVELS
+    if getattr(args, "config", None):
+        thresholds_n, levels = apply_setting(args)
     policies.get(args.policy)  # an unregistered policy: InputError("policy", ...) before anything opens
     sources = [n for n in ("stdin", "udp", "rtde", "replay") if getattr(args, n) not in (None, False)]
     if len(sources) != 1:
@@ -787,7 +818,7 @@ def main(args) -> int:
     est = realtime.ThresholdEstimator(
         policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
         force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set,
-        robot=getattr(args, "robot", "nominal"))
+        robot=getattr(args, "robot", "nominal"), body_part_levels=levels)
     if args.rtde is not None and est.n_joints != 6:
         raise InputError("--rtde", f"reads a UR controller's 6 joints; robot {est.meta.robot!r} has {est.n_joints}")
     df = read_trace(args.replay, est.n_joints) if args.replay else None
@@ -820,7 +851,7 @@ def main(args) -> int:
     elif args.rtde is not None:
         source = RtdeSource(args.rtde, args.rtde_frequency)
     loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
-                max_bytes=args.max_bytes)
+                max_bytes=args.max_bytes, pad_thresholds_n=thresholds_n)
     if df is not None:
         replay(loop, df, speed=args.speed)
     else:

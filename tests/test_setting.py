@@ -94,3 +94,39 @@ def test_verify_refuses_a_bad_setting_file(tmp_path, capsys):
     p.write_text('[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["+y:lower"]\n')
     assert main(["verify", str(p), "--contacts", "0"]) == 2
     assert capsys.readouterr().err.startswith("skinjax: error: --contacts: ")
+
+
+def test_export_then_serve_config_answers_with_the_sweeps_parameters(tiny_run, tmp_path):
+    """The live loop under --config runs the exported setting: the policy and the parameters of the
+    sweep's own rows for it (read back from its chunks), and each reply's pressure thresholds are
+    the row's level fractions x pressure range at the levels it sets."""
+    import argparse
+    import json
+
+    import pandas as pd
+
+    from skinjax import realtime, serve
+
+    path = tmp_path / "s.toml"
+    assert main(["pareto", str(tiny_run), "--export", str(path)]) == 0
+    s = setting.load(str(path))
+    rows = pd.read_parquet(tiny_run / "rollouts.parquet")
+    row = rows[(rows.policy == s.values["policy"]) & (rows.v_max_m_s == s.values["v_max_m_s"])].iloc[0]
+    args = argparse.Namespace(config=str(path), policy="effective_mass", human_mass=5.6, stiffness=75000.0,
+                              force_limit=280.0, robot="nominal")
+    thr, levels = serve.apply_setting(args)
+    assert args.policy == row.policy and args.human_mass == row.human_mass_kg
+    assert args.stiffness == row.stiffness_n_m and args.force_limit == row.force_limit_n
+    assert levels == (row.upper_arm_level, row.lower_arm_level, row.hand_level)
+    assert np.allclose(thr, np.array([row.level0, row.level1, row.level2]) * row.pressure_range_n)
+    est = realtime.ThresholdEstimator(args.policy, args.human_mass, args.stiffness, args.force_limit,
+                                      body_part_levels=levels)
+    lines = []
+    loop = serve.Loop(est, lines.append, per_message=True, log=lambda t: None, pad_thresholds_n=thr)
+    q, qd = est.start_pose_rad.tolist(), [0.4, 1.2, -1.6, 0.8, 0.6, 0.4]
+    loop.handle(json.dumps({"t": 1.0, "q": q, "qd": qd}).encode(), loop.clock())
+    reply = json.loads(lines[-1])
+    want = realtime.ThresholdEstimator(row.policy, row.human_mass_kg, row.stiffness_n_m, row.force_limit_n,
+                                       body_part_levels=levels, use_twin=False).update(q, qd).levels
+    assert reply["fresh"] and reply["levels"] == want.tolist()  # the jitted batch function's levels
+    assert np.allclose(reply["threshold_n"], thr[want], rtol=1e-6)
