@@ -65,6 +65,7 @@ SHORT = pd.concat([P.grid(policy="uniform", reaction="stop", scenario="+y:hand")
 
 
 @pytest.mark.xdist_group("mjx")
+@pytest.mark.slow  # MJX on the CPU: ~2-4 min of compile on a slow 2-core machine
 def test_short_rollouts_agree_through_contact_and_reaction():
     from skinjax import backends
 

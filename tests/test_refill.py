@@ -134,6 +134,7 @@ def mjx_refill(mjx_rows):
     return mjx.run(prm, cfg, slots=2, chunk_ticks=4)
 
 
+@pytest.mark.slow  # MJX compiles for ~4 min on a slow 2-core CPU: the default tier keeps its C twin above
 @pytest.mark.xdist_group("mjx")
 def test_mjx_refill_equals_lockstep(mjx_rows, mjx_refill):
     prm, cfg = mjx_rows
@@ -143,6 +144,7 @@ def test_mjx_refill_equals_lockstep(mjx_rows, mjx_refill):
     _same(lock, mjx_refill, prm, rtol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("mjx")
 def test_a_refill_that_stops_handing_out_rows_raises_naming_them(mjx_rows, mjx_refill, monkeypatch):
     """An off-by-one in the queue (one row never handed out): the loop would wait forever for it;
