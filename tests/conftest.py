@@ -77,3 +77,20 @@ def impulse_mass(m, meta, q, body, point, u, impulse_ns=1e-3):
     mujoco.mj_step(m2, d)
     return impulse_ns / float(jp @ d.qvel @ u)
 
+
+
+def fake_results(df):
+    """``runner.run_frame``'s output without physics: the frame and every result column in its
+    dtype (0.5 for floats, 0 / False otherwise; total time falling with speed)."""
+    import pandas as pd
+
+    from skinjax import rollout
+
+    n = len(df)
+    m = {c: np.full(n, 0.5) for c in rollout.METRIC_COLUMNS}
+    for c in ("n_detections", "n_interruptions", "n_continued", "contact_pad", "target_pad", "level_at_impact"):
+        m[c] = np.zeros(n, np.int32)
+    for c in ("reacted", "contact", "exceeded_limit", "timed_out", "nonfinite"):
+        m[c] = np.zeros(n, bool)
+    m["total_time_s"] = 2.05 / df["v_max_m_s"].to_numpy() + 1.0
+    return pd.concat([df.reset_index(drop=True), pd.DataFrame(m)], axis=1)

@@ -136,19 +136,14 @@ scenario = "+y:hand"
 
 
 def fake_rows(df):
-    """Result rows without physics: the frame and every result column in its dtype."""
-    from skinjax import rollout
+    """Result rows without physics (``conftest.fake_results``), every one a contact whose peak
+    force grows with speed."""
+    from conftest import fake_results
 
-    n = len(df)
-    m = {c: np.full(n, 0.5) for c in rollout.METRIC_COLUMNS}
-    for c in ("n_detections", "n_interruptions", "n_continued", "contact_pad", "target_pad", "level_at_impact"):
-        m[c] = np.zeros(n, np.int32)
-    for c in ("reacted", "contact", "exceeded_limit", "timed_out", "nonfinite"):
-        m[c] = np.zeros(n, bool)
-    m["contact"][:] = True
-    m["total_time_s"] = 2.05 / df["v_max_m_s"].to_numpy() + 1.0
-    m["peak_force_n"] = 300 * df["v_max_m_s"].to_numpy()
-    return pd.concat([df.reset_index(drop=True), pd.DataFrame(m)], axis=1)
+    rows = fake_results(df)
+    rows["contact"] = True
+    rows["peak_force_n"] = 300 * rows["v_max_m_s"].to_numpy()
+    return rows
 
 
 def fake_run(tmp_path, chunk=3):

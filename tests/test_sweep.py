@@ -478,17 +478,10 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
 
 # ----------------------------------------------------------------------------- damaged runs, huge specs
 def fake_run_frame(df, *args, **kwargs):
-    """``runner.run_frame`` without physics: the frame and every result column, in the result dtypes."""
-    from skinjax import rollout
+    """``runner.run_frame`` without physics (``conftest.fake_results``)."""
+    from conftest import fake_results
 
-    n = len(df)
-    m = {c: np.full(n, 0.5) for c in rollout.METRIC_COLUMNS}
-    for c in ("n_detections", "n_interruptions", "n_continued", "contact_pad", "target_pad", "level_at_impact"):
-        m[c] = np.zeros(n, np.int32)
-    for c in ("reacted", "contact", "exceeded_limit", "timed_out", "nonfinite"):
-        m[c] = np.zeros(n, bool)
-    m["total_time_s"] = 2.05 / df["v_max_m_s"].to_numpy() + 1.0
-    return pd.concat([df.reset_index(drop=True), pd.DataFrame(m)], axis=1)
+    return fake_results(df)
 
 
 def files(d):

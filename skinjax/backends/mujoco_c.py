@@ -415,8 +415,8 @@ class _Engine:
         # after its withdrawal (parked before it): exact events of the rollout, no guess
         present = spawned & ~removed
         full, free = np.nonzero(run & present)[0], np.nonzero(run & ~present)[0]
-        if free.size and np.abs(g.state[free, self.human_pos] - self.park).max() > 0.0:
-            bad = free[np.abs(g.state[free, self.human_pos] - self.park).max(axis=1) > 0.0]
+        bad = free[(g.state[free, self.human_pos] != self.park).any(axis=1)]
+        if bad.size:
             raise ContactFreeStepError(f"rows {g.row[bad].tolist()}: the body part is not parked but the slot "
                                        "would step the contact-free model")
         self.set_phase(g, full, False)

@@ -68,12 +68,13 @@ def over_limit_bound(over, contacts, confidence: float = CONFIDENCE) -> np.ndarr
     1 - (1 - confidence)^(1/n), about 3/n at 95 %."""
     from scipy import stats
 
-    k, n = np.asarray(over, float), np.asarray(contacts, float)
+    shape = np.broadcast(np.asarray(over), np.asarray(contacts)).shape
+    k, n = (np.atleast_1d(x).astype(float) for x in np.broadcast_arrays(over, contacts))
     some = (n > 0) & (k < n)
-    ub = np.full(np.broadcast(k, n).shape, np.nan)
-    ub[some] = stats.beta.ppf(confidence, (k + 1)[some] if k.ndim else k + 1, (n - k)[some] if n.ndim else n - k)
+    ub = np.full(k.shape, np.nan)
+    ub[some] = stats.beta.ppf(confidence, k[some] + 1, n[some] - k[some])
     ub[(n > 0) & (k >= n)] = 1.0
-    return ub
+    return ub.reshape(shape)
 
 
 def tasks_per_hour_interval(mean_s, std_s, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:

@@ -11,16 +11,14 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import pathlib
-import tempfile
 
 import pandas as pd
 from tqdm.auto import tqdm
 
 from skinjax import backends, params as P, rollout, system
 from skinjax.errors import InputError
-from skinjax.files import atomic_write, atomic_write_bytes, atomic_write_parquet, atomic_write_text  # noqa: F401
+from skinjax.files import atomic_write, atomic_write_bytes, atomic_write_parquet, atomic_write_text, check_dir  # noqa: F401 (the writers re-exported)
 
 # the writers live in skinjax.files (umask, atomic rename); sweeps and reports import them from here too
 
@@ -30,12 +28,9 @@ def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
     out_dir = pathlib.Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=".write-test.")
-        os.close(fd)
-        os.unlink(tmp)
     except OSError as e:
         raise InputError(field, f"cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
-    return out_dir
+    return check_dir(out_dir, field)  # its write probe: permissions alone miss read-only file systems
 
 
 def grid_hash(df: pd.DataFrame) -> str:
