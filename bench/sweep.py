@@ -8,7 +8,9 @@
 (d) the MuJoCo C backend (with slots) on a slice of the same workload;
 (e) ``--stepping uniform,adaptive``: (d) per stepping (docs/method.md §12.1), interleaved ``--reps``
     times, its rollouts/s and simulated s per wall s against uniform's in the same run, and the rows
-    of the two compared (``agreement``).
+    of the two compared (``agreement``); at the size of a sweep's chunk (1,024 rows, 256 slots);
+(f) ``--mjx-stepping uniform,adaptive``: (a) per stepping, simulated s per wall s against uniform's,
+    the rows compared, the contact pool's share.
 Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms physics step.
 
     python bench/sweep.py                       # sizes chosen by platform
@@ -19,7 +21,8 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --rows 32768 --slots 16384 --solvers 1/4,2/4 --skip b,d --out results/bench/sweep_solvers.json
         # (a) again per MJX solver cap (Newton / line-search iterations), its rows against (a)'s
     python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
-    python bench/sweep.py --skip a,b,c,d --stepping uniform,adaptive --c-rows 192 --c-slots 64 --reps 2  # (e)
+    python bench/sweep.py --skip a,b,c,d --stepping uniform,adaptive --c-rows 1024 --c-slots 256 --reps 2  # (e)
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform,adaptive --rows 65536 --slots 16384  # (f), a GPU
     python bench/sweep.py --rows 65536 --slots 16384 --impl warp,jax --skip b,d  # (a) per impl, rows compared
 """
 from __future__ import annotations
@@ -78,20 +81,30 @@ def summarize(res, prm, cfg: rollout.SimConfig, wall_s: float, compile_s: float)
 
 
 def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax", solver: str | None = None,
-               keep: list | None = None) -> dict:
+               keep: list | None = None, stepping: str = "uniform", contact_slots: int | None = None) -> dict:
     """(a); ``solver`` "it/ls": with those Newton / line-search iteration caps instead of the model's
-    (``mjx.run``'s solver_iterations / ls_iterations; docs/method.md §12)."""
+    (``mjx.run``'s solver_iterations / ls_iterations; docs/method.md §12); ``stepping`` "adaptive":
+    the two slot pools (docs/method.md §12.1), ``contact_slots`` the contact pool's size."""
     cfg = rollout.SimConfig()
     prm = P.to_params(workload(rows))
     opts = {}
     if solver:
         opts["solver_iterations"], opts["ls_iterations"] = (int(x) for x in solver.split("/"))
+    if stepping != "uniform":
+        opts.update(stepping=stepping, contact_slots=contact_slots)
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
     res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks, impl=impl, **opts)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
     out.update(slots=slots or min(rows, 65_536), chunk_ticks=chunk_ticks, devices=len(jax.local_devices()),
-               peak_gpu_bytes=peak_gpu_bytes(), impl=impl, solver=solver or "model")
+               peak_gpu_bytes=peak_gpu_bytes(), impl=impl, solver=solver or "model", stepping=stepping)
+    # simulated seconds of the rollouts per wall second, compile included and not
+    sim_s = float(np.asarray(res.state.ticks).astype(np.int64).sum() * cfg.dt_s)
+    out.update(sim_s_per_wall_s=sim_s / out["wall_s"], sim_s_per_wall_s_excl_compile=sim_s / out["run_s"])
+    if res.stage_s:  # adaptive: the pools' slot-ticks; the body part's share of the running ones
+        out.update(res.stage_s)
+        run = res.stage_s["full_slot_ticks"] + res.stage_s["free_slot_ticks"]
+        out["contact_phase_share"] = res.stage_s["present_slot_ticks"] / max(run, 1)
     if keep is not None:
         keep.append(rollout.results(res.state, prm))
     return out
@@ -180,6 +193,10 @@ def main() -> None:
                     help="comma list of C backend slot groups, one (d) run each (default: mujoco_c.default_groups)")
     ap.add_argument("--skip", default="", help="comma list of a,b,c,d to skip")
     ap.add_argument("--stepping", default="", help="(e): comma list of C backend steppings, e.g. uniform,adaptive")
+    ap.add_argument("--mjx-stepping", default="",
+                    help="(f): comma list of MJX steppings, (a) once each, e.g. uniform,adaptive; the ratio of "
+                         "simulated s per wall s and the rows against the first's")
+    ap.add_argument("--contact-slots", type=int, default=None, help="(f): the adaptive contact pool's slots")
     ap.add_argument("--cpu", action="store_true", help="only the CPU parts (c, d): the same as --skip a,b")
     ap.add_argument("--reps", type=int, default=1,
                     help="repeat (c) and (d) alternately; each ratio against the raw runs before and after it")
@@ -224,6 +241,27 @@ def main() -> None:
         out["lockstep_pipeline_mjx"] = same if len(runs) == 1 else {**same, "runs": runs}
         out["lockstep_best_env_steps_per_s"] = max(r["env_steps_per_s"] for r in runs)
         write_section(args.out, info["platform"], out)
+    mjx_steppings = [x for x in args.mjx_stepping.split(",") if x]
+    if mjx_steppings:  # (f)
+        rows = args.rows or (65_536 if gpu else 16)
+        kept, runs = {}, {}
+        sec = {"command": "python bench/sweep.py " + " ".join(sys.argv[1:]), "rows": rows, "device": info}
+        base = "uniform" if "uniform" in mjx_steppings else mjx_steppings[0]
+        for st in mjx_steppings:  # the section written after each run: a time limit keeps what ran
+            keep: list = []
+            runs[st] = sec[st] = refill_mjx(rows, args.slots, args.chunk_ticks, impls[0], keep=keep, stepping=st,
+                                            contact_slots=args.contact_slots)
+            kept[st] = keep[0]
+            print("refill mjx, stepping", st, runs[st], flush=True)
+            for other in runs:
+                if other != base and base in runs:
+                    for k in ("sim_s_per_wall_s", "sim_s_per_wall_s_excl_compile"):
+                        sec[f"{other}_over_{base}_{k}"] = runs[other][k] / runs[base][k]
+                    sec[f"{other}_vs_{base}_rows"] = agreement(kept[base], kept[other])
+            write_section(args.out, f"{info['platform']}_mjx_stepping", sec)
+        print({k: v for k, v in sec.items() if "_over_" in k})
+        if skip >= {"a", "b", "c", "d"} and not args.stepping:
+            return
     raws, cs = [], []
     # rows several times the slots: refill keeps the slots full, the last rows' drain is a small share
     c_rows = args.c_rows or (2048 if gpu else 256)

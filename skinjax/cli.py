@@ -307,6 +307,9 @@ def _run_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k, m_H and the limits)")
     sp.add_argument("--max-time", type=_num, default=D.MAX_TIME_S, help="s of simulated time")
     sp.add_argument("--paper-compat", action="store_true")
+    sp.add_argument("--config", default=None,
+                    help="SETTING.toml (skinjax pareto --export): the rollout runs that setting (policy, reaction, "
+                    "speed, levels, thresholds, region, robot); the trace adds each pad's pressure threshold")
     sp.set_defaults(fn=cmd_run)
 
 
@@ -414,8 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MuJoCo C: worker processes, each with its share of the cores, at most the cores "
                     "(same rows; docs/method.md §11)")
     sw.add_argument("--stepping", default=None,
-                    help="MuJoCo C: uniform (default; every tick at 0.5 ms) | adaptive (a contact-free 2 ms step "
-                    "while no body part is present; docs/method.md §12.1)")
+                    help="uniform (default; every tick at 0.5 ms) | adaptive (a contact-free 2 ms step while no "
+                    "body part is present; on MJX two slot pools; docs/method.md §12.1)")
     sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
     sw.add_argument("--solver-iterations", type=int, default=None,
                     help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")

@@ -28,6 +28,9 @@ SUBSTEPS = 20  # physics steps of 0.5 ms per control tick; with build.TIMESTEP_S
 # contact-free model at this many physics steps per tick (2 ms), chosen by bench/convergence.py
 COARSE_SUBSTEPS = 5
 STEPPINGS = ("uniform", "adaptive")
+# MJX's adaptive contact pool as a share of the slots: the body part is present in 2.5-2.8 % of the
+# slot-ticks, and a rollout waits in and stays in the pool up to a chunk longer (docs/method.md §12.1)
+CONTACT_POOL_SHARE = 1 / 16
 MAX_TIME_S = 20.0
 MAX_TIME_LIMIT_S = 3600.0  # longest simulated rollout a config may ask for
 POLICY_RATE_HZ = 25.0

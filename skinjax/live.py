@@ -26,19 +26,23 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "win32"
 
 
-def trace_columns(n_pads: int) -> list[str]:
+def trace_columns(n_pads: int, thresholds: bool = False) -> list[str]:
     cols = ["t_s", *(f"q{i}_rad" for i in range(6)), *(f"qd{i}_rad_s" for i in range(6))]
     for name in ("level", "pressure", "force_n", "force_est_n", "mass_est_kg"):
         cols += [f"pad{p}_{name}" for p in range(n_pads)]
-    return cols + ["contact_force_n", "firing", "mode", "phase"]
+    return cols + ["contact_force_n", "firing", "mode", "phase"] + (
+        [f"pad{p}_threshold_n" for p in range(n_pads)] if thresholds else [])
 
 
 class Trace:
     """Per-tick rows: time, joint state, per-pad level, lagged pressure (fraction of the range),
-    peak pad force, the policy's estimates, the body part's contact force, firing, mode, phase."""
+    peak pad force, the policy's estimates, the body part's contact force, firing, mode, phase;
+    with ``thresholds_n`` (each level's pressure threshold, N: ``run --config``) each pad's threshold
+    at its level, what an integrator writes to the skin controller."""
 
-    def __init__(self, n_pads: int):
-        self.columns = trace_columns(n_pads)
+    def __init__(self, n_pads: int, thresholds_n: np.ndarray | None = None):
+        self.columns = trace_columns(n_pads, thresholds_n is not None)
+        self.thresholds_n = thresholds_n
         self.rows: list[np.ndarray] = []
 
     def add(self, v, slot: int = 0) -> None:
@@ -48,6 +52,7 @@ class Trace:
             [g(cs.t_s)], kin.q[slot], kin.qd[slot], g(cs.thresholds.levels), g(cs.detection.pressure),
             sens.pad_force_max_n[slot], g(cs.thresholds.force_n), g(cs.thresholds.mass_kg),
             [sens.contact_force_max_n[slot], g(cs.detection.firing), g(cs.reaction.mode), g(cs.task.phase)],
+            [] if self.thresholds_n is None else self.thresholds_n[np.clip(g(cs.thresholds.levels), 0, 2)],
         ]).astype(np.float64))
 
     def frame(self):
@@ -238,6 +243,48 @@ class Pacer:
             time.sleep(delay)
 
 
+class LastLevels:
+    """The pads' threshold levels after the latest tick (slot 0)."""
+
+    def __init__(self, n_pads: int):
+        self.levels = np.zeros(n_pads, np.int64)
+
+    def add(self, v, slot: int = 0) -> None:
+        self.levels = np.asarray(v.cs.thresholds.levels)[slot].astype(np.int64)
+
+
+# what a setting file fixes in ``run`` (flag, its default): given beside --config, refused
+RUN_SETTING_FLAGS = (("policy", "effective_mass"), ("reaction", "stop"), ("v_max", D.V_MAX_M_S),
+                     ("human_mass", D.HUMAN_MASS_KG), ("stiffness", D.STIFFNESS_N_M),
+                     ("force_limit", D.FORCE_LIMIT_N), ("region", ""), ("paper_compat", False))
+
+
+def setting_rollout(args):
+    """``run --config SETTING.toml``: the rollout of the setting (every parameter column it fixes)
+    in ``--scenario`` with ``--seed`` / ``--rep``; its ``[sim]`` (robot, task) and each level's
+    pressure threshold (N). A flag the file sets, given beside it, is refused (one source of truth);
+    a scenario outside the file's claim runs, with a note."""
+    import pandas as pd
+
+    from skinjax import params as P
+    from skinjax.sweeps import setting
+
+    s = setting.load(args.config)
+    for flag, default in RUN_SETTING_FLAGS:
+        if getattr(args, flag, default) != default:
+            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {args.config}; leave it out")
+    if args.scenario not in s.scenarios:
+        print(f"skinjax run: note: {args.scenario!r} is not among the scenarios the setting was chosen on "
+              f"({', '.join(s.scenarios)})", file=sys.stderr)
+    df = pd.DataFrame({"scenario": [args.scenario], "seed": [args.seed], "rep": [args.rep]})
+    for k, v in s.values.items():
+        df[k] = [v]
+    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
+    thresholds_n = np.array([v["level0"], v["level1"], v["level2"]], np.float64) * float(v["pressure_range_n"])
+    sim = {k: x for k, x in s.sim.items() if k in ("robot", "task", "paper_compat", "mass_set")}
+    return df, sim, thresholds_n
+
+
 def main(args) -> int:
     import copy
 
@@ -260,17 +307,22 @@ def main(args) -> int:
     size_px = parse_size(args.record_size)
     if not (math.isfinite(args.record_fps) and 0 < args.record_fps <= D.CONTROL_RATE_HZ):
         raise InputError("--record-fps", f"must be in (0, {D.CONTROL_RATE_HZ:g}] (got {args.record_fps:g})")
-    df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
-                human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
-                region=args.region, seed=args.seed, rep=args.rep)
-    cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat)
+    thresholds_n = None
+    if getattr(args, "config", None):
+        df, sim, thresholds_n = setting_rollout(args)
+        cfg = SimConfig(max_time_s=args.max_time, **sim)
+    else:
+        df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
+                    human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
+                    region=args.region, seed=args.seed, rep=args.rep)
+        cfg = SimConfig(max_time_s=args.max_time, paper_compat=args.paper_compat)
     prm = P.to_params(df, cfg)  # validates every value before anything runs
     sys_ = system.build(cfg)
     m, meta = copy.copy(sys_.model), sys_.meta  # the viewer colours the pads in its own copy
 
     pacer = Pacer(args.speed)
     hooks: list = [pacer]
-    trace = Trace(meta.n_pads) if trace_path is not None else None
+    trace = Trace(meta.n_pads, thresholds_n) if trace_path is not None else None
     recorder = Recorder(m, meta, rec_path, size_px, args.record_fps) if rec_path is not None else None
     viewer = None
     if args.viewer and has_display():
@@ -282,7 +334,8 @@ def main(args) -> int:
         note = "" if args.quiet else "; a status line instead"
         print(f"skinjax run: no display for the viewer{note}", file=sys.stderr)
     status = None if viewer is not None or args.quiet else Status()
-    hooks += [h for h in (trace, recorder, viewer, status) if h is not None]
+    last_levels = LastLevels(meta.n_pads)
+    hooks += [h for h in (trace, recorder, viewer, status, last_levels) if h is not None]
 
     def on_tick(v) -> None:
         for h in hooks:
@@ -301,6 +354,11 @@ def main(args) -> int:
 
     out = pd.concat([frame, pd.DataFrame(rollout.results(res.state, prm))], axis=1)
     print(simulate.summary_line(next(out.itertuples())))
+    if thresholds_n is not None:
+        per_pad = thresholds_n[np.clip(last_levels.levels, 0, 2)]
+        print(f"--config {args.config}: pressure thresholds of levels 0, 1, 2: "
+              f"{', '.join(f'{x:g}' for x in thresholds_n)} N; per pad at the end: "
+              f"{', '.join(f'{x:g}' for x in per_pad)} N")
     print(f"simulated {float(out.task_time_s.iloc[0]):.2f} s in {wall_s:.2f} s wall time from the first tick "
           f"(--speed {args.speed:g})")
     if trace is not None:

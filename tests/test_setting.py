@@ -130,3 +130,30 @@ def test_export_then_serve_config_answers_with_the_sweeps_parameters(tiny_run, t
                                        body_part_levels=levels, use_twin=False).update(q, qd).levels
     assert reply["fresh"] and reply["levels"] == want.tolist()  # the jitted batch function's levels
     assert np.allclose(reply["threshold_n"], thr[want], rtol=1e-6)
+
+
+def test_export_then_run_config_runs_the_setting_and_traces_its_thresholds(tiny_run, tmp_path, capsys):
+    """``skinjax run --config`` runs the exported setting (its policy, speed, levels, thresholds): the
+    trace's per-pad pressure thresholds are the setting's at each tick's levels, its total time is
+    the sweep's own row's (same scenario, seed and rep; the sweep ran adaptive, within 2 %); a flag
+    the file sets, given beside it, is one line."""
+    import pandas as pd
+
+    path, trace = tmp_path / "s.toml", tmp_path / "t.parquet"
+    assert main(["pareto", str(tiny_run), "--export", str(path)]) == 0
+    s = setting.load(str(path))
+    assert main(["run", "--config", str(path), "--speed", "0", "--quiet", "--trace", str(trace)]) == 0
+    out = capsys.readouterr().out
+    assert "pressure thresholds of levels 0, 1, 2" in out
+    t = pd.read_parquet(trace)
+    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
+    thr = np.array([v["level0"], v["level1"], v["level2"]]) * v["pressure_range_n"]
+    pads = [c[:-len("_level")] for c in t.columns if c.endswith("_level")]
+    for p in pads:
+        assert np.allclose(t[f"{p}_threshold_n"], thr[t[f"{p}_level"].to_numpy()])
+    rows = pd.read_parquet(tiny_run / "rollouts.parquet")
+    row = rows[(rows.policy == s.values["policy"]) & (rows.v_max_m_s == s.values["v_max_m_s"]) & (rows.rep == 0)]
+    assert t["t_s"].iloc[-1] == pytest.approx(float(row.total_time_s.iloc[0]), rel=0.02)
+    assert main(["run", "--config", str(path), "--policy", "uniform", "--speed", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("skinjax: error: --policy: set by --config"), err

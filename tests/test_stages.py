@@ -621,7 +621,8 @@ def test_unknown_backend_option_is_an_error():
     assert backends.options("mujoco") == ("nthread", "slots", "groups", "progress", "trace", "on_tick", "workers",
                                           "stepping", "coarse_substeps")
     assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace",
-                                       "solver_iterations", "ls_iterations")
+                                       "solver_iterations", "ls_iterations", "stepping", "coarse_substeps",
+                                       "contact_slots")
 
 
 # ----------------------------------------------------------------------------- the authors' skin (distance model)

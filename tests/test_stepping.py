@@ -104,14 +104,106 @@ def test_stepping_options_are_checked():
         mujoco_c.MujocoOptions(stepping="adaptive", coarse_substeps=0)
 
 
-def test_a_sweep_takes_stepping_on_mujoco_only(tmp_path):
+def test_a_sweep_takes_stepping_and_refuses_it_where_mjx_cannot(tmp_path):
     from skinjax.sweeps import runner, sweep
 
     with pytest.raises(InputError) as e:
         sweep.run("examples/tiny.toml", out=str(tmp_path / "r"), backend="mjx", dry_run=True,
-                  options={"stepping": "adaptive"})
+                  options={"stepping": "adaptive", "solver_iterations": 1})
     assert e.value.field == "--stepping" and not (tmp_path / "r").exists()
+    with pytest.raises(InputError, match="stepping"):
+        backends.make_options("mjx", {"stepping": "adaptive", "refill": False})
     # adaptive is part of the run (another hash); uniform, the default, is the run of before
     cfg = rollout.SimConfig()
     assert runner._physics_options({"stepping": "uniform"}, cfg) == {}
     assert runner._physics_options({"stepping": "adaptive"}, cfg) == {"stepping": "adaptive"}
+
+
+def test_migration_keeps_present_rollouts_on_the_contact_pool_and_loses_no_row():
+    """MJX's chunk-boundary migration (``mjx.migration_order``) over random mixes of 3 contact-pool
+    and 4 contact-free slots: the result is a permutation (no row lost or doubled); a rollout whose
+    body part is present never leaves the contact pool, a held one (present on the contact-free
+    pool) moves in while there is room, and a running rollout without one leaves the contact pool
+    only to make that room."""
+    import jax.numpy as jnp
+
+    from skinjax.backends.mjx import migration_order
+
+    n_f, n_c = 3, 4
+    EMPTY, DONE, RUNNING, PRESENT = range(4)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        kf, kc = rng.integers(0, 4, n_f), rng.integers(0, 4, n_c)
+        rf, rc = np.where(kf == EMPTY, -1, np.arange(n_f)), np.where(kc == EMPTY, -1, 100 + np.arange(n_c))
+        order = np.asarray(migration_order(jnp.asarray(rf), jnp.asarray(kf == DONE), jnp.asarray(kf == PRESENT),
+                                           jnp.asarray(rc), jnp.asarray(kc == DONE), jnp.asarray(kc == PRESENT)))
+        assert sorted(order) == list(range(n_f + n_c))
+        rows, kind = np.concatenate([rf, rc]), np.concatenate([kf, kc])
+        assert sorted(rows[order][rows[order] >= 0]) == sorted(rows[rows >= 0])
+        new_f = kind[order[:n_f]]
+        assert set(np.flatnonzero(kf == PRESENT)) <= set(order[:n_f])
+        assert (new_f == PRESENT).sum() == min((kind == PRESENT).sum(), n_f)
+        left = [k for k in order[n_f:] if k < n_f and kf[k] == RUNNING]  # moved out of the contact pool
+        if left:
+            assert (new_f == PRESENT).sum() + (new_f == RUNNING).sum() == n_f
+            assert all(order[:n_f][new_f == RUNNING] < n_f)  # only contact-pool ones kept beside the present
+            assert (new_f == PRESENT).sum() > (kf == PRESENT).sum()  # displaced by a held one
+
+
+def _mjx_rows() -> pd.DataFrame:
+    """Contacts early in the first phase with both reactions, and two spawns at the first tick (held
+    from tick 1 on), over ``MJX_CFG``'s 2 s: MJX on the CPU steps ~200x slower than MuJoCo C."""
+    df = P.grid(policy=["effective_mass"], reaction=["stop", "avoid"], scenario=["+y:lower", "+y:hand"],
+                trigger_progress=0.2)
+    first = P.grid(policy="effective_mass", reaction="stop", scenario=["+y:lower", "+y:hand"], trigger_progress=0.0)
+    return pd.concat([df, first], ignore_index=True)
+
+
+MJX_POOLS = dict(slots=4, contact_slots=1)  # 3 contact-free slots, 1 contact slot: rollouts wait for it
+MJX_CFG = rollout.SimConfig(max_time_s=2.0)
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("mjx_adaptive")
+def test_mjx_pools_agree_with_the_c_backend_and_lose_no_tick():
+    """MJX's two slot pools (one compile, ~7 min on 2 cores) against the C backend's adaptive path
+    on the same 6 rows: identical discrete outcomes, floats within the 2 % criterion (float32
+    against float64); every tick of every row stepped once on one pool or the other; rollouts held
+    for the single contact slot (the hold path runs), none stepping contact-free unparked."""
+    prm = P.to_params(_mjx_rows())
+    cfg = MJX_CFG
+    r = backends.run(prm, cfg, backend="mjx", stepping="adaptive", **MJX_POOLS)
+    c = backends.run(prm, cfg, backend="mujoco", stepping="adaptive", slots=4)
+    out = {"uniform": (rollout.results(c.state, prm), c), "adaptive": (rollout.results(r.state, prm), r)}
+    assert_agree(out)
+    ticks = int(np.asarray(r.state.ticks).astype(np.int64).sum())
+    st = r.stage_s
+    assert st["full_slot_ticks"] + st["free_slot_ticks"] == ticks
+    assert st["held_slot_ticks"] > 0 and 0 < st["present_slot_ticks"] <= st["full_slot_ticks"]
+    assert np.asarray(out["adaptive"][0]["contact"]).all()
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("mjx_adaptive")
+def test_mjx_a_contact_free_slot_with_its_body_part_near_the_arm_is_an_error(monkeypatch):
+    """The chunk counts contact-free ticks stepped with the body part not parked and the engine
+    raises on any: here the contact-free pool's body parts are moved next to the arm before every
+    chunk (the compiled chunk of the test above, reused)."""
+    from skinjax.backends import mjx
+
+    real = mjx._adaptive_fns
+    meta = mjx.system.build(MJX_CFG).meta
+    a = meta.human_qpos_adr
+
+    def unparked(*args, **kw):
+        mesh, start, chunk, bank = real(*args, **kw)
+
+        def moved(carry, table, limit):
+            d_c = carry[3]
+            return chunk((*carry[:3], d_c.replace(qpos=d_c.qpos.at[:, a:a + 3].set(0.5)), *carry[4:]), table, limit)
+
+        return mesh, start, moved, bank
+
+    monkeypatch.setattr(mjx, "_adaptive_fns", unparked)
+    with pytest.raises(common.ContactFreeStepError, match="not parked"):
+        backends.run(P.to_params(_mjx_rows()), MJX_CFG, backend="mjx", stepping="adaptive", **MJX_POOLS)

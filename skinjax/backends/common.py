@@ -1,6 +1,7 @@
 """What both physics backends do the same way, written once for numpy and JAX arrays (``xp``)."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -11,6 +12,30 @@ from skinjax.model.build import HUMAN_PARK_POS
 from skinjax.rollout import HumanCmd, TickSensors, joint_torque
 
 PARK_QPOS = tuple(HUMAN_PARK_POS) + (1.0, 0.0, 0.0, 0.0)  # free-joint pose of the parked body part
+
+
+class ContactFreeStepError(RuntimeError):
+    """A slot was about to step the contact-free model with its body part present: a contact could
+    be missed. Both adaptive engines check every contact-free slot's body part before every tick
+    (docs/method.md §12.1)."""
+
+
+def contact_free_model(m, substeps: int, coarse_substeps: int):
+    """A copy of ``m`` for MJX's phases without a body part, at the tick over ``coarse_substeps``:
+    one pad-body-part pair of the model's (the only contacts it has, docs/method.md §1) stays, every
+    other geom collides with nothing (joint limits stay). One pair, not none: MJX's touch sensors
+    need a contact to exist (3.17 fails on none); it can never touch, as the body part is parked
+    whenever this model steps (the engine checks it every tick)."""
+    mc = copy.copy(m)
+    ct, ca, body = (np.asarray(x).copy() for x in (m.geom_contype, m.geom_conaffinity, m.geom_bodyid))
+    i, j = np.triu_indices(m.ngeom, 1)
+    may = (((ct[i] & ca[j]) | (ct[j] & ca[i])) != 0) & (body[i] != body[j])
+    keep = np.zeros(m.ngeom, bool)
+    keep[[i[may][0], j[may][0]]] = True
+    mc.geom_contype[:] = np.where(keep, ct, 0)
+    mc.geom_conaffinity[:] = np.where(keep, ca, 0)
+    mc.opt.timestep = m.opt.timestep * substeps / coarse_substeps
+    return mc
 
 
 def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_threshold_n: float, xp=np,

@@ -13,10 +13,18 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skinjax import contacts, kinematics, rollout, system
+from skinjax import contacts, defaults, kinematics, rollout, system
 from skinjax._mjx import mjx as _mjx
 from skinjax.backends import scheduler
-from skinjax.backends.common import apply_human, options_of, reduce_sensors, sensing_torques
+from skinjax.backends.common import (
+    PARK_QPOS,
+    ContactFreeStepError,
+    apply_human,
+    contact_free_model,
+    options_of,
+    reduce_sensors,
+    sensing_torques,
+)
 from skinjax.backends.result import Result
 from skinjax.backends.scheduler import row_positions  # noqa: F401 (mjx.row_positions, as before)
 from skinjax.model import ModelMeta, series_stiffness
@@ -41,9 +49,9 @@ def batched_model(mx, meta: ModelMeta, params: RolloutParams):
     return mxb, in_axes
 
 
-def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta, overflow_mask: int = 0):
-    """``cfg.substeps`` MJX steps under one command; returns data and the reduced sensors.
-    ``overflow_mask`` (MJX-Warp): overflow bits that make the tick's contact force NaN, so the
+def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta, overflow_mask: int = 0, nstep: int | None = None):
+    """``nstep`` (None: ``cfg.substeps``) MJX steps under one command; returns data and the reduced
+    sensors. ``overflow_mask`` (MJX-Warp): overflow bits that make the tick's contact force NaN, so the
     rollout is flagged non-finite (``rollout.step``'s guard) rather than run with dropped contacts."""
     mjx = _mjx()
 
@@ -51,7 +59,7 @@ def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta, overflow_mask: 
         d = mjx.step(mx, d)
         return d, (d.sensordata, (d._impl.overflow & overflow_mask) if overflow_mask else jnp.zeros((), jnp.int32))
 
-    d, (rows, ovf) = jax.lax.scan(sub, d.replace(ctrl=qd_cmd.astype(d.ctrl.dtype)), None, length=cfg.substeps)
+    d, (rows, ovf) = jax.lax.scan(sub, d.replace(ctrl=qd_cmd.astype(d.ctrl.dtype)), None, length=nstep or cfg.substeps)
     # the last step's constraint force: that of the state before it, as the C backend recomputes it
     qfrc = d.qfrc_constraint if sensing_torques(meta) else None
     sens = reduce_sensors(rows, meta, mx.opt.timestep, cfg.contact_threshold_n, xp=jnp, qfrc_constraint=qfrc)
@@ -62,9 +70,10 @@ def physics_tick(mx, d, qd_cmd, cfg: SimConfig, meta: ModelMeta, overflow_mask: 
 
 
 def _select(mask, new, old):
-    """Per-slot ``where`` over two batched pytrees (mask: (S,) bool); every leaf has the slot axis."""
+    """Per-slot ``where`` over two pytrees (mask: (S,) bool): ``old``'s leaves have the slot axis,
+    ``new``'s too or are one slot's, broadcast."""
     return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (b.ndim - 1)), a, b), new, old)
 
 
 def _select_data(mask, new, old):
@@ -79,7 +88,7 @@ def _select_data(mask, new, old):
         name = "__".join(str(getattr(k, "name", k)) for k in path if not str(getattr(k, "name", k)) == "_impl")
         if name in DATA_NON_VMAP:
             return b
-        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+        return jnp.where(mask.reshape(mask.shape + (1,) * (b.ndim - 1)), a, b)
 
     return jax.tree_util.tree_map_with_path(one, new, old)
 
@@ -120,7 +129,7 @@ def warp_drop_bits() -> int:
 IMPLS = ("jax", "warp")
 
 
-def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
+def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_substeps: int | None = None):
     """The per-rollout functions both schedules share: one control tick and the initial state.
 
     impl ``"warp"``: MJX-Warp steps the physics; the controller's kinematics stay MJX-JAX,
@@ -128,7 +137,8 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
     swept field), as the C backend does. ``initial(mxi, n_worlds)``: ``n_worlds`` is the batch size
     (static), which sizes Warp's contact buffer, shared by all worlds. ``solver``: (Newton
     iterations, line-search iterations) instead of the model's, either None for the model's
-    (docs/method.md §12)."""
+    (docs/method.md §12). ``coarse_substeps``: the contact-free phase's model and tick instead
+    (``common.contact_free_model``, docs/method.md §12.1)."""
     mjx = _mjx()
     sys = system.build(cfg)
     m, meta = sys.model, sys.meta
@@ -136,6 +146,8 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         m = copy.copy(m)
         m.opt.iterations = solver[0] or m.opt.iterations
         m.opt.ls_iterations = solver[1] or m.opt.ls_iterations
+    if coarse_substeps:
+        m = contact_free_model(m, cfg.substeps, coarse_substeps)
     drop_bits = 0
     mx = mjx.put_model(m, impl=impl)
     if impl == "warp":
@@ -154,7 +166,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None):
         return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
     def tick_one(mxi, d, cs, p, limit):
-        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits)
+        d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits, coarse_substeps)
         kin = kin_of(mxi, d)
         cs = rollout.step(cs, kin, sens, p, sys, limit)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
@@ -292,6 +304,184 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Resu
     return Result(scheduler.in_row_order(bank(queued[0])[3].out, B, order), params, None)
 
 
+# what a slot carries from one pool to the other (the rest of MJX's data is recomputed by the
+# next step's forward pass): the state, the command and the solver's warm start
+_CARRIED = ("time", "qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "mocap_pos",
+            "mocap_quat", "userdata")
+
+
+def _present(cs):
+    """(S,) the slot's body part is in the scene (spawned, not withdrawn): it needs the contact model."""
+    return cs.human.spawned & ~cs.human.removed
+
+
+def _gather(tree, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx], tree)
+
+
+def migration_order(row_f, done_f, present_f, row_c, done_c, present_c):
+    """Where each slot of the two pools goes at a chunk boundary (docs/method.md §12.1): indices into
+    the contact pool's slots followed by the contact-free pool's, the first ``len(row_f)`` of the
+    result the new contact pool, the rest the new contact-free pool. The contact pool keeps its
+    rollouts whose body part is present, then takes the held ones (present in the contact-free
+    pool), then keeps its other running rollouts, then empty slots; running rollouts without a body
+    part fill the contact-free pool. A present rollout never lands in the contact-free pool unless
+    the contact pool is full of present ones (it then stays held there)."""
+    run_f, run_c = (row_f >= 0) & ~done_f, (row_c >= 0) & ~done_c
+    key = jnp.concatenate([jnp.where(run_f & present_f, 0, jnp.where(run_f, 2, 3)),
+                           jnp.where(run_c & present_c, 1, jnp.where(run_c, 4, 3))])
+    return jnp.argsort(key, stable=True)
+
+
+@functools.lru_cache(maxsize=8)
+def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_free: int, coarse_substeps: int,
+                  devices: tuple):
+    """Phase-adaptive slot refill (docs/method.md §12.1), per device: a contact pool of ``n_full``
+    slots on the full model at ``cfg.substeps`` and a contact-free pool of ``n_free`` on
+    ``common.contact_free_model`` at ``coarse_substeps``, each a fixed shape in one compiled chunk.
+    A contact-free slot whose controller spawns the body part holds, frozen, until the chunk ends;
+    at each chunk's start both pools bank, the slots migrate (``migration_order``; qpos, qvel,
+    warm start, ... and the controller state carried, the destination's own contact buffers kept)
+    and the free slots refill, contact-free pool first. Returns (mesh, start, chunk, bank)."""
+    from jax.sharding import Mesh, PartitionSpec
+
+    mx, meta, tick_f, initial_f = _stages(cfg, "jax")
+    mxc, _, tick_c, initial_c = _stages(cfg, "jax", coarse_substeps=coarse_substeps)
+    mesh = Mesh(np.asarray(devices), ("d",))
+    D = PartitionSpec("d")
+    human = slice(meta.human_qpos_adr, meta.human_qpos_adr + 3)
+    park = jnp.asarray(PARK_QPOS[:3], jnp.float32)
+
+    def models(table, row_f, row_c):
+        p_f = _gather(table, jnp.maximum(row_f, 0))
+        p_c = _gather(table, jnp.maximum(row_c, 0))
+        return (p_f, *batched_model(mx, meta, p_f)), (p_c, *batched_model(mxc, meta, p_c))
+
+    def fresh(init, mxb, axes, n):
+        return jax.vmap(functools.partial(init, n_worlds=n), in_axes=(axes,))(mxb)
+
+    def start(table, n_rows):
+        rows = table.policy_id.shape[0]
+        (_, mf, af), (_, mc, ac) = models(table, jnp.arange(n_full) % rows, jnp.arange(n_free) % rows)
+        d_f, cs_f = fresh(initial_f, mf, af, n_full)
+        d_c, cs_c = fresh(initial_c, mc, ac, n_free)
+        # a refilled slot starts from its pool's first slot's start: the start pose, at rest, the
+        # same for every row (the body part's mass and spring enter at the first step, which
+        # recomputes all but the state), so the chunk needs no forward pass of its own
+        first = lambda t: _gather(t, jnp.zeros(1, jnp.int32))
+        start0 = (first(d_f), first(cs_f), first(d_c), first(cs_c))
+        cs_f = dataclasses.replace(cs_f, done=jnp.ones_like(cs_f.done))
+        cs_c = dataclasses.replace(cs_c, done=jnp.ones_like(cs_c.done))
+        q = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs_c), xp=jnp)
+        # stats: slot-ticks on the contact pool, stepped contact-free, held, with the body part
+        # present; and contact-free ticks stepped with the body part not parked (must stay 0)
+        return (d_f, cs_f, jnp.full(n_full, -1, jnp.int32), d_c, cs_c, jnp.full(n_free, -1, jnp.int32), q,
+                jnp.zeros(5, jnp.int32), start0)
+
+    def bank(carry):
+        d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0 = carry
+        q, row_f = scheduler.bank(q, row_f, cs_f.done, rollout.record(cs_f), xp=jnp)
+        q, row_c = scheduler.bank(q, row_c, cs_c.done, rollout.record(cs_c), xp=jnp)
+        return d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0
+
+    def migrate(d_f, cs_f, row_f, d_c, cs_c, row_c):
+        order = migration_order(row_f, cs_f.done, _present(cs_f), row_c, cs_c.done, _present(cs_c))
+        to_f, to_c = order[:n_full], order[n_full:]
+        cs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), cs_f, cs_c)
+        rows = jnp.concatenate([row_f, row_c])
+        from_f = lambda idx: _gather(d_f, jnp.minimum(idx, n_full - 1))
+        from_c = lambda idx: _gather(d_c, jnp.clip(idx - n_full, 0, n_free - 1))
+        carry = lambda dst, src: dst.replace(**{k: getattr(src, k) for k in _CARRIED})
+        # a slot that changes pool: the destination slot's data (that pool's buffers) with the
+        # rollout's state carried in; one that stays: its own data
+        nd_f = _select_data(to_f < n_full, from_f(to_f), carry(d_f, from_c(to_f)))
+        nd_c = _select_data(to_c >= n_full, from_c(to_c), carry(d_c, from_f(to_c)))
+        return nd_f, _gather(cs, to_f), rows[to_f], nd_c, _gather(cs, to_c), rows[to_c]
+
+    def chunk(carry, table, limit):
+        d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0 = bank(carry)
+        d_f, cs_f, row_f, d_c, cs_c, row_c = migrate(d_f, cs_f, row_f, d_c, cs_c, row_c)
+        q, row_c, take_c = scheduler.refill(q, row_c, xp=jnp)
+        q, row_f, take_f = scheduler.refill(q, row_f, xp=jnp)
+        (p_f, mf, af), (p_c, mc, ac) = models(table, row_f, row_c)
+        d0_f, cs0_f, d0_c, cs0_c = (jax.tree_util.tree_map(lambda x: x[0], t) for t in start0)
+        d_f, cs_f = _select_data(take_f, d0_f, d_f), _select(take_f, cs0_f, cs_f)  # the refilled slots' start
+        d_c, cs_c = _select_data(take_c, d0_c, d_c), _select(take_c, cs0_c, cs_c)
+        cs_f = dataclasses.replace(cs_f, done=cs_f.done | (row_f < 0))  # idle slots stay frozen
+        cs_c = dataclasses.replace(cs_c, done=cs_c.done | (row_c < 0))
+        vtick_f = jax.vmap(tick_f, in_axes=(af, 0, 0, 0, None))
+        vtick_c = jax.vmap(tick_c, in_axes=(ac, 0, 0, 0, None))
+
+        def tick(c, _):
+            d_f, cs_f, d_c, cs_c, st = c
+            run_f = ~cs_f.done
+            nd_f, ncs_f, _ = vtick_f(mf, d_f, cs_f, p_f, limit)
+            hold = _present(cs_c) & ~cs_c.done  # spawned in this chunk: waits for the contact pool
+            stepping = ~cs_c.done & ~hold
+            unparked = stepping & ~jnp.all(d_c.qpos[:, human] == park, axis=-1)
+            nd_c, ncs_c, _ = vtick_c(mc, d_c, cs_c, p_c, limit)
+            d_c, cs_c = _select_data(~hold, nd_c, d_c), _select(~hold, ncs_c, cs_c)
+            n = lambda x: x.sum(dtype=jnp.int32)
+            st = st + jnp.stack([n(run_f), n(stepping), n(hold), n(run_f & _present(cs_f)), n(unparked)])
+            return (nd_f, ncs_f, d_c, cs_c, st), None
+
+        (d_f, cs_f, d_c, cs_c, st), _ = jax.lax.scan(tick, (d_f, cs_f, d_c, cs_c, st), None, length=chunk_ticks)
+        done = scheduler.n_finished(q, row_f, cs_f.done, xp=jnp) + scheduler.finished(row_c, cs_c.done).sum(
+            dtype=jnp.int32)
+        # the finished count and the stats apart from the carry, which the next call takes over
+        return (d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0), jnp.concatenate([done.reshape(1), st])
+
+    smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                                                        check_vma=False)
+    return (mesh, jax.jit(smap(start, (D, D), D)),
+            jax.jit(smap(chunk, (D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
+            jax.jit(smap(bank, (D,), D), donate_argnums=0))
+
+
+def pool_sizes(slots: int, contact_slots: int | None) -> tuple[int, int]:
+    """(contact pool, contact-free pool) per device from the slots per device: the contact pool
+    ``contact_slots`` or ``slots * defaults.CONTACT_POOL_SHARE`` (at least 1), the rest contact-free
+    (at least 1)."""
+    n_full = contact_slots or max(1, int(np.ceil(slots * defaults.CONTACT_POOL_SHARE)))
+    n_full = min(n_full, max(slots - 1, 1))
+    return n_full, max(slots - n_full, 1)
+
+
+def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    local = jax.local_devices()
+    n_dev = opts.devices or len(local)
+    B = int(np.asarray(params.policy_id).shape[0])
+    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
+    n_full, n_free = pool_sizes(int(min(opts.slots or DEFAULT_SLOTS, rows)), opts.contact_slots)
+    key = cfg.without_time_limit()
+    mesh, start, chunk, bank = _adaptive_fns(key, system.build(key).digest, opts.chunk_ticks, n_full, n_free,
+                                             opts.coarse_substeps or defaults.COARSE_SUBSTEPS, tuple(local[:n_dev]))
+    limit = rollout.time_limit(cfg)
+    put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
+    table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
+    guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * opts.chunk_ticks)
+    unfinished = lambda carry: scheduler.unfinished(bank(carry)[6].banked, B, order)
+    pending = chunk(start(table, put(n_rows)), table, limit)
+    while True:  # one call queued behind the one we wait for, as ``_run_refill``
+        queued = chunk(pending[0], table, limit)
+        out = np.asarray(pending[1]).reshape(n_dev, -1).sum(axis=0)
+        done, st = int(out[0]), out[1:]
+        if st[4]:  # checked inside the chunk on every tick
+            raise ContactFreeStepError(f"{int(st[4])} contact-free slot-ticks stepped with the body part not parked")
+        if opts.progress is not None:
+            opts.progress(done)
+        if done >= B:
+            break
+        guard.update(done, opts.chunk_ticks, lambda q=queued: unfinished(q[0]))
+        pending = queued
+    final = bank(queued[0])  # the queued chunk ran on done slots only, which count no ticks
+    stage_s = {"full_slot_ticks": int(st[0]), "free_slot_ticks": int(st[1]), "held_slot_ticks": int(st[2]),
+               "present_slot_ticks": int(st[3]), "contact_slots": n_full, "free_slots": n_free}
+    return Result(scheduler.in_row_order(final[6].out, B, order), params, None, stage_s)
+
+
 def device_queues(v_max_m_s, B: int, n_dev: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Each device's queue of rows: longest first (``scheduler.longest_first``), the j-th longest row
     to device j mod n_dev, so every device gets a like mix. Returns ``order`` (n_dev * rows,) the
@@ -324,6 +514,11 @@ class MjxOptions:
         trace: per-tick traces, lock-step over the full ``cfg.n_ticks``.
         solver_iterations: MJX's Newton iteration cap instead of the model's (None: the model's).
         ls_iterations: MJX's line-search iteration cap instead of the model's (None: the model's).
+        stepping: ``"uniform"``; ``"adaptive"``: two slot pools per device, a contact pool on the
+            full model and a contact-free pool at ``coarse_substeps`` per tick (``_adaptive_fns``,
+            docs/method.md §12.1; refill, impl jax and the model's solver only).
+        coarse_substeps: physics steps per tick of the contact-free pool (None: ``defaults.COARSE_SUBSTEPS``).
+        contact_slots: the contact pool's slots per device, part of ``slots`` (None: ``pool_sizes``).
     """
 
     impl: str = "jax"
@@ -335,9 +530,25 @@ class MjxOptions:
     trace: bool = False
     solver_iterations: int | None = None
     ls_iterations: int | None = None
+    stepping: str = "uniform"
+    coarse_substeps: int | None = None
+    contact_slots: int | None = None
 
     def __post_init__(self):
         from skinjax.errors import InputError
+
+        for name in ("coarse_substeps", "contact_slots"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise InputError(name, f"must be an integer >= 1 (got {v!r})")
+        if self.stepping not in defaults.STEPPINGS:
+            raise InputError("stepping", f"unknown {self.stepping!r}; choose one of {', '.join(defaults.STEPPINGS)}")
+        if self.stepping == "adaptive":
+            why = ("impl warp" if self.impl != "jax" else "a solver cap" if self.solver_iterations or self.ls_iterations
+                   else "lock-step or a trace" if not self.refill or self.trace else None)
+            if why:
+                raise InputError("stepping", f"adaptive runs on the refill engine with impl jax and the model's "
+                                             f"solver, not with {why}")
 
         for name in ("solver_iterations", "ls_iterations"):
             v = getattr(self, name)
@@ -383,6 +594,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | 
         from skinjax.errors import InputError
 
         raise InputError("passive_arm", "the passive-arm validation runs on the mujoco backend only")
+    if opts.stepping == "adaptive":
+        return _run_adaptive(params, cfg, opts)
     if opts.refill and not opts.trace:
         return _run_refill(params, cfg, opts)
     key = cfg if opts.trace else cfg.without_time_limit()

@@ -20,7 +20,14 @@ import numpy as np
 
 from skinjax import defaults as D, kinematics, rollout, system
 from skinjax.backends import scheduler
-from skinjax.backends.common import PARK_QPOS, apply_human, options_of, reduce_sensors, sensing_torques
+from skinjax.backends.common import (
+    PARK_QPOS,
+    ContactFreeStepError,
+    apply_human,
+    options_of,
+    reduce_sensors,
+    sensing_torques,
+)
 from skinjax.backends.result import Result
 from skinjax.backends.scheduler import longest_first  # a module global: tests shorten the queue through it
 from skinjax.model import set_human
@@ -333,11 +340,6 @@ class _Slots:
             self.ctrl_c = np.empty((n, nstep_c, m.nu))
         self.datas = [mujoco.MjData(m) for _ in range(nthread)]
         self.nthread = nthread
-
-
-class ContactFreeStepError(RuntimeError):
-    """A slot was about to step the contact-free model with its body part present: a contact could
-    be missed. The adaptive engine checks every free slot's body part before every tick."""
 
 
 STAGES = ("physics", "post", "refill")
