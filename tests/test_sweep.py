@@ -8,7 +8,7 @@ import pytest
 
 from skinjax import cli, iso
 from skinjax.errors import InputError
-from skinjax.sweeps import pareto, runner, spec as S
+from skinjax.sweeps import pareto, runner, spec as S, sweep
 
 # Short rollouts (the body part comes early in the +y phase) keep every run to seconds.
 TINY = """
@@ -628,3 +628,18 @@ def test_the_frame_built_from_the_axes_is_the_committed_runs(name):
     grid = pd.read_parquet(root / "grid.parquet")
     pd.testing.assert_frame_equal(sp.frame, grid[[c for c in grid.columns if c not in runner.GRID_ONLY]])
     assert len(sp.frame) == sp.plan.n_rows
+
+
+def test_a_dry_run_notes_rows_whose_task_outlasts_the_time_limit(tmp_path, capsys):
+    """v_max 0.05 .. 0.5 m/s in 10 steps: the two slowest (0.05, 0.1) need over 20 s undisturbed
+    (2.05 m / v + 1.5 s), the others not; with [sim] max_time_s = 60 none does."""
+    text = ('name = "slow"\n[axes]\nv_max_m_s = {start = 0.05, stop = 0.5, num = 10}\n'
+            '[fixed]\npolicy = "uniform"\nreaction = "stop"\nscenario = "-x:hand"\n')
+    p = tmp_path / "slow.toml"
+    p.write_text(text)
+    note = sweep.slow_rows_note(S.load_plan(str(p)))
+    assert note.startswith("note: about 20 % of the rows (v_max below 0.111 m/s)")
+    sweep.run(str(p), out=str(tmp_path / "r"), dry_run=True)
+    assert "need longer than the 20 s limit" in capsys.readouterr().out
+    p.write_text(text + "[sim]\nmax_time_s = 60.0\n")
+    assert sweep.slow_rows_note(S.load_plan(str(p))) is None

@@ -39,6 +39,20 @@ def _backend(name: str | None) -> str:
     return b
 
 
+def slow_rows_note(plan: S.Plan) -> str | None:
+    """A note when some rows' task, undisturbed, outlasts the time limit (``TASK_LENGTH_M / v +
+    OVERHEAD_S`` > ``max_time_s``): those rows end timed out, counted at the limit, which understates
+    their task time. bench/stalls.py found every time-out of bench/sweep.py's first 768 C rows to be
+    one (v_max 0.10-0.11 m/s, still on the task's last line at 20 s)."""
+    limit = plan.cfg.max_time_s
+    share = plan.mean("v_max_m_s", lambda v: (TASK_LENGTH_M / v + OVERHEAD_S > limit).astype(float))
+    if share <= 0:
+        return None
+    which = (f"v_max below {TASK_LENGTH_M / (limit - OVERHEAD_S):.3g} m/s" if limit > OVERHEAD_S else "every speed")
+    return (f"note: about {100 * share:.3g} % of the rows ({which}) need longer than the {limit:g} s limit "
+            "undisturbed; they end timed out, counted at the limit; raise [sim] max_time_s to time them")
+
+
 def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
     """Rough wall time: simulated physics steps / a measured rate (results/bench/sweep.json for the
     platform when present, else ~70 k env-steps/s per CPU core or 2 M on a GPU). The steps come
@@ -163,6 +177,9 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
               f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
               f" {_memory_note(n_rows)}; results would go to {out_dir}")
         print(f"values: {checked}")
+        note = slow_rows_note(plan)
+        if note:
+            print(note)
         S.check_rows(plan)  # a run of it would be refused: said after the count
         _check_memory(n_rows)
         return None
@@ -197,6 +214,9 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     prov["wall_s"] = round(time.perf_counter() - t0, 1)
     runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
     finish(out_dir)
+    note = slow_rows_note(plan)
+    if note:  # after the work: what the results mean, not a refusal
+        print(note)
     return rows
 
 
