@@ -207,3 +207,27 @@ def test_mjx_a_contact_free_slot_with_its_body_part_near_the_arm_is_an_error(mon
     monkeypatch.setattr(mjx, "_adaptive_fns", unparked)
     with pytest.raises(common.ContactFreeStepError, match="not parked"):
         backends.run(P.to_params(_mjx_rows()), MJX_CFG, backend="mjx", stepping="adaptive", **MJX_POOLS)
+
+
+def test_the_contact_free_model_keeps_one_pair_and_the_joint_limits():
+    """MJX's contact-free model: one pad-body-part pair (MJX's touch sensors need a contact), the
+    tick's length at the coarse step, the joint limits kept; a model with no such pair is refused."""
+    import copy
+
+    from skinjax import system
+
+    m = system.build(rollout.SimConfig()).model
+    mc = common.contact_free_model(m, 20, 5)
+    assert mc.opt.timestep == pytest.approx(m.opt.timestep * 4)
+
+    def pairs(model):
+        ct, ca, body = (np.asarray(x) for x in (model.geom_contype, model.geom_conaffinity, model.geom_bodyid))
+        i, j = np.triu_indices(model.ngeom, 1)
+        return int(((((ct[i] & ca[j]) | (ct[j] & ca[i])) != 0) & (body[i] != body[j])).sum())
+
+    assert pairs(m) == 11 and pairs(mc) == 1  # the 11 pads against the body part, then one
+    assert np.array_equal(mc.jnt_limited, m.jnt_limited) and np.array_equal(mc.jnt_range, m.jnt_range)
+    none = copy.copy(m)
+    none.geom_contype[:] = 0
+    with pytest.raises(InputError, match="stepping"):
+        common.contact_free_model(none, 20, 5)

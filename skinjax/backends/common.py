@@ -30,6 +30,10 @@ def contact_free_model(m, substeps: int, coarse_substeps: int):
     ct, ca, body = (np.asarray(x).copy() for x in (m.geom_contype, m.geom_conaffinity, m.geom_bodyid))
     i, j = np.triu_indices(m.ngeom, 1)
     may = (((ct[i] & ca[j]) | (ct[j] & ca[i])) != 0) & (body[i] != body[j])
+    if not may.any():  # a model whose body part can touch nothing: no contact phase to skip
+        from skinjax.errors import InputError
+
+        raise InputError("stepping", "adaptive needs a model with a pad-body-part collision pair; this one has none")
     keep = np.zeros(m.ngeom, bool)
     keep[[i[may][0], j[may][0]]] = True
     mc.geom_contype[:] = np.where(keep, ct, 0)

@@ -425,6 +425,8 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_
             st = st + jnp.stack([n(run_f), n(stepping), n(hold), n(run_f & _present(cs_f)), n(unparked)])
             return (nd_f, ncs_f, d_c, cs_c, st), None
 
+        # this chunk's counts only (the host sums them in int64: a run's slot-ticks outgrow int32)
+        st = jnp.zeros_like(st)
         (d_f, cs_f, d_c, cs_c, st), _ = jax.lax.scan(tick, (d_f, cs_f, d_c, cs_c, st), None, length=chunk_ticks)
         done = scheduler.n_finished(q, row_f, cs_f.done, xp=jnp) + scheduler.finished(row_c, cs_c.done).sum(
             dtype=jnp.int32)
@@ -464,12 +466,14 @@ def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Re
     guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * opts.chunk_ticks)
     unfinished = lambda carry: scheduler.unfinished(bank(carry)[6].banked, B, order)
     pending = chunk(start(table, put(n_rows)), table, limit)
+    st = np.zeros(5, np.int64)
     while True:  # one call queued behind the one we wait for, as ``_run_refill``
         queued = chunk(pending[0], table, limit)
-        out = np.asarray(pending[1]).reshape(n_dev, -1).sum(axis=0)
-        done, st = int(out[0]), out[1:]
-        if st[4]:  # checked inside the chunk on every tick
-            raise ContactFreeStepError(f"{int(st[4])} contact-free slot-ticks stepped with the body part not parked")
+        out = np.asarray(pending[1]).astype(np.int64).reshape(n_dev, -1).sum(axis=0)
+        done = int(out[0])
+        st += out[1:]
+        if out[5]:  # checked inside the chunk on every tick
+            raise ContactFreeStepError(f"{int(out[5])} contact-free slot-ticks stepped with the body part not parked")
         if opts.progress is not None:
             opts.progress(done)
         if done >= B:
