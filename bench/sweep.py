@@ -81,7 +81,8 @@ def summarize(res, prm, cfg: rollout.SimConfig, wall_s: float, compile_s: float)
 
 
 def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax", solver: str | None = None,
-               keep: list | None = None, stepping: str = "uniform", contact_slots: int | None = None) -> dict:
+               keep: list | None = None, stepping: str = "uniform", contact_slots: int | None = None,
+               coarse_substeps: int | None = None) -> dict:
     """(a); ``solver`` "it/ls": with those Newton / line-search iteration caps instead of the model's
     (``mjx.run``'s solver_iterations / ls_iterations; docs/method.md §12); ``stepping`` "adaptive":
     the two slot pools (docs/method.md §12.1), ``contact_slots`` the contact pool's size."""
@@ -91,7 +92,7 @@ def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax"
     if solver:
         opts["solver_iterations"], opts["ls_iterations"] = (int(x) for x in solver.split("/"))
     if stepping != "uniform":
-        opts.update(stepping=stepping, contact_slots=contact_slots)
+        opts.update(stepping=stepping, contact_slots=contact_slots, coarse_substeps=coarse_substeps)
     COMPILE_S[0] = 0.0
     t = time.perf_counter()
     res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks, impl=impl, **opts)
@@ -102,7 +103,7 @@ def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax"
     sim_s = float(np.asarray(res.state.ticks).astype(np.int64).sum() * cfg.dt_s)
     out.update(sim_s_per_wall_s=sim_s / out["wall_s"], sim_s_per_wall_s_excl_compile=sim_s / out["run_s"])
     if res.stage_s:  # adaptive: the pools' slot-ticks; the body part's share of the running ones
-        out.update(res.stage_s)
+        out.update(res.stage_s, coarse_substeps=coarse_substeps or 5)
         run = res.stage_s["full_slot_ticks"] + res.stage_s["free_slot_ticks"]
         out["contact_phase_share"] = res.stage_s["present_slot_ticks"] / max(run, 1)
     if keep is not None:
@@ -197,6 +198,9 @@ def main() -> None:
                     help="(f): comma list of MJX steppings, (a) once each, e.g. uniform,adaptive; the ratio of "
                          "simulated s per wall s and the rows against the first's")
     ap.add_argument("--contact-slots", type=int, default=None, help="(f): the adaptive contact pool's slots")
+    ap.add_argument("--coarse-substeps", type=int, default=None,
+                    help="(f): the contact-free pool's physics steps per tick (default 5); several runs of it "
+                         "split a tick's cost into physics and the rest")
     ap.add_argument("--cpu", action="store_true", help="only the CPU parts (c, d): the same as --skip a,b")
     ap.add_argument("--reps", type=int, default=1,
                     help="repeat (c) and (d) alternately; each ratio against the raw runs before and after it")
@@ -250,7 +254,7 @@ def main() -> None:
         for st in mjx_steppings:  # the section written after each run: a time limit keeps what ran
             keep: list = []
             runs[st] = sec[st] = refill_mjx(rows, args.slots, args.chunk_ticks, impls[0], keep=keep, stepping=st,
-                                            contact_slots=args.contact_slots)
+                                            contact_slots=args.contact_slots, coarse_substeps=args.coarse_substeps)
             kept[st] = keep[0]
             print("refill mjx, stepping", st, runs[st], flush=True)
             for other in runs:
