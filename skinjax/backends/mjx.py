@@ -310,6 +310,13 @@ _CARRIED = ("time", "qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_appli
             "mocap_quat", "userdata")
 
 
+def _select_state(mask, new, old):
+    """``new``'s data where ``mask`` with ``old``'s state (``_CARRIED``) elsewhere: the state is what a
+    step reads, so this keeps a slot as it was at a fraction of a whole-data select's memory traffic."""
+    pick = lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (b.ndim - 1)), a, b)
+    return old.replace(**{k: pick(getattr(new, k), getattr(old, k)) for k in _CARRIED})
+
+
 def _present(cs):
     """(S,) the slot's body part is in the scene (spawned, not withdrawn): it needs the contact model."""
     return cs.human.spawned & ~cs.human.removed
@@ -389,13 +396,11 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_
         to_f, to_c = order[:n_full], order[n_full:]
         cs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), cs_f, cs_c)
         rows = jnp.concatenate([row_f, row_c])
-        from_f = lambda idx: _gather(d_f, jnp.minimum(idx, n_full - 1))
-        from_c = lambda idx: _gather(d_c, jnp.clip(idx - n_full, 0, n_free - 1))
-        carry = lambda dst, src: dst.replace(**{k: getattr(src, k) for k in _CARRIED})
-        # a slot that changes pool: the destination slot's data (that pool's buffers) with the
-        # rollout's state carried in; one that stays: its own data
-        nd_f = _select_data(to_f < n_full, from_f(to_f), carry(d_f, from_c(to_f)))
-        nd_c = _select_data(to_c >= n_full, from_c(to_c), carry(d_c, from_f(to_c)))
+        # only the rollouts' state moves: each slot keeps its own data (its pool's buffers), and the
+        # next step's forward pass recomputes everything else from the state
+        state = {k: jnp.concatenate([getattr(d_f, k), getattr(d_c, k)]) for k in _CARRIED}
+        nd_f = d_f.replace(**{k: v[to_f] for k, v in state.items()})
+        nd_c = d_c.replace(**{k: v[to_c] for k, v in state.items()})
         return nd_f, _gather(cs, to_f), rows[to_f], nd_c, _gather(cs, to_c), rows[to_c]
 
     def chunk(carry, table, limit):
@@ -405,8 +410,8 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_
         q, row_f, take_f = scheduler.refill(q, row_f, xp=jnp)
         (p_f, mf, af), (p_c, mc, ac) = models(table, row_f, row_c)
         d0_f, cs0_f, d0_c, cs0_c = (jax.tree_util.tree_map(lambda x: x[0], t) for t in start0)
-        d_f, cs_f = _select_data(take_f, d0_f, d_f), _select(take_f, cs0_f, cs_f)  # the refilled slots' start
-        d_c, cs_c = _select_data(take_c, d0_c, d_c), _select(take_c, cs0_c, cs_c)
+        d_f, cs_f = _select_state(take_f, d0_f, d_f), _select(take_f, cs0_f, cs_f)  # the refilled slots' start
+        d_c, cs_c = _select_state(take_c, d0_c, d_c), _select(take_c, cs0_c, cs_c)
         cs_f = dataclasses.replace(cs_f, done=cs_f.done | (row_f < 0))  # idle slots stay frozen
         cs_c = dataclasses.replace(cs_c, done=cs_c.done | (row_c < 0))
         vtick_f = jax.vmap(tick_f, in_axes=(af, 0, 0, 0, None))
@@ -420,7 +425,7 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_
             stepping = ~cs_c.done & ~hold
             unparked = stepping & ~jnp.all(d_c.qpos[:, human] == park, axis=-1)
             nd_c, ncs_c, _ = vtick_c(mc, d_c, cs_c, p_c, limit)
-            d_c, cs_c = _select_data(~hold, nd_c, d_c), _select(~hold, ncs_c, cs_c)
+            d_c, cs_c = _select_state(~hold, nd_c, d_c), _select(~hold, ncs_c, cs_c)
             n = lambda x: x.sum(dtype=jnp.int32)
             st = st + jnp.stack([n(run_f), n(stepping), n(hold), n(run_f & _present(cs_f)), n(unparked)])
             return (nd_f, ncs_f, d_c, cs_c, st), None
