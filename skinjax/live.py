@@ -266,23 +266,16 @@ def setting_rollout(args):
     a scenario outside the file's claim runs, with a note."""
     import pandas as pd
 
-    from skinjax import params as P
     from skinjax.sweeps import setting
 
-    s = setting.load(args.config)
-    for flag, default in RUN_SETTING_FLAGS:
-        if getattr(args, flag, default) != default:
-            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {args.config}; leave it out")
+    s, _, thresholds_n = setting.for_live(args.config, args, RUN_SETTING_FLAGS)
     if args.scenario not in s.scenarios:
         print(f"skinjax run: note: {args.scenario!r} is not among the scenarios the setting was chosen on "
               f"({', '.join(s.scenarios)})", file=sys.stderr)
     df = pd.DataFrame({"scenario": [args.scenario], "seed": [args.seed], "rep": [args.rep]})
     for k, v in s.values.items():
         df[k] = [v]
-    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
-    thresholds_n = np.array([v["level0"], v["level1"], v["level2"]], np.float64) * float(v["pressure_range_n"])
-    sim = {k: x for k, x in s.sim.items() if k in ("robot", "task", "paper_compat", "mass_set")}
-    return df, sim, thresholds_n
+    return df, s.sim, thresholds_n  # ``load`` admits only SimConfig's robot, task, paper_compat, mass_set
 
 
 def main(args) -> int:
@@ -334,7 +327,7 @@ def main(args) -> int:
         note = "" if args.quiet else "; a status line instead"
         print(f"skinjax run: no display for the viewer{note}", file=sys.stderr)
     status = None if viewer is not None or args.quiet else Status()
-    last_levels = LastLevels(meta.n_pads)
+    last_levels = LastLevels(meta.n_pads) if thresholds_n is not None else None  # only --config reports them
     hooks += [h for h in (trace, recorder, viewer, status, last_levels) if h is not None]
 
     def on_tick(v) -> None:

@@ -771,18 +771,12 @@ def apply_setting(args) -> tuple[np.ndarray, tuple[int, int, int]]:
     """``--config SETTING.toml`` (``skinjax pareto --export``): the policy, mass, stiffness, force limit,
     robot and per-part levels from the file (a flag given beside it is refused: one source of truth);
     returns each level's pressure threshold (N) and the per-part levels."""
-    from skinjax import params as P
     from skinjax.sweeps import setting
 
-    s = setting.load(args.config)
-    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
+    s, v, thresholds_n = setting.for_live(args.config, args, [(flag, default) for flag, _, default in SETTING_FLAGS])
     for flag, col, default in SETTING_FLAGS:
-        if getattr(args, flag, default) != default:
-            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {args.config}; leave it out")
         setattr(args, flag, s.sim.get("robot", default) if col is None else v[col])
-    levels = (int(v["upper_arm_level"]), int(v["lower_arm_level"]), int(v["hand_level"]))
-    fractions = np.array([v["level0"], v["level1"], v["level2"]], np.float64)
-    return fractions * float(v["pressure_range_n"]), levels
+    return thresholds_n, (int(v["upper_arm_level"]), int(v["lower_arm_level"]), int(v["hand_level"]))
 
 
 def main(args) -> int:

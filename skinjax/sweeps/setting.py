@@ -150,6 +150,19 @@ def load(path: str) -> Setting:
     return Setting(values=values, scenarios=tuple(scen), max_bound=float(mb), sim=sim)
 
 
+def for_live(path: str, args, flags) -> tuple[Setting, dict, np.ndarray]:
+    """A setting file for a live command (``serve --config``, ``run --config``): each of ``flags``
+    ((attribute, default) pairs) given beside it is refused (one source of truth). Returns the
+    setting, every parameter column's value (the file's over the defaults) and each level's
+    pressure threshold (N: level fraction x pressure range)."""
+    s = load(path)
+    for flag, default in flags:
+        if getattr(args, flag, default) != default:
+            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {path}; leave it out")
+    v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
+    return s, v, np.array([v["level0"], v["level1"], v["level2"]], np.float64) * float(v["pressure_range_n"])
+
+
 def coverage(s: Setting, contacts: int, seed: int = VERIFY_SEED) -> pd.DataFrame:
     """``contacts`` rows of the setting: its scenarios in turn, each at trigger points spread evenly
     over (0.1, 0.9) of its phase, with fresh seeds (from ``seed``)."""
