@@ -35,6 +35,9 @@ MAX_TIME_S = 20.0
 MAX_TIME_LIMIT_S = 3600.0  # longest simulated rollout a config may ask for
 POLICY_RATE_HZ = 25.0
 MAX_JOINT_ACCEL_RAD_S2 = 10.0  # command rate limit, as a UR velocity interface applies
+# the stop's position hold (docs/method.md §6, rollout/servo.py), 1/s: a 50 ms time constant, five
+# ticks; joint stiffness kv x 20 (wrist 200 N m/rad). At 10 1/s the hand clamps of docs §6 still stall.
+SERVO_KP_1_S = 20.0
 RETURN_TOLERANCE_RAD = 0.05  # AVOID is back at the impact configuration
 RETURN_TIMEOUT_S = 2.0
 PAPER_STOP_HOLD_S = 1.0  # paper-compat STOP: stopped this long after a detection (paper §V-B, docs/method.md §6)

@@ -7,7 +7,7 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "skinjax"
 # the rollout package, lowest first: a module may import only modules before it
 ROLLOUT_ORDER = ("types", "common", "joint_torque", "rrmc", "task", "contact", "thresholds", "detection", "reaction",
-                 "human", "metrics", "step", "__init__")
+                 "human", "metrics", "servo", "step", "__init__")
 
 
 def _module_name(path: pathlib.Path) -> str:

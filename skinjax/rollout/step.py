@@ -17,9 +17,9 @@ import numpy as np
 
 from skinjax import defaults as D, policies
 from skinjax.kinematics import Kinematics
-from skinjax.rollout import contact, detection, human, metrics, reaction, task, thresholds
+from skinjax.rollout import contact, detection, human, metrics, reaction, servo, task, thresholds
 from skinjax.rollout.common import crossed
-from skinjax.rollout.types import HumanCmd, Reaction, RolloutParams, SimConfig, State, TickSensors
+from skinjax.rollout.types import HumanCmd, Mode, Reaction, RolloutParams, SimConfig, State, TickSensors
 
 if TYPE_CHECKING:
     from skinjax.system import System
@@ -34,7 +34,7 @@ def init(kin: Kinematics, sys: System) -> State:
     det = detection.init_joint_torque(n_pads, n) if sys.torque_sensing else detection.init(n_pads)
     return State(
         tick=jnp.asarray(0, jnp.int32), t_s=f(), done=no, timed_out=no, nonfinite=no, total_time_s=f(jnp.nan),
-        qd_cmd=jnp.zeros(n, jnp.float32), task=task.init(kin.tcp_pos, sys), contact=contact.init(),
+        qd_cmd=jnp.zeros(n, jnp.float32), servo=servo.init(kin.q), task=task.init(kin.tcp_pos, sys), contact=contact.init(),
         thresholds=thresholds.init(n_pads), detection=det, reaction=reaction.init(kin.q),
         human=human.init(), metrics=metrics.init(n_pads),
     )
@@ -97,7 +97,11 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
     chain_len = jnp.asarray(meta.pad_chain_len)[rea.pad]
     chain = reaction.Chain(frame_jacp=kin.pad_frame_jacp[rea.pad], jacr=kin.body_jacr[chain_len - 1],
                            n_joints=jnp.minimum(chain_len, meta.n_joints), v_max_m_s=phase_v_max)
-    qd_cmd = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.qd_cmd, sys, chain)
+    qd_ff = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.servo.qd_ff, sys, chain)
+    qd_ff = jnp.where(done, 0.0, qd_ff)
+    srv, qd_cmd = servo.update(s.servo, kin.q, qd_ff, rea.mode == Mode.STOPPED, cfg.servo_kp_1_s,
+                               servo.max_error_rad(sys.robot.servo_kv, sys.robot.effort_limit_nm, cfg.servo_kp_1_s),
+                               cfg.dt_s)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 
     met, _ = metrics.update(s.metrics, metrics.Inputs(
@@ -110,7 +114,7 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
 
     end_t = jnp.where(timed_out, jnp.asarray(limit_s, jnp.float32), t)  # a time-out counts the full limit
     new = State(tick=s.tick + 1, t_s=t, done=done, timed_out=timed_out, nonfinite=s.nonfinite,
-                total_time_s=jnp.where(done, end_t, s.total_time_s), qd_cmd=qd_cmd, task=tsk, contact=con,
+                total_time_s=jnp.where(done, end_t, s.total_time_s), qd_cmd=qd_cmd, servo=srv, task=tsk, contact=con,
                 thresholds=thr, detection=det, reaction=rea, human=hum, metrics=met)
     keep = ~s.done & finite
     merged = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), new, s)

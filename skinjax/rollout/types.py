@@ -102,6 +102,9 @@ class SimConfig:
     contact_threshold_n: float = D.CONTACT_THRESHOLD_N
     return_timeout_s: float = D.RETURN_TIMEOUT_S
     max_joint_accel_rad_s2: float = D.MAX_JOINT_ACCEL_RAD_S2
+    # the servo's position hold while STOPPED (docs/method.md §6, ``rollout.servo``), 1/s; None: the
+    # variant's (ours D.SERVO_KP_1_S; paper-compat 0, the authors' velocity servo alone)
+    servo_kp_1_s: float | None = None
     # validation only (docs/method.md §7.1): the servos are switched off from the tick the body part
     # appears, so a torque-free arm coasts into the contact; MuJoCo C backend only
     passive_arm: bool = False
@@ -135,6 +138,11 @@ class SimConfig:
              "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
+        if self.servo_kp_1_s is None:
+            object.__setattr__(self, "servo_kp_1_s", 0.0 if self.paper_compat else D.SERVO_KP_1_S)
+        need("servo_kp_1_s", fin(self.servo_kp_1_s) and not isinstance(self.servo_kp_1_s, bool)
+             and 0 <= self.servo_kp_1_s <= 0.5 * self.control_hz,
+             "must be in [0, control_hz / 2] 1/s (the hold, sampled at the control rate, is stable below that)")
         from skinjax.model import DEFAULT_ROBOT, robots, tasks
 
         need("robot", isinstance(self.robot, str), "must be a robot's name or a FILE.toml")
@@ -424,6 +432,17 @@ class ReactionState:
 
 
 @pytree_dataclass
+class ServoState:
+    """The joint servo's outer loop (``rollout.servo``). Attributes:
+    q_ref: (n,) the joints' reference, the integral of the feed-forward command, rad.
+    qd_ff: (n,) the rate-limited feed-forward command of the last tick, rad/s.
+    """
+
+    q_ref: jax.Array
+    qd_ff: jax.Array
+
+
+@pytree_dataclass
 class HumanState:
     """Attributes:
     spawned: () bool, the body part has appeared.
@@ -493,7 +512,8 @@ class State:
       done, timed_out, nonfinite: () bool; a done rollout is frozen. timed_out: the task was not
         done at the time limit, or it stalled (``task.STALL_TIME_S``) and the rollout was ended.
       total_time_s: () task time when done (the time limit if timed out), s (NaN before).
-      qd_cmd: (6,) joint-velocity command for the next tick, rad/s.
+      qd_cmd: (6,) the velocity servos' command for the next tick (``rollout.servo``), rad/s.
+      servo: the servo's outer loop (reference and feed-forward).
       task, contact, thresholds, detection, reaction, human: the control stages.
       metrics: accumulators for the results.
     """
@@ -505,6 +525,7 @@ class State:
     nonfinite: jax.Array
     total_time_s: jax.Array
     qd_cmd: jax.Array
+    servo: ServoState
     task: TaskState
     contact: ContactState
     thresholds: ThresholdState

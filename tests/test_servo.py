@@ -1,0 +1,67 @@
+"""The stop's position hold (rollout/servo.py, docs/method.md §6): the loop against its closed form,
+and the paper's worst stalled hand clamp ends with it and stalls without it."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from skinjax import backends, defaults as D, params as P, rollout
+from skinjax.model import build
+from skinjax.rollout import servo
+from skinjax.rollout.types import ServoState
+
+
+def test_outside_a_stop_the_command_is_the_velocity_servos_own():
+    ss = ServoState(q_ref=np.full(6, 0.3, np.float32), qd_ff=np.zeros(6, np.float32))
+    qd_ff = np.linspace(-0.5, 0.5, 6).astype(np.float32)
+    _, u = servo.update(ss, np.zeros(6, np.float32), qd_ff, False, 20.0, np.inf, 0.01)
+    np.testing.assert_array_equal(np.asarray(u), qd_ff)  # bit for bit: the task and approach are unchanged
+    _, u = servo.update(ss, np.zeros(6, np.float32), qd_ff, True, 20.0, np.full(6, 0.1, np.float32), 0.01)
+    np.testing.assert_allclose(np.asarray(u), qd_ff + 20.0 * 0.1, rtol=1e-6)  # the error clipped at 0.1 rad
+
+
+def test_the_error_bound_is_where_the_servo_reaches_its_torque_limit():
+    e = np.asarray(servo.max_error_rad(build.SERVO_KV, build.EFFORT_LIMIT_NM, 20.0))
+    np.testing.assert_allclose(np.asarray(build.SERVO_KV) * 20.0 * e, build.EFFORT_LIMIT_NM, rtol=1e-6)
+    assert np.all(np.isinf(np.asarray(servo.max_error_rad(build.SERVO_KV, build.EFFORT_LIMIT_NM, 0.0))))
+
+
+@pytest.mark.parametrize("kp", [10.0, 20.0])
+def test_a_held_joint_deflects_by_tau_over_kv_kp_and_does_not_drift(kp):
+    # wrist_2 (kv 10 N m s/rad, about 0.1 kg m^2) at standstill under the 12 N m of the hand clamp:
+    # the velocity servo alone turns at tau / kv = 1.2 rad/s; held, it settles at tau / (kv kp)
+    kv, inertia, tau, dt_phys, n_sub = 10.0, 0.1, 12.0, 0.0005, 20
+    q = qd = 0.0
+    ss = servo.init(np.zeros(1))
+    emax = servo.max_error_rad([kv], [56.0], kp)
+    for _ in range(300):  # 3 s of 100 Hz ticks
+        ss, u = servo.update(ss, np.array([q], np.float32), np.zeros(1, np.float32), True, kp, emax, 0.01)
+        for _ in range(n_sub):
+            qdd = (kv * (float(u[0]) - qd) + tau) / inertia
+            qd += qdd * dt_phys
+            q += qd * dt_phys
+    assert q == pytest.approx(tau / (kv * kp), rel=0.01)
+    assert abs(qd) < 1e-3
+
+
+def _worst_clamp() -> pd.DataFrame:
+    """The paper grid's -x:hand clamp that stalled the longest: LINK_VELOCITY, STOP, rep 2."""
+    return P.grid(contact_type="quasi_static", policy="link_velocity", reaction="stop", scenario="-x:hand", rep=2)
+
+
+@pytest.mark.parametrize("kp, ends", [(None, True), (0.0, False)])
+def test_the_worst_stalled_hand_clamp_ends_with_the_hold(kp, ends):
+    df = _worst_clamp()
+    prm = P.to_params(df)
+    cfg = rollout.SimConfig(servo_kp_1_s=kp)
+    assert cfg.servo_kp_1_s == (D.SERVO_KP_1_S if kp is None else kp)
+    m = rollout.results(backends.run(prm, cfg, backend="mujoco").state, prm)
+    assert m["contact"][0] and m["reacted"][0]
+    if ends:  # the task done in about 6 s, far from the 20 s limit
+        assert not m["timed_out"][0] and m["task_time_s"][0] < 8.0, m["task_time_s"][0]
+    else:  # the velocity servo alone: the wrist is back-driven and the task stalls (docs/method.md §6)
+        assert m["timed_out"][0]
+
+
+def test_paper_compat_keeps_the_velocity_servo_alone():
+    assert rollout.SimConfig(paper_compat=True).servo_kp_1_s == 0.0
+    assert rollout.SimConfig().servo_kp_1_s == D.SERVO_KP_1_S
