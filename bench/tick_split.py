@@ -16,7 +16,6 @@ best of ``--reps`` calls after a warm-up. This is the measurement that sizes doc
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 

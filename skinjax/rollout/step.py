@@ -34,8 +34,8 @@ def init(kin: Kinematics, sys: System) -> State:
     det = detection.init_joint_torque(n_pads, n) if sys.torque_sensing else detection.init(n_pads)
     return State(
         tick=jnp.asarray(0, jnp.int32), t_s=f(), done=no, timed_out=no, nonfinite=no, total_time_s=f(jnp.nan),
-        qd_cmd=jnp.zeros(n, jnp.float32), servo=servo.init(kin.q), task=task.init(kin.tcp_pos, sys), contact=contact.init(),
-        thresholds=thresholds.init(n_pads), detection=det, reaction=reaction.init(kin.q),
+        qd_cmd=jnp.zeros(n, jnp.float32), servo=servo.init(kin.q), task=task.init(kin.tcp_pos, sys),
+        contact=contact.init(), thresholds=thresholds.init(n_pads), detection=det, reaction=reaction.init(kin.q),
         human=human.init(), metrics=metrics.init(n_pads),
     )
 
