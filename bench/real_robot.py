@@ -13,8 +13,8 @@ documented choice, and the table shows how far each moves the comparison (docs/m
 - the velocity servo's gains (``model.build.SERVO_KV``, our choice): x0.25 ... x4, and the servo
   off from the spawn on (``SimConfig.passive_arm``: the arm coasts into the rig, the lower bound of
   what a servo can add);
-- the servo's outer position loop (``SimConfig.servo_kp_1_s``, our choice, ``rollout.servo``): 0 (the
-  velocity servo alone, the model before the loop), x0.5, x2;
+- the stop's position hold (``SimConfig.servo_kp_1_s``, our choice, ``rollout.servo``): 0 (the
+  velocity servo alone, the model before the hold), x0.5, x2;
 - the AIRSKIN pad's compliance in series with the spring (``pad_stiffness_n_m``): x0.5, x2;
 - beside them, the other published link masses (``mass_set="ur"``: UR's own, not the paper's).
 The servo gains are scaled on the compiled model of this process only (``actuator_gainprm`` /
@@ -91,7 +91,7 @@ def main() -> None:
     cfg = rollout.SimConfig()
     variants = [("documented model", {}, cfg, 1.0)]
     variants += [(f"servo gains x{s:g}", {}, cfg, s) for s in (0.25, 0.5, 2.0, 4.0)]
-    variants += [(f"outer loop kp {k:g} 1/s" + (" (velocity servo alone)" if not k else ""), {},
+    variants += [(f"stop's hold kp {k:g} 1/s" + (" (velocity servo alone)" if not k else ""), {},
                   rollout.SimConfig(servo_kp_1_s=k), 1.0) for k in (0.0, 0.5 * D.SERVO_KP_1_S, 2 * D.SERVO_KP_1_S)]
     variants += [("servo off from the spawn (passive arm)", {}, rollout.SimConfig(passive_arm=True), 1.0)]
     variants += [("UR's published link masses (mass set ur)", {}, rollout.SimConfig(mass_set="ur"), 1.0)]
