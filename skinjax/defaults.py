@@ -45,7 +45,7 @@ PAPER_STOP_HOLD_S = 1.0  # paper-compat STOP: stopped this long after a detectio
 # --- disturbance (§3)
 TRIGGER_PROGRESS = 0.5  # fraction of the phase's length at which the body part appears
 TRIGGER_JITTER = 0.1  # seeded +- jitter of that fraction
-STOP_OBSTACLE_LIFETIME_S = 1.0  # STOP runs: the body part stays at most this long
+STOP_OBSTACLE_LIFETIME_S = 1.0  # STOP and DECIDE runs: the body part stays at most this long
 RELEASE_DELAY_S = 0.05  # the body part withdraws this long after its first contact ends
 CONTACT_THRESHOLD_N = 1.0  # contact force above which a substep counts as touching
 SPAWN_GAP_M = 0.002  # clearance between pad and body part when it appears

@@ -164,7 +164,7 @@ def _columns(scenarios: tuple[str, ...] = SCENARIOS) -> dict[str, Column]:
           "tilted towards the pad's outward normal; 0: head-on (§3, §16.1)", nonneg=True, hi=APPROACH_LIMIT_DEG),
         C("trigger_delay_s", "s", "paper-compat: the body part appears this long after its phase began; NaN ="
           " trigger_progress x the phase's length / v_max_m_s (§3)", nonneg=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
-        C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP, forever for AVOID (§3)",
+        C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP and DECIDE, forever for AVOID (§3)",
           positive=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
         C("rep", "", "repetition index (mixed into the seed)", nonneg=True, hi=2**31 - 1),
@@ -306,7 +306,7 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
     spawn_pad = spawn_pads(spawn.astype(np.int64), sc[:, 1], sys)
     seed = num["seed"]
     life = num["obstacle_lifetime_s"]
-    life = np.where(np.isnan(life), np.where(rea == 0, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)
+    life = np.where(np.isnan(life), np.where(rea != 1, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)  # 1: avoid
     if np.any(life <= 0):
         raise InputError("obstacle_lifetime_s", "must be > 0")
     # seeded jitter of the trigger point, so repetitions differ as in the paper

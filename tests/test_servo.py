@@ -65,3 +65,13 @@ def test_the_worst_stalled_hand_clamp_ends_with_the_hold(kp, ends):
 def test_paper_compat_keeps_the_velocity_servo_alone():
     assert rollout.SimConfig(paper_compat=True).servo_kp_1_s == 0.0
     assert rollout.SimConfig().servo_kp_1_s == D.SERVO_KP_1_S
+
+
+def test_avoid_never_stops_so_the_hold_leaves_its_rollouts_bit_for_bit():
+    df = P.grid(policy=["uniform", "effective_mass"], reaction="avoid", scenario=["+y:lower", "-x:hand"])
+    prm = P.to_params(df)
+    a = rollout.results(backends.run(prm, rollout.SimConfig(servo_kp_1_s=0.0), backend="mujoco").state, prm)
+    b = rollout.results(backends.run(prm, rollout.SimConfig(), backend="mujoco").state, prm)
+    assert np.asarray(b["contact"]).all()
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(b[k]), np.asarray(a[k]), err_msg=k)
