@@ -164,7 +164,8 @@ def _columns(scenarios: tuple[str, ...] = SCENARIOS) -> dict[str, Column]:
           "tilted towards the pad's outward normal; 0: head-on (§3, §16.1)", nonneg=True, hi=APPROACH_LIMIT_DEG),
         C("trigger_delay_s", "s", "paper-compat: the body part appears this long after its phase began; NaN ="
           " trigger_progress x the phase's length / v_max_m_s (§3)", nonneg=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
-        C("obstacle_lifetime_s", "s", "longest stay of the body part; NaN = 1 s for STOP and DECIDE, forever for AVOID (§3)",
+        C("obstacle_lifetime_s", "s",
+          "longest stay of the body part; NaN = 1 s for STOP and DECIDE, forever for AVOID (§3)",
           positive=True, hi=D.MAX_TIME_LIMIT_S, finite=False),
         C("seed", "", "noise and trigger seed", nonneg=True, hi=2**31 - 1),
         C("rep", "", "repetition index (mixed into the seed)", nonneg=True, hi=2**31 - 1),
