@@ -18,7 +18,8 @@ documented choice, and the table shows how far each moves the comparison (docs/m
 - the AIRSKIN pad's compliance in series with the spring (``pad_stiffness_n_m``): x0.5, x2;
 - beside them, the other published link masses (``mass_set="ur"``: UR's own, not the paper's).
 The servo gains are scaled on the compiled model of this process only (``actuator_gainprm`` /
-``biasprm`` of the velocity servos), restored after each run.
+``biasprm`` of the velocity servos), restored after each run; the stop's hold keeps the error bound of
+the description's gains there (its k_p is varied apart).
 
     python bench/real_robot.py                 # ~3 min on 2 cores
     python bench/real_robot.py --reps 2        # quicker

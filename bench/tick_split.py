@@ -16,6 +16,7 @@ best of ``--reps`` calls after a warm-up. This is the measurement that sizes doc
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
@@ -108,6 +109,26 @@ def split(n: int, ticks: int, reps: int, coarse: int, warm_ticks: int) -> dict:
     return out
 
 
+def prediction(sec: dict) -> dict:
+    """Per slot count whose two pools (``CONTACT_POOL_SHARE``) were both timed: the adaptive tick as
+    the sum of its stages against uniform's (the contact-free pool's full-model physics and
+    controller scaled to all slots). No migration, holds or refills: a ceiling, not a run."""
+    out = {}
+    sizes = {int(k) for k in sec if k.isdigit()}
+    ctrl = lambda x: x["kinematics_ms_per_tick"] + x["controller_ms_per_tick"]
+    for n_full in sorted(sizes):
+        n_free = round(n_full * (1 / defaults.CONTACT_POOL_SHARE - 1))
+        if n_free not in sizes:
+            continue
+        f, c, s = sec[str(n_full)], sec[str(n_free)], n_full + n_free
+        adaptive = f["physics_full_ms_per_tick"] + c["physics_contact_free_ms_per_tick"] + ctrl(f) + ctrl(c)
+        uniform = (c["physics_full_ms_per_tick"] + ctrl(c)) * s / n_free
+        out[str(s)] = {"slots": s, "contact_slots": n_full, "adaptive_ms_per_tick": adaptive,
+                       "uniform_ms_per_tick_scaled": uniform, "predicted_ratio": uniform / adaptive,
+                       "controller_kinematics_share_of_adaptive": (ctrl(f) + ctrl(c)) / adaptive}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="1024,15360", help="comma list of slot counts")
@@ -116,13 +137,21 @@ def main() -> None:
     ap.add_argument("--coarse-substeps", type=int, default=defaults.COARSE_SUBSTEPS)
     ap.add_argument("--warm-ticks", type=int, default=150, help="lock-step ticks before timing (1.5 s)")
     ap.add_argument("--out", default=str(RESULTS / "tick_split.json"))
+    ap.add_argument("--section", default=None, help="the JSON section (default: the platform, e.g. gpu)")
     a = ap.parse_args()
     dev = device_info()
-    res = {"command": "python bench/tick_split.py " + " ".join(sys.argv[1:]), "device": dev,
+    out = __import__("pathlib").Path(a.out)
+    section = a.section or dev["platform"]
+    # a second call (other sizes) adds its sizes to the section; its command beside the first's
+    old = json.loads(out.read_text()).get(section, {}) if out.exists() else {}
+    cmd = "python bench/tick_split.py " + " ".join(sys.argv[1:])
+    res = {"commands": [*old.get("commands", []), cmd], "device": dev,
            "coarse_substeps": a.coarse_substeps, "ticks": a.ticks, "reps": a.reps}
     for n in (int(s) for s in a.sizes.split(",")):
         res[str(n)] = split(n, a.ticks, a.reps, a.coarse_substeps, a.warm_ticks)
-        write_section(__import__("pathlib").Path(a.out), dev["platform"], res)  # each size as it ends
+        merged = {**old, **res}
+        merged["prediction"] = prediction(merged)
+        write_section(out, section, merged)  # each size as it ends, beside the section's others
     print("wrote", a.out)
 
 

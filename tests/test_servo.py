@@ -19,6 +19,23 @@ def test_outside_a_stop_the_command_is_the_velocity_servos_own():
     np.testing.assert_allclose(np.asarray(u), qd_ff + 20.0 * 0.1, rtol=1e-6)  # the error clipped at 0.1 rad
 
 
+def test_the_reference_follows_the_joint_outside_a_stop_and_is_dragged_along_beyond_the_bound():
+    q = np.array([0.1, -0.2, 0.3, 0.0, 0.5, -0.5], np.float32)
+    qd_ff = np.full(6, 0.2, np.float32)
+    far = ServoState(q_ref=q + np.float32(1.0), qd_ff=np.zeros(6, np.float32))
+    # outside a stop the stored error is dropped: the next reference is where the command takes q
+    nxt, _ = servo.update(far, q, qd_ff, False, 20.0, np.full(6, 0.1, np.float32), 0.01)
+    np.testing.assert_allclose(np.asarray(nxt.q_ref), q + qd_ff * 0.01, rtol=0, atol=1e-7)
+    # held, an error beyond the bound is cut to it: no wind-up past the torque limit
+    nxt, _ = servo.update(far, q, qd_ff, True, 20.0, np.full(6, 0.1, np.float32), 0.01)
+    np.testing.assert_allclose(np.asarray(nxt.q_ref), q + 0.1 + qd_ff * 0.01, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(nxt.qd_ff), qd_ff)
+
+
+def test_a_slow_control_rate_gets_a_hold_its_loop_can_sample():
+    assert rollout.SimConfig(control_hz=30.0).servo_kp_1_s == 15.0  # the default capped at control_hz / 2
+
+
 def test_the_error_bound_is_where_the_servo_reaches_its_torque_limit():
     e = np.asarray(servo.max_error_rad(build.SERVO_KV, build.EFFORT_LIMIT_NM, 20.0))
     np.testing.assert_allclose(np.asarray(build.SERVO_KV) * 20.0 * e, build.EFFORT_LIMIT_NM, rtol=1e-6)
@@ -75,3 +92,15 @@ def test_avoid_never_stops_so_the_hold_leaves_its_rollouts_bit_for_bit():
     assert np.asarray(b["contact"]).all()
     for k in a:
         np.testing.assert_array_equal(np.asarray(b[k]), np.asarray(a[k]), err_msg=k)
+
+
+def test_a_setting_file_carries_the_holds_gain_into_verify(tmp_path):
+    from skinjax.sweeps import setting
+
+    src = (__import__("pathlib").Path(__file__).resolve().parents[1]
+           / "results/sweeps/speed_region/hand_setting.toml").read_text()
+    f = tmp_path / "s.toml"
+    f.write_text(src.replace('[sim]\n', '[sim]\nservo_kp_1_s = 10.0\n'))
+    s = setting.load(str(f))
+    assert s.sim["servo_kp_1_s"] == 10.0
+    assert rollout.SimConfig(**s.sim).servo_kp_1_s == 10.0

@@ -139,7 +139,9 @@ class SimConfig:
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
         if self.servo_kp_1_s is None:
-            object.__setattr__(self, "servo_kp_1_s", 0.0 if self.paper_compat else D.SERVO_KP_1_S)
+            # the default, within the bound below at a slow control rate
+            object.__setattr__(self, "servo_kp_1_s",
+                               0.0 if self.paper_compat else min(D.SERVO_KP_1_S, 0.5 * self.control_hz))
         need("servo_kp_1_s", fin(self.servo_kp_1_s) and not isinstance(self.servo_kp_1_s, bool)
              and 0 <= self.servo_kp_1_s <= 0.5 * self.control_hz,
              "must be in [0, control_hz / 2] 1/s (the hold, sampled at the control rate, is stable below that)")

@@ -18,13 +18,15 @@ import pathlib
 import numpy as np
 import pandas as pd
 
-from skinjax import params as P
+from skinjax import params as P, rollout
 from skinjax.errors import InputError
 from skinjax.sweeps import pareto
 
 # columns of a rollout that are its disturbances or bookkeeping, not part of a setting
 NOT_SETTING = ("scenario", "seed", "rep", "trigger_progress", "trigger_jitter", "trigger_delay_s", "spawn_pad",
                "approach_deg")
+# the [sim] settings a setting file carries: those that change a rollout beside its row
+SETTING_SIM = ("robot", "task", "paper_compat", "mass_set", "servo_kp_1_s")
 DEFAULT_MAX_BOUND = 0.05  # the bound a verify must hold unless the file says otherwise
 VERIFY_SEED = 1_000_003  # verify's seeds start here: never the sweep's own (0, 1, ...)
 
@@ -98,7 +100,9 @@ def export(rep: dict, path: str, condition: str | None = None) -> dict:
     claim = {"max_bound": rep.get("max_bound") or DEFAULT_MAX_BOUND, "contacts": int(a["best_contacts"]),
              "over": int(a["best_over"]), "over_limit_bound_pct": float(a["best_over_limit_bound_pct"]),
              "tasks_per_hour": float(a["best_tasks_per_hour"]), "scenarios": scenarios}
-    sim = {k: v for k, v in (prov.get("sim") or {}).items() if k in ("robot", "task", "paper_compat", "mass_set")}
+    sim = {k: v for k, v in (prov.get("sim") or {}).items() if k in SETTING_SIM
+           and not (k == "servo_kp_1_s" and v == rollout.SimConfig(paper_compat=bool(prov["sim"].get("paper_compat"))
+                                                                   ).servo_kp_1_s)}  # the default: not written
     provenance = {"run": str(pathlib.Path(rep["dir"]).parent), "command": prov.get("command", ""),
                   "git_revision": prov.get("git_revision", ""), "backend": prov.get("backend", "")}
     write(dest, setting, claim, sim, provenance)
@@ -153,8 +157,8 @@ def load(path: str) -> Setting:
     if isinstance(mb, bool) or not isinstance(mb, (int, float)) or not 0 < mb < 1:
         raise InputError("claim.max_bound", f"must be a probability in (0, 1) (got {mb!r})")
     sim = data.get("sim", {})
-    if not isinstance(sim, dict) or any(k not in ("robot", "task", "paper_compat", "mass_set") for k in sim):
-        raise InputError("sim", "only robot, task, paper_compat and mass_set may be given")
+    if not isinstance(sim, dict) or any(k not in SETTING_SIM for k in sim):
+        raise InputError("sim", f"only {', '.join(SETTING_SIM)} may be given")
     return Setting(values=values, scenarios=tuple(scen), max_bound=float(mb), sim=sim)
 
 
