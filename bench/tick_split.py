@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import sys
 import time
 
@@ -24,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from _common import RESULTS, device_info, write_section
 from sweep import workload
 
@@ -50,7 +51,7 @@ def states(n: int, warm_ticks: int):
         return d, cs
 
     d, cs = run(d, cs)
-    return cfg, meta, mx, mxb, axes, prm, d, cs, limit
+    return cfg, meta, mxb, axes, prm, d, cs, limit
 
 
 def timed(f, x, reps: int) -> float:
@@ -65,7 +66,7 @@ def timed(f, x, reps: int) -> float:
 
 
 def split(n: int, ticks: int, reps: int, coarse: int, warm_ticks: int) -> dict:
-    cfg, meta, mx, mxb, axes, prm, d, cs, limit = states(n, warm_ticks)
+    cfg, meta, mxb, axes, prm, d, cs, limit = states(n, warm_ticks)
     sys_ = system.build(cfg)
     mxc, _, _, initial_c = B._stages(cfg, "jax", coarse_substeps=coarse)
     mxc_b, axes_c = B.batched_model(mxc, meta, prm)
@@ -140,7 +141,7 @@ def main() -> None:
     ap.add_argument("--section", default=None, help="the JSON section (default: the platform, e.g. gpu)")
     a = ap.parse_args()
     dev = device_info()
-    out = __import__("pathlib").Path(a.out)
+    out = pathlib.Path(a.out)
     section = a.section or dev["platform"]
     # a second call (other sizes) adds its sizes to the section; its command beside the first's
     old = json.loads(out.read_text()).get(section, {}) if out.exists() else {}

@@ -18,6 +18,7 @@ from skinjax.rollout.types import (
     SKIN_MODELS,
     ContactType,
     HumanParams,
+    Reaction,
     ReactionParams,
     RolloutParams,
     SimConfig,
@@ -307,7 +308,7 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
     spawn_pad = spawn_pads(spawn.astype(np.int64), sc[:, 1], sys)
     seed = num["seed"]
     life = num["obstacle_lifetime_s"]
-    life = np.where(np.isnan(life), np.where(rea != 1, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)  # 1: avoid
+    life = np.where(np.isnan(life), np.where(rea != Reaction.AVOID, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)
     if np.any(life <= 0):
         raise InputError("obstacle_lifetime_s", "must be > 0")
     # seeded jitter of the trigger point, so repetitions differ as in the paper

@@ -311,8 +311,8 @@ def _export(sp: OptSpec, rec: dict, dest: pathlib.Path, out: pathlib.Path, comma
     scen = sorted(set(sp.coverage.scenarios))
     claim = {"max_bound": sp.max_bound, "contacts": rec["contacts"], "over": rec["over"],
              "over_limit_bound_pct": 100.0 * rec["bound"], "tasks_per_hour": rec["tasks_per_hour"], "scenarios": scen}
-    sim = {k: v for k, v in dataclasses.asdict(sp.cfg).items() if k in setting.SETTING_SIM
-           and v != getattr(type(sp.cfg)(), k)}
+    sim = {k: v for k, v in setting.sim_entries(dataclasses.asdict(sp.cfg)).items()
+           if v != getattr(type(sp.cfg)(), k)}
     prov = {"run": str(out), "command": command, "git_revision": S.git_revision() or "", "backend": backend}
     setting.write(dest, _setting_of(sp, rec), claim, sim, prov)
 

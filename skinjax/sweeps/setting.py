@@ -100,9 +100,7 @@ def export(rep: dict, path: str, condition: str | None = None) -> dict:
     claim = {"max_bound": rep.get("max_bound") or DEFAULT_MAX_BOUND, "contacts": int(a["best_contacts"]),
              "over": int(a["best_over"]), "over_limit_bound_pct": float(a["best_over_limit_bound_pct"]),
              "tasks_per_hour": float(a["best_tasks_per_hour"]), "scenarios": scenarios}
-    sim = {k: v for k, v in (prov.get("sim") or {}).items() if k in SETTING_SIM
-           and not (k == "servo_kp_1_s" and v == rollout.SimConfig(paper_compat=bool(prov["sim"].get("paper_compat"))
-                                                                   ).servo_kp_1_s)}  # the default: not written
+    sim = sim_entries(prov.get("sim") or {})
     provenance = {"run": str(pathlib.Path(rep["dir"]).parent), "command": prov.get("command", ""),
                   "git_revision": prov.get("git_revision", ""), "backend": prov.get("backend", "")}
     write(dest, setting, claim, sim, provenance)
@@ -134,6 +132,17 @@ class Setting:
     scenarios: tuple[str, ...]
     max_bound: float
     sim: dict
+
+
+def sim_entries(sim: dict) -> dict:
+    """A run's ``SimConfig`` fields as a setting file's ``[sim]``: those in ``SETTING_SIM``, the hold's
+    gain left out where it is the default the run's other fields resolve to (``None`` in SimConfig)."""
+    out = {k: v for k, v in sim.items() if k in SETTING_SIM}
+    if "servo_kp_1_s" in out:
+        implied = {k: sim[k] for k in ("paper_compat", "control_hz") if k in sim}
+        if out["servo_kp_1_s"] == rollout.SimConfig(**implied).servo_kp_1_s:
+            del out["servo_kp_1_s"]
+    return out
 
 
 def load(path: str) -> Setting:
