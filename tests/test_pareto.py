@@ -146,8 +146,9 @@ def fake_rows(df):
     return rows
 
 
-def fake_run(tmp_path, chunk=3):
-    """A sweep directory as `skinjax sweep` leaves it (spec, grid, chunks), written directly."""
+def fake_run(tmp_path, chunk=3, edit=None):
+    """A sweep directory as `skinjax sweep` leaves it (spec, grid, chunks), written directly;
+    ``edit(rows)`` changes the result rows first."""
     from skinjax.sweeps import spec as S
 
     frame = S.parse(RUN).frame
@@ -156,6 +157,8 @@ def fake_run(tmp_path, chunk=3):
     (out / "spec.toml").write_text(RUN)
     frame.assign(grid_hash="0", chunk_size=chunk, backend="mujoco").to_parquet(out / "grid.parquet", index=False)
     rows = fake_rows(frame)
+    if edit is not None:
+        edit(rows)
     for c in range(-(-len(frame) // chunk)):
         rows.iloc[c * chunk:(c + 1) * chunk].to_parquet(out / "chunks" / f"{c:05d}.parquet", index=False)
     return out, rows
@@ -182,6 +185,23 @@ def test_pareto_of_a_whole_run(tmp_path, capsys):
     summary = pd.read_csv(out / "pareto" / "summary.csv")
     assert summary["n"].sum() == 8 and summary["tasks_per_hour"].notna().all()
     assert "Partial" not in (out / "pareto" / "answer.md").read_text()
+
+
+def test_pareto_of_a_run_with_a_setting_whose_every_rollout_is_nonfinite(tmp_path, capsys):
+    def blow_up(rows):
+        bad = (rows["policy"] == "effective_mass") & (rows["v_max_m_s"] == 0.8)
+        rows.loc[bad, ["total_time_s", "peak_force_n"]] = np.nan
+        rows.loc[bad, "nonfinite"] = True
+
+    out, _ = fake_run(tmp_path, edit=blow_up)
+    rc, o, e = pareto_cli(capsys, out)
+    assert rc == 0, e
+    s = pd.read_csv(out / "pareto" / "summary.csv").set_index(["policy", "v_max_m_s"])
+    bad = s.loc[("effective_mass", 0.8)]
+    assert bad["n"] == 0 and bad["n_nonfinite"] == 2 and bad["contacts"] == 0 and np.isnan(bad["tasks_per_hour"])
+    assert (s.drop(index=[("effective_mass", 0.8)])["n"] == 2).all()
+    front = pd.read_csv(out / "pareto" / "front.csv")
+    assert not ((front["policy"] == "effective_mass") & (front["v_max_m_s"] == 0.8)).any()
 
 
 def test_pareto_refuses_a_garbage_grid(tmp_path, capsys):

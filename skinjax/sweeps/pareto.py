@@ -121,12 +121,13 @@ def productivity_safety(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     out["tasks_per_hour_lo"], out["tasks_per_hour_hi"] = tasks_per_hour_interval(
         out["total_time_s"], out["total_time_std_s"], out["n"])
     flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, dropna=False).size().rename("n_nonfinite")
-    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna({"n_nonfinite": 0, "n": 0})
-    out["over"] = out["over"].fillna(0)
+    # a setting whose every rollout is non-finite stays, with n = 0 and no measure (NaN, never on a front)
+    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna(
+        {"n_nonfinite": 0, "n": 0, "contacts": 0, "over": 0, "timed_out": 0})
     cols = by + ["tasks_per_hour", "tasks_per_hour_lo", "tasks_per_hour_hi", "total_time_s", "over_limit_pct",
                  "over_limit_bound_pct", "over", "peak_over_limit_p95", "peak_over_limit_max",
                  "peak_force_max_n", "reacted_pct", "contacts", "n", "n_nonfinite", "timed_out"]
-    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int, "over": int})
+    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int, "over": int, "timed_out": int})
 
 
 def front(summary: pd.DataFrame, x: str, y: str) -> np.ndarray:
