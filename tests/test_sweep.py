@@ -528,6 +528,49 @@ def test_a_resume_over_a_damaged_chunk_is_refused_and_rewrites_nothing(tmp_path,
     pd.testing.assert_frame_equal(pd.read_parquet(chunk), good)
 
 
+def test_a_resume_by_other_code_is_refused_while_chunks_of_the_old_one_are_there(tmp_path, capsys, monkeypatch):
+    """Chunks hold the rows of the code that wrote them: a resume after an edit of the physics code
+    is refused (one line, nothing rewritten) until they are gone; then the run recomputes them and
+    records the new code. An edit of a module that only reads rows resumes as before."""
+    monkeypatch.setattr(runner, "run_frame", fake_run_frame)
+    spec, out = write(tmp_path, TINY), tmp_path / "run"
+    assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
+    old = runner.code_digest()
+    assert pd.read_parquet(out / "grid.parquet")["code_digest"].iloc[0] == old
+    before = files(out)
+    monkeypatch.setattr(runner, "code_digest", lambda: "edited-physics")
+    rc, _, e = run_cli(capsys, "sweep", spec, "--out", out)
+    assert rc == 2 and e.count("\n") == 1 and e.startswith("skinjax: error: --out: "), e
+    assert "computed by other skinjax code" in e and f"code digest {old}, this code edited-physics" in e, e
+    assert files(out) == before
+    for c in (out / "chunks").glob("*.parquet"):
+        c.unlink()
+    assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
+    assert pd.read_parquet(out / "grid.parquet")["code_digest"].iloc[0] == "edited-physics"
+    assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0  # the same code again: resumed
+
+
+def test_the_code_digest_covers_the_physics_and_leaves_out_the_readers(tmp_path, monkeypatch):
+    import shutil
+
+    pkg = pathlib.Path(runner.__file__).resolve().parents[1]
+    copy = tmp_path / "skinjax"
+    shutil.copytree(pkg, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    fake = copy / "sweeps" / "runner.py"
+
+    def digest():
+        monkeypatch.setattr(runner, "__file__", str(fake))
+        return runner.code_digest.__wrapped__()
+
+    d0 = digest()
+    assert d0 == runner.code_digest()  # a copy of the same sources: the same digest
+    (copy / "sweeps" / "pareto.py").write_text((copy / "sweeps" / "pareto.py").read_text() + "\n# a reader\n")
+    assert digest() == d0
+    (copy / "rollout" / "contact.py").write_text((copy / "rollout" / "contact.py").read_text() + "\n# physics\n")
+    assert digest() != d0
+    assert all((pkg / r).is_file() for r in runner.READERS)  # every reader named is a module
+
+
 def _peak_of(fn):
     """(result or InputError, seconds, tracemalloc peak bytes, peak-RSS growth bytes) of ``fn()``."""
     import resource

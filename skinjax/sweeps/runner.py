@@ -4,11 +4,14 @@ A run directory holds ``grid.parquet`` (the full parameter frame, with a content
 ``chunks/NNNNN.parquet``. Restarting with the same grid skips finished chunks; a different
 grid in the same directory is refused rather than mixed in, and so is a chunk that is damaged, empty,
 of other columns or of another count of rows (``check_chunks``: from its footer, before anything
-runs or is written). ``read_run`` reads a run for a report with the same checks.
+runs or is written). ``read_run`` reads a run for a report with the same checks. The grid also
+records the digest of the code that computes rows (``code_digest``): finished chunks of other code are
+never resumed into this code's run.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import pathlib
@@ -31,6 +34,26 @@ def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
     except OSError as e:
         raise InputError(field, f"cannot write to {str(out_dir)!r} ({e.strerror or e})") from None
     return check_dir(out_dir, field)  # its write probe: permissions alone miss read-only file systems
+
+
+# modules that only read, report or serve rows: editing them does not change a row, so a run resumes
+# across such an edit; every other module of the package is part of ``code_digest``
+READERS = ("cli.py", "live.py", "serve.py", "realtime.py", "paper/figures.py", "paper/report.py",
+           "paper/tables.py", "paper/reference.py", "paper/reference_study.py", "sweeps/pareto.py",
+           "sweeps/optimize.py", "sweeps/setting.py")
+
+
+@functools.cache
+def code_digest() -> str:
+    """Hash of the package's sources that compute rows (all but ``READERS``): a run's chunks hold
+    the rows of the code that wrote them, and a resume by other code would mix two versions' rows."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root).as_posix()
+        if rel not in READERS:
+            h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 def grid_hash(df: pd.DataFrame) -> str:
@@ -149,10 +172,18 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
         if ran_on not in (None, backend):  # the other physics: its chunks must not mix with these
             raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
     paths = chunk_paths(out_dir, len(df), chunk_size)
+    code = code_digest()
+    ran_by = _grid_value(out_dir, "code_digest") if grid_path.exists() else code
+    done = [p for p in paths if p.exists()]
+    if ran_by != code and done:  # None: a grid from before the digest, its code unknown
+        raise InputError("--out", f"{str(out_dir)!r} holds {len(done)} chunk(s) computed by other skinjax code "
+                                  f"(code digest {ran_by or 'not recorded'}, this code {code}); resuming would mix "
+                                  "two versions' rows: run into a new directory, or delete its chunks/ to recompute")
     # the chunks already there are this run's, whole, before anything is written or run
     check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size)
-    if not grid_path.exists():
-        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
+    if ran_by != code or not grid_path.exists():  # a new run, or one whose chunks are all to compute
+        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend, code_digest=code),
+                             grid_path)
     return v, paths
 
 
@@ -282,7 +313,7 @@ def run_chunk_size(out_dir: pathlib.Path) -> int | None:
     return None if size is None else int(size)
 
 
-GRID_ONLY = ("grid_hash", "chunk_size", "backend")  # the grid's own columns, not the rows'
+GRID_ONLY = ("grid_hash", "chunk_size", "backend", "code_digest")  # the grid's own columns, not the rows'
 
 
 @dataclasses.dataclass(frozen=True)
