@@ -33,7 +33,7 @@ def test_the_reference_follows_the_joint_outside_a_stop_and_is_dragged_along_bey
 
 
 def test_a_slow_control_rate_gets_a_hold_its_loop_can_sample():
-    assert rollout.SimConfig(control_hz=30.0).servo_kp_1_s == 15.0  # the default capped at control_hz / 2
+    assert rollout.SimConfig(control_hz=30.0).hold_kp_1_s == 15.0  # the default capped at control_hz / 2
 
 
 def test_the_error_bound_is_where_the_servo_reaches_its_torque_limit():
@@ -70,7 +70,7 @@ def test_the_worst_stalled_hand_clamp_ends_with_the_hold(kp, ends):
     df = _worst_clamp()
     prm = P.to_params(df)
     cfg = rollout.SimConfig(servo_kp_1_s=kp)
-    assert cfg.servo_kp_1_s == (D.SERVO_KP_1_S if kp is None else kp)
+    assert cfg.hold_kp_1_s == (D.SERVO_KP_1_S if kp is None else kp)
     m = rollout.results(backends.run(prm, cfg, backend="mujoco").state, prm)
     assert m["contact"][0] and m["reacted"][0]
     if ends:  # the task done in about 6 s, far from the 20 s limit
@@ -80,8 +80,19 @@ def test_the_worst_stalled_hand_clamp_ends_with_the_hold(kp, ends):
 
 
 def test_paper_compat_keeps_the_velocity_servo_alone():
-    assert rollout.SimConfig(paper_compat=True).servo_kp_1_s == 0.0
-    assert rollout.SimConfig().servo_kp_1_s == D.SERVO_KP_1_S
+    assert rollout.SimConfig(paper_compat=True).hold_kp_1_s == 0.0
+    assert rollout.SimConfig().hold_kp_1_s == D.SERVO_KP_1_S
+
+
+def test_a_replaced_config_gets_its_own_default_hold():
+    """The default stays None in the config, so a copy with another variant or control rate is
+    that config's default, not the gain resolved for the first (and not refused for it)."""
+    import dataclasses
+
+    cfg = rollout.SimConfig()
+    assert dataclasses.replace(cfg, paper_compat=True).hold_kp_1_s == 0.0
+    assert dataclasses.replace(cfg, control_hz=20.0).hold_kp_1_s == 10.0
+    assert dataclasses.replace(rollout.SimConfig(servo_kp_1_s=5.0), paper_compat=True).hold_kp_1_s == 5.0
 
 
 def test_avoid_never_stops_so_the_hold_leaves_its_rollouts_bit_for_bit():

@@ -99,8 +99,8 @@ def step(s: State, kin: Kinematics, sens: TickSensors, p: RolloutParams, sys: Sy
                            n_joints=jnp.minimum(chain_len, meta.n_joints), v_max_m_s=phase_v_max)
     qd_ff = reaction.command(rea, tev.v_task_m_s, kin.tcp_jac, kin.pad_jacp[cp], s.servo.qd_ff, sys, chain)
     qd_ff = jnp.where(done, 0.0, qd_ff)
-    srv, qd_cmd = servo.update(s.servo, kin.q, qd_ff, rea.mode == Mode.STOPPED, cfg.servo_kp_1_s,
-                               servo.max_error_rad(sys.robot.servo_kv, sys.robot.effort_limit_nm, cfg.servo_kp_1_s),
+    srv, qd_cmd = servo.update(s.servo, kin.q, qd_ff, rea.mode == Mode.STOPPED, cfg.hold_kp_1_s,
+                               servo.max_error_rad(sys.robot.servo_kv, sys.robot.effort_limit_nm, cfg.hold_kp_1_s),
                                cfg.dt_s)
     qd_cmd = jnp.where(done, 0.0, qd_cmd)
 

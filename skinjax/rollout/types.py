@@ -138,13 +138,15 @@ class SimConfig:
              "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
              "must be > 0 rad/s^2")
-        if self.servo_kp_1_s is None:
-            # the default, within the bound below at a slow control rate
-            object.__setattr__(self, "servo_kp_1_s",
-                               0.0 if self.paper_compat else min(D.SERVO_KP_1_S, 0.5 * self.control_hz))
-        need("servo_kp_1_s", fin(self.servo_kp_1_s) and not isinstance(self.servo_kp_1_s, bool)
-             and 0 <= self.servo_kp_1_s <= 0.5 * self.control_hz,
+        # None stays None (``hold_kp_1_s`` resolves it): dataclasses.replace(cfg, paper_compat=True) or
+        # a new control_hz then gets that config's default, not the one resolved before
+        kp = self.servo_kp_1_s
+        need("servo_kp_1_s", kp is None or (fin(kp) and not isinstance(kp, bool) and 0 <= kp <= 0.5 * self.control_hz),
              "must be in [0, control_hz / 2] 1/s (the hold, sampled at the control rate, is stable below that)")
+        # a TOML integer (max_time_s = 30) is the float it stands for: the same repr, the same run's hash
+        for f in dataclasses.fields(self):
+            if f.type in ("float", "float | None") and type(getattr(self, f.name)) is int:
+                object.__setattr__(self, f.name, float(getattr(self, f.name)))
         from skinjax.model import DEFAULT_ROBOT, robots, tasks
 
         need("robot", isinstance(self.robot, str), "must be a robot's name or a FILE.toml")
@@ -168,6 +170,15 @@ class SimConfig:
         from skinjax.model import robot_for
 
         return robot_for(self.paper_compat, self.robot)
+
+    @property
+    def hold_kp_1_s(self) -> float:
+        """The stop's hold gain the rollouts use, 1/s: ``servo_kp_1_s``, or where that is None the
+        variant's (ours ``D.SERVO_KP_1_S``, capped at control_hz / 2 where the hold stays stable;
+        paper-compat 0)."""
+        if self.servo_kp_1_s is not None:
+            return self.servo_kp_1_s
+        return 0.0 if self.paper_compat else min(D.SERVO_KP_1_S, 0.5 * self.control_hz)
 
     @property
     def dt_s(self) -> float:

@@ -135,14 +135,9 @@ class Setting:
 
 
 def sim_entries(sim: dict) -> dict:
-    """A run's ``SimConfig`` fields as a setting file's ``[sim]``: those in ``SETTING_SIM``, the hold's
-    gain left out where it is the default the run's other fields resolve to (``None`` in SimConfig)."""
-    out = {k: v for k, v in sim.items() if k in SETTING_SIM}
-    if "servo_kp_1_s" in out:
-        implied = {k: sim[k] for k in ("paper_compat", "control_hz") if k in sim}
-        if out["servo_kp_1_s"] == rollout.SimConfig(**implied).servo_kp_1_s:
-            del out["servo_kp_1_s"]
-    return out
+    """A run's ``SimConfig`` fields as a setting file's ``[sim]``: those in ``SETTING_SIM`` that are
+    set (the hold's gain left out where it is None, the default the other fields resolve)."""
+    return {k: v for k, v in sim.items() if k in SETTING_SIM and v is not None}
 
 
 def load(path: str) -> Setting:
