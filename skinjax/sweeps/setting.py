@@ -183,7 +183,7 @@ def coverage(s: Setting, contacts: int, seed: int = VERIFY_SEED) -> pd.DataFrame
     """``contacts`` rows of the setting: every pad of each of its scenarios' robot parts in turn
     (``spawn_pad``; the first pad of every scenario, then the second, ...), head-on, each at trigger
     points spread evenly over (0.1, 0.9) of its phase, with fresh seeds (from ``seed``)."""
-    from skinjax import rollout, system
+    from skinjax import system
 
     if isinstance(contacts, bool) or not isinstance(contacts, int) or not 1 <= contacts <= 1_000_000:
         raise InputError("--contacts", f"must be an integer in [1, 1000000] (got {contacts!r})")
@@ -211,7 +211,7 @@ def verify(path: str, contacts: int = 200, backend: str | None = None, seed: int
     """Re-simulate a setting file over a fresh coverage set. Returns (exit code, report): 0 if the
     95 % bound on P(over the limit) is at most the file's ``max_bound``, 1 if not. ``options``: the
     backend's (``runner.run_frame``), e.g. ``stepping``."""
-    from skinjax import rollout, system
+    from skinjax import system
     from skinjax.files import atomic_write_text, check_file
     from skinjax.sweeps import runner
 
