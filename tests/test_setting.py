@@ -82,6 +82,26 @@ def test_bad_setting_input_gives_one_line(argv, field, capsys, tmp_path):
     assert len(err) == 1 and err[0].startswith(f"skinjax: error: {field}"), err
 
 
+def test_a_setting_names_the_scenarios_of_its_own_robot_and_task(tmp_path):
+    """``claim.scenarios`` are checked against the setting's [sim] task and robot, not the default's."""
+    from skinjax.errors import InputError
+    from skinjax.sweeps import setting
+
+    task = tmp_path / "t.toml"
+    task.write_text('name = "t"\n[[segment]]\nname = "out"\nmove_m = [0.0, 0.3, 0.0]\n'
+                    '[[segment]]\nname = "down"\nmove_m = [0.0, 0.0, -0.2]\n')
+    p = tmp_path / "s.toml"
+    p.write_text(f'[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["down:hand"]\n[sim]\ntask = "{task}"\n')
+    assert setting.load(str(p)).scenarios == ("down:hand",)
+    p.write_text(f'[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["+y:hand"]\n[sim]\ntask = "{task}"\n')
+    with pytest.raises(InputError, match="unknown scenario '\\+y:hand' for this robot and task; choose from out:"):
+        setting.load(str(p))
+    p.write_text('[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["+y:hand"]\n[sim]\nrobot = "r2d2"\n')
+    with pytest.raises(InputError) as e:
+        setting.load(str(p))
+    assert e.value.field == "sim.robot"
+
+
 def test_verify_refuses_a_bad_setting_file(tmp_path, capsys):
     p = tmp_path / "s.toml"
     for text, field in (('[setting]\nseed = 3\n[claim]\nscenarios = ["+y:lower"]\n', "setting.seed"),

@@ -154,15 +154,23 @@ def load(path: str) -> Setting:
     scen = claim.get("scenarios", [])
     if not (isinstance(scen, list) and scen and all(isinstance(s, str) for s in scen)):
         raise InputError("claim.scenarios", "expected a non-empty list of scenario names")
-    bad = [s for s in scen if s not in P.SCENARIOS]
-    if bad:
-        raise InputError("claim.scenarios", f"unknown scenario {bad[0]!r}")
     mb = claim.get("max_bound", DEFAULT_MAX_BOUND)
     if isinstance(mb, bool) or not isinstance(mb, (int, float)) or not 0 < mb < 1:
         raise InputError("claim.max_bound", f"must be a probability in (0, 1) (got {mb!r})")
     sim = data.get("sim", {})
     if not isinstance(sim, dict) or any(k not in SETTING_SIM for k in sim):
         raise InputError("sim", f"only {', '.join(SETTING_SIM)} may be given")
+    # the scenarios of the setting's own robot and task, not the default's
+    from skinjax import rollout, system
+
+    try:
+        known = system.build(rollout.SimConfig(**sim)).scenarios
+    except InputError as e:
+        raise InputError(f"sim.{e.field}", e.reason) from None
+    bad = [s for s in scen if s not in known]
+    if bad:
+        raise InputError("claim.scenarios", f"unknown scenario {bad[0]!r} for this robot and task; "
+                                            f"choose from {', '.join(known)}")
     return Setting(values=values, scenarios=tuple(scen), max_bound=float(mb), sim=sim)
 
 
