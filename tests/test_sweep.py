@@ -472,8 +472,9 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
     df, cfg = P.grid(policy="uniform", scenario="-x:hand"), rollout.SimConfig()
     runner.prepare(df, tmp_path / "a", cfg, 8)
     runner.prepare(df, tmp_path / "a", cfg, 8)  # the same run: accepted
-    # a TOML integer for a float field is the same run (servo_kp_1_s = 20 is the default's 20.0)
-    runner.prepare(df, tmp_path / "a", rollout.SimConfig(servo_kp_1_s=20, max_time_s=20, control_hz=100), 8)
+    # a TOML integer for a float field is the float it stands for: the same run
+    runner.prepare(df, tmp_path / "i", rollout.SimConfig(servo_kp_1_s=10.0, max_time_s=30.0), 8)
+    runner.prepare(df, tmp_path / "i", rollout.SimConfig(servo_kp_1_s=10, max_time_s=30, control_hz=100), 8)
     monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
     with pytest.raises(InputError, match="holds a different run"):
         runner.prepare(df, tmp_path / "a", cfg, 8)
