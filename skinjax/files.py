@@ -37,8 +37,18 @@ def atomic_write(path: pathlib.Path, write: Callable[[str], object]) -> None:
             os.unlink(tmp)
 
 
-def atomic_write_parquet(df, path: pathlib.Path) -> None:
-    atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
+def atomic_write_parquet(df, path: pathlib.Path, metadata: dict[str, str] | None = None) -> None:
+    """``metadata``: key-value pairs added to the file's schema (read back from its footer alone)."""
+    if not metadata:
+        atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           **{k.encode(): v.encode() for k, v in metadata.items()}})
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp))
 
 
 def atomic_write_csv(df, path: pathlib.Path, **kw) -> None:

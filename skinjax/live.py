@@ -275,7 +275,7 @@ def setting_rollout(args):
     df = pd.DataFrame({"scenario": [args.scenario], "seed": [args.seed], "rep": [args.rep]})
     for k, v in s.values.items():
         df[k] = [v]
-    return df, s.sim, thresholds_n  # ``load`` admits only SimConfig's robot, task, paper_compat, mass_set
+    return df, s.sim, thresholds_n  # ``load`` admits only SimConfig's fields in setting.SETTING_SIM
 
 
 def main(args) -> int:

@@ -204,6 +204,16 @@ def test_pareto_of_a_run_with_a_setting_whose_every_rollout_is_nonfinite(tmp_pat
     assert not ((front["policy"] == "effective_mass") & (front["v_max_m_s"] == 0.8)).any()
 
 
+def test_pareto_of_a_run_where_no_setting_is_safe_says_so(tmp_path, capsys):
+    def all_over(rows):
+        rows["exceeded_limit"] = True
+
+    out, _ = fake_run(tmp_path, edit=all_over)
+    rc, o, e = pareto_cli(capsys, out)
+    assert rc == 0, e
+    assert "No setting kept every contact under its limit" in (out / "pareto" / "answer.md").read_text()
+
+
 def test_pareto_refuses_a_garbage_grid(tmp_path, capsys):
     out, _ = fake_run(tmp_path)
     (out / "grid.parquet").write_bytes(b"garbage, not parquet")

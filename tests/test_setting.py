@@ -93,6 +93,9 @@ def test_a_setting_names_the_scenarios_of_its_own_robot_and_task(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text(f'[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["down:hand"]\n[sim]\ntask = "{task}"\n')
     assert setting.load(str(p)).scenarios == ("down:hand",)
+    # a relative task file is the setting file's neighbour, wherever the command runs
+    p.write_text('[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["down:hand"]\n[sim]\ntask = "t.toml"\n')
+    assert setting.load(str(p)).sim["task"] == str(task.resolve())
     p.write_text(f'[setting]\npolicy = "uniform"\n[claim]\nscenarios = ["+y:hand"]\n[sim]\ntask = "{task}"\n')
     with pytest.raises(InputError, match="unknown scenario '\\+y:hand' for this robot and task; choose from out:"):
         setting.load(str(p))

@@ -475,6 +475,8 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
     # a TOML integer for a float field is the float it stands for: the same run
     runner.prepare(df, tmp_path / "i", rollout.SimConfig(servo_kp_1_s=10.0, max_time_s=30.0), 8)
     runner.prepare(df, tmp_path / "i", rollout.SimConfig(servo_kp_1_s=10, max_time_s=30, control_hz=100), 8)
+    # a default given explicitly is the same run, and the hash is that of the resolved gain
+    runner.prepare(df, tmp_path / "a", rollout.SimConfig(servo_kp_1_s=20.0), 8)
     monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
     with pytest.raises(InputError, match="holds a different run"):
         runner.prepare(df, tmp_path / "a", cfg, 8)
@@ -532,25 +534,32 @@ def test_a_resume_over_a_damaged_chunk_is_refused_and_rewrites_nothing(tmp_path,
 
 
 def test_a_resume_by_other_code_is_refused_while_chunks_of_the_old_one_are_there(tmp_path, capsys, monkeypatch):
-    """Chunks hold the rows of the code that wrote them: a resume after an edit of the physics code
-    is refused (one line, nothing rewritten) until they are gone; then the run recomputes them and
-    records the new code. An edit of a module that only reads rows resumes as before."""
+    """Each chunk records the code that computed its rows: a resume after an edit of the physics code
+    is refused (one line, nothing rewritten) until they are gone; then the run recomputes them with
+    the new code. A report refuses a run whose chunks two codes computed."""
+    import pyarrow.parquet as pq
+
     monkeypatch.setattr(runner, "run_frame", fake_run_frame)
     spec, out = write(tmp_path, TINY), tmp_path / "run"
     assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
     old = runner.code_digest()
-    assert pd.read_parquet(out / "grid.parquet")["code_digest"].iloc[0] == old
+    chunks = sorted((out / "chunks").glob("*.parquet"))
+    assert len(chunks) > 1 and all(runner.chunk_code(pq.ParquetFile(c)) == old for c in chunks)
     before = files(out)
     monkeypatch.setattr(runner, "code_digest", lambda: "edited-physics")
     rc, _, e = run_cli(capsys, "sweep", spec, "--out", out)
-    assert rc == 2 and e.count("\n") == 1 and e.startswith("skinjax: error: --out: "), e
-    assert "computed by other skinjax code" in e and f"code digest {old}, this code edited-physics" in e, e
+    assert rc == 2 and e.count("\n") == 1 and e.startswith(f"skinjax: error: --out: {chunks[0]} "), e
+    assert f"computed by other skinjax code (code digest {old}, this code edited-physics)" in e, e
     assert files(out) == before
-    for c in (out / "chunks").glob("*.parquet"):
+    kept = chunks[0].read_bytes()
+    for c in chunks:
         c.unlink()
     assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0
-    assert pd.read_parquet(out / "grid.parquet")["code_digest"].iloc[0] == "edited-physics"
+    assert all(runner.chunk_code(pq.ParquetFile(c)) == "edited-physics" for c in chunks)
     assert run_cli(capsys, "sweep", spec, "--out", out)[0] == 0  # the same code again: resumed
+    chunks[0].write_bytes(kept)  # one chunk of the old code among the new code's
+    rc, _, e = run_cli(capsys, "pareto", out)
+    assert rc == 2 and e.count("\n") == 1 and "were computed by different skinjax code" in e, e
 
 
 def test_the_code_digest_covers_the_physics_and_leaves_out_the_readers(tmp_path, monkeypatch):

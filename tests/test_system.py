@@ -248,3 +248,23 @@ def test_a_pad_names_a_body_part_the_policies_know(tmp_path):
     with pytest.raises(InputError) as e:
         robots.load_file(tmp_path / "r.toml")
     assert e.value.field == "body_parts" and "'elbow'" in e.value.reason
+
+
+@pytest.mark.parametrize("field, value", [("max_time_s", True), ("servo_kp_1_s", True), ("substeps", True),
+                                          ("paper_compat", "false"), ("control_hz", float("nan")),
+                                          ("max_time_s", "20")])
+def test_a_config_field_of_the_wrong_kind_is_refused_by_name(field, value):
+    """A bool is not a number and a string is not a bool: each is named, never taken for 1 or True."""
+    from skinjax.errors import InputError
+
+    with pytest.raises(InputError) as e:
+        SimConfig(**{field: value})
+    assert e.value.field == field
+
+
+def test_numbers_of_any_real_kind_are_stored_as_the_floats_they_stand_for():
+    import numpy as np
+
+    a = SimConfig(max_time_s=np.float64(30), control_hz=np.int64(100), servo_kp_1_s=10)
+    assert repr(a) == repr(SimConfig(max_time_s=30.0, servo_kp_1_s=10.0))
+    assert all(type(getattr(a, f)) is float for f in ("max_time_s", "control_hz", "servo_kp_1_s"))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import numbers
 
 import jax
 
@@ -122,9 +123,11 @@ class SimConfig:
             if not ok:
                 raise InputError(field, f"{reason} (got {getattr(self, field)!r})")
 
-        fin = lambda x: isinstance(x, (int, float)) and math.isfinite(x)
+        # a real number (numpy's too), never a bool; ints and numpy floats are stored as float below
+        fin = lambda x: isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
         need("control_hz", fin(self.control_hz) and 0 < self.control_hz <= 10_000, "must be in (0, 10000] Hz")
-        need("substeps", isinstance(self.substeps, int) and 1 <= self.substeps <= 1000,
+        need("substeps", isinstance(self.substeps, int) and not isinstance(self.substeps, bool)
+             and 1 <= self.substeps <= 1000,
              "must be an integer in [1, 1000]")
         need("max_time_s", fin(self.max_time_s) and 0 < self.max_time_s <= D.MAX_TIME_LIMIT_S,
              f"must be in (0, {D.MAX_TIME_LIMIT_S:g}] s")
@@ -134,6 +137,7 @@ class SimConfig:
         need("contact_threshold_n", fin(self.contact_threshold_n) and self.contact_threshold_n > 0, "must be > 0 N")
         need("return_timeout_s", fin(self.return_timeout_s) and self.return_timeout_s > 0, "must be > 0 s")
         need("passive_arm", isinstance(self.passive_arm, bool), "must be True or False")
+        need("paper_compat", isinstance(self.paper_compat, bool), "must be True or False")
         need("mass_set", not self.paper_compat or self.mass_set == "paper",
              "paper-compat simulates the authors' URDF with its own masses: must be 'paper'")
         need("max_joint_accel_rad_s2", fin(self.max_joint_accel_rad_s2) and self.max_joint_accel_rad_s2 > 0,
@@ -143,10 +147,12 @@ class SimConfig:
         kp = self.servo_kp_1_s
         need("servo_kp_1_s", kp is None or (fin(kp) and not isinstance(kp, bool) and 0 <= kp <= 0.5 * self.control_hz),
              "must be in [0, control_hz / 2] 1/s (the hold, sampled at the control rate, is stable below that)")
-        # a TOML integer (max_time_s = 30) is the float it stands for: the same repr, the same run's hash
+        # a TOML integer (max_time_s = 30) or a numpy float is the float it stands for: the same repr,
+        # the same run's hash (validated above: every float field holds a real number or None)
         for f in dataclasses.fields(self):
-            if f.type in ("float", "float | None") and type(getattr(self, f.name)) is int:
-                object.__setattr__(self, f.name, float(getattr(self, f.name)))
+            v = getattr(self, f.name)
+            if f.type.startswith("float") and v is not None and type(v) is not float:
+                object.__setattr__(self, f.name, float(v))
         from skinjax.model import DEFAULT_ROBOT, robots, tasks
 
         need("robot", isinstance(self.robot, str), "must be a robot's name or a FILE.toml")
@@ -179,6 +185,11 @@ class SimConfig:
         if self.servo_kp_1_s is not None:
             return self.servo_kp_1_s
         return 0.0 if self.paper_compat else min(D.SERVO_KP_1_S, 0.5 * self.control_hz)
+
+    def resolved(self) -> SimConfig:
+        """This config with its defaults resolved (the hold's gain): what a run's hash holds, so
+        giving a default explicitly is the same run."""
+        return dataclasses.replace(self, servo_kp_1_s=self.hold_kp_1_s)
 
     @property
     def dt_s(self) -> float:

@@ -234,6 +234,8 @@ def answer(summary: pd.DataFrame, conditions: list[str], max_bound: float | None
     groups = safe.groupby(conditions, sort=True) if conditions else [((), safe)]
     out = []
     for key, g in groups:
+        if g.empty:  # no safe setting (and no condition to group by): nothing to answer
+            continue
         key = key if isinstance(key, tuple) else (key,)
         best = g.loc[g["tasks_per_hour"].idxmax()]
         uni = g[g["policy"] == "uniform"] if "policy" in g else g.iloc[:0]

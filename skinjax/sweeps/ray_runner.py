@@ -18,7 +18,7 @@ from skinjax.sweeps import runner
 
 def _run_chunk(rows: pd.DataFrame, cfg, backend: str, path: str, options: dict | None = None, params=None) -> int:
     part = runner.run_frame(rows, cfg, backend, options=options, params=params)
-    runner.atomic_write_parquet(part, pathlib.Path(path))
+    runner.write_chunk(part, pathlib.Path(path))  # stamped with this node's code
     return len(part)
 
 

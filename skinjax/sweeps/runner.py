@@ -4,9 +4,9 @@ A run directory holds ``grid.parquet`` (the full parameter frame, with a content
 ``chunks/NNNNN.parquet``. Restarting with the same grid skips finished chunks; a different
 grid in the same directory is refused rather than mixed in, and so is a chunk that is damaged, empty,
 of other columns or of another count of rows (``check_chunks``: from its footer, before anything
-runs or is written). ``read_run`` reads a run for a report with the same checks. The grid also
-records the digest of the code that computes rows (``code_digest``): finished chunks of other code are
-never resumed into this code's run.
+runs or is written). ``read_run`` reads a run for a report with the same checks. Each chunk also
+records the digest of the code that computed it (``code_digest``, ``write_chunk``): a resume never
+adds this code's rows to chunks of other code, and a report never concatenates two codes' chunks.
 """
 from __future__ import annotations
 
@@ -41,19 +41,32 @@ def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
 READERS = ("cli.py", "live.py", "serve.py", "realtime.py", "paper/figures.py", "paper/report.py",
            "paper/tables.py", "paper/reference.py", "paper/reference_study.py", "sweeps/pareto.py",
            "sweeps/optimize.py", "sweeps/setting.py")
+CODE_KEY = "skinjax_code_digest"  # a chunk's parquet metadata: the code that computed its rows
 
 
 @functools.cache
 def code_digest() -> str:
-    """Hash of the package's sources that compute rows (all but ``READERS``): a run's chunks hold
-    the rows of the code that wrote them, and a resume by other code would mix two versions' rows."""
+    """Hash of the package's version and of its modules that compute rows (all but ``READERS``;
+    only importable module files, line endings normalised): each chunk records the code that wrote
+    it, and a resume by other code would mix two versions' rows."""
+    from importlib import metadata
+
+    try:
+        version = metadata.version("skinjax")
+    except metadata.PackageNotFoundError:  # the sources alone, not installed
+        version = "unknown"
     root = pathlib.Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
+    h = hashlib.sha256(version.encode())
     for f in sorted(root.rglob("*.py")):
-        rel = f.relative_to(root).as_posix()
-        if rel not in READERS:
-            h.update(rel.encode() + b"\0" + f.read_bytes() + b"\0")
+        rel = f.relative_to(root)
+        if f.is_file() and all(p.isidentifier() for p in rel.with_suffix("").parts) and rel.as_posix() not in READERS:
+            h.update(rel.as_posix().encode() + b"\0" + f.read_bytes().replace(b"\r\n", b"\n") + b"\0")
     return h.hexdigest()[:16]
+
+
+def write_chunk(part: pd.DataFrame, path: pathlib.Path) -> None:
+    """A chunk's rows, atomically, stamped with the code that computed them (``CODE_KEY``)."""
+    atomic_write_parquet(part, path, metadata={CODE_KEY: code_digest()})
 
 
 def grid_hash(df: pd.DataFrame) -> str:
@@ -157,7 +170,7 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
     df = v.frame
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
     physics = _physics_options(options, cfg)
-    h = grid_hash(df.assign(_cfg=repr(cfg), _chunk=chunk_size, _model=model_digest(sys),
+    h = grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=model_digest(sys),
                             **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
@@ -172,18 +185,10 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
         if ran_on not in (None, backend):  # the other physics: its chunks must not mix with these
             raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
     paths = chunk_paths(out_dir, len(df), chunk_size)
-    code = code_digest()
-    ran_by = _grid_value(out_dir, "code_digest") if grid_path.exists() else code
-    done = [p for p in paths if p.exists()]
-    if ran_by != code and done:  # None: a grid from before the digest, its code unknown
-        raise InputError("--out", f"{str(out_dir)!r} holds {len(done)} chunk(s) computed by other skinjax code "
-                                  f"(code digest {ran_by or 'not recorded'}, this code {code}); resuming would mix "
-                                  "two versions' rows: run into a new directory, or delete its chunks/ to recompute")
-    # the chunks already there are this run's, whole, before anything is written or run
-    check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size)
-    if ran_by != code or not grid_path.exists():  # a new run, or one whose chunks are all to compute
-        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend, code_digest=code),
-                             grid_path)
+    # the chunks already there are this run's and this code's, whole, before anything is written or run
+    check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size, code=code_digest())
+    if not grid_path.exists():
+        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
     return v, paths
 
 
@@ -210,11 +215,18 @@ def _chunk_rows(c: int, n_rows: int, chunk_size: int) -> int:
     return min(chunk_size, n_rows - c * chunk_size)
 
 
+def chunk_code(f) -> str | None:
+    """The code digest a chunk recorded (``write_chunk``); None: not recorded (an older skinjax)."""
+    v = (f.schema_arrow.metadata or {}).get(CODE_KEY.encode())
+    return None if v is None else v.decode()
+
+
 def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chunk_size: int,
-                 field: str = "--out") -> list[list[str] | None]:
-    """Every chunk file already there (of ``paths``) is readable parquet with ``columns`` and its
-    chunk's count of rows (from its footer: nothing else is read); returns each one's columns
-    (None where it is missing). Else the one-line error naming the chunk and what to do."""
+                 field: str = "--out", code: str | None = None) -> list[list[str] | None]:
+    """Every chunk file already there (of ``paths``) is readable parquet with ``columns``, its
+    chunk's count of rows and, given ``code``, written by that code (``code_digest``; from its footer:
+    nothing else is read); returns each one's columns (None where it is missing). Else the one-line
+    error naming the chunk and what to do."""
     names = []
     for c, path in enumerate(paths):
         if not path.exists():
@@ -231,6 +243,11 @@ def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chu
         if f.metadata.num_rows != want:
             raise InputError(field, f"{path} holds {f.metadata.num_rows} rows, not chunk {c}'s {want} (another run "
                                     "wrote it); delete it and rerun to recompute it")
+        ran_by = chunk_code(f)
+        if code is not None and ran_by != code:  # a resume by other code: two versions' rows would mix
+            raise InputError(field, f"{path} was computed by other skinjax code (code digest {ran_by or 'not recorded'}"
+                                    f", this code {code}); its rows would mix with this code's: delete the run's "
+                                    "chunks/ to recompute them, or run into a new directory")
         names.append(have)
     return names
 
@@ -270,7 +287,7 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
                 start = bar.n
                 part = run_frame(rows.frame, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
                                  options=options, params=rows.params)
-                atomic_write_parquet(part, path)
+                write_chunk(part, path)
                 parts.append(part)
                 bar.update(start + len(rows) - bar.n)
     return pd.concat(parts, ignore_index=True) if parts else df.iloc[:0]
@@ -313,7 +330,7 @@ def run_chunk_size(out_dir: pathlib.Path) -> int | None:
     return None if size is None else int(size)
 
 
-GRID_ONLY = ("grid_hash", "chunk_size", "backend", "code_digest")  # the grid's own columns, not the rows'
+GRID_ONLY = ("grid_hash", "chunk_size", "backend")  # the grid's own columns, not the rows'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -383,6 +400,12 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> 
             raise InputError("DIR", f"{done[0][0]} and {path} have different columns ({odd[:3]} in one only; another "
                                     "run or an older skinjax wrote one of them); delete that one and rerun to "
                                     "recompute it")
+    codes = {p: chunk_code(_chunk_file(p, "DIR")) for p, _ in done}
+    for path in codes:
+        if codes[path] != codes[done[0][0]]:  # one report of two versions' rows: refused as a resume is
+            raise InputError("DIR", f"{done[0][0]} and {path} were computed by different skinjax code (code digests "
+                                    f"{codes[done[0][0]] or 'not recorded'} and {codes[path] or 'not recorded'}); "
+                                    "delete the chunks of the one you do not want and rerun to recompute them")
     done = [p for p, _ in done]
     rows = pd.concat([_read_chunk(p, "DIR") for p in done], ignore_index=True)
     return Run(rows, len(done), len(paths), n_rows, [c for c, h in enumerate(have) if h is None])

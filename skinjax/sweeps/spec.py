@@ -201,19 +201,25 @@ def _draw(sample: tuple[str, int, int], ranges: dict[str, tuple], n: int | None 
     return cols
 
 
+def files_from(sim: dict, base_dir: pathlib.Path | None) -> dict:
+    """``[sim]`` with a robot or task given as a relative FILE.toml made absolute from ``base_dir``
+    (the spec's or setting file's directory): workers and resumes run from anywhere."""
+    sim = dict(sim)
+    for k in ("robot", "task"):
+        v = sim.get(k)
+        if isinstance(v, str) and v.endswith(".toml") and base_dir is not None and not pathlib.Path(v).is_absolute():
+            sim[k] = str((base_dir / v).resolve())
+    return sim
+
+
 def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
     """``[sim]`` -> ``SimConfig``; a robot or task given as a file is relative to the spec's directory."""
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     for k in sim:
         if k not in fields:
             raise InputError(f"sim.{k}", f"unknown setting; choose from {', '.join(sorted(fields))}")
-    sim = dict(sim)
-    for k in ("robot", "task"):
-        v = sim.get(k)
-        if isinstance(v, str) and v.endswith(".toml") and base_dir is not None and not pathlib.Path(v).is_absolute():
-            sim[k] = str((base_dir / v).resolve())  # absolute: workers and resumes run from anywhere
     try:
-        return SimConfig(**sim)
+        return SimConfig(**files_from(sim, base_dir))
     except InputError as e:
         raise InputError(f"sim.{e.field}", e.reason) from None
 
@@ -518,7 +524,7 @@ def provenance(spec: Spec, backend: str) -> dict:
 
     devs = jax.devices()
     return {"spec_hash": spec.hash, "name": spec.name, "rows": len(spec.frame), "git_revision": rev,
-            "backend": backend, "sim": dataclasses.asdict(spec.cfg),
+            "backend": backend, "sim": dataclasses.asdict(spec.cfg), "hold_kp_1_s": spec.cfg.hold_kp_1_s,
             "versions": {p: ver(p) for p in ("skinjax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "pandas")}
             | {"python": platform.python_version()}, "mujoco_c": mujoco.__version__,
             "device": {"platform": devs[0].platform, "kind": devs[0].device_kind, "count": len(devs),
