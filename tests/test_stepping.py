@@ -119,6 +119,30 @@ def test_a_sweep_takes_stepping_and_refuses_it_where_mjx_cannot(tmp_path):
     assert runner._physics_options({"stepping": "adaptive"}, cfg) == {"stepping": "adaptive"}
 
 
+def test_an_adaptive_mjx_sweep_chunk_spreads_its_contact_pool_over_more_slots(monkeypatch):
+    """A 262,144-row MJX chunk runs 65,536 slots adaptive (its contact pool is latency-bound) and
+    32,768 uniform: 4 and 8 rows per slot."""
+    from skinjax.sweeps import runner, sweep
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(params, cfg, backend=None, **opts):
+        seen.append(opts["slots"])
+        raise Stop
+
+    monkeypatch.setattr(backends, "run", capture)
+    monkeypatch.setattr(runner, "jax_device_count", lambda: 1)
+    df = pd.DataFrame({"seed": np.arange(sweep.CHUNK["mjx"])})
+    for stepping in ("adaptive", "uniform", None):
+        with pytest.raises(Stop):
+            runner.run_frame(df, backend="mjx", options={"stepping": stepping} if stepping else None,
+                             params=object())
+    assert seen == [65_536, 32_768, 32_768]
+
+
 def test_migration_keeps_present_rollouts_on_the_contact_pool_and_loses_no_row():
     """MJX's chunk-boundary migration (``mjx.migration_order``) over random mixes of 3 contact-pool
     and 4 contact-free slots: the result is a permutation (no row lost or doubled); a rollout whose

@@ -74,6 +74,10 @@ def grid_hash(df: pd.DataFrame) -> str:
 
 
 MJX_SWEEP_SLOTS = 32_768  # per device; bench/sweep.py measures this size
+# phase-adaptive stepping: its contact pool costs about the same per tick whatever its size (latency-
+# bound, docs/method.md §12.1), so it pays to spread it over more slots; a 262,144-row MJX chunk
+# (sweep.CHUNK) still gives each slot 4 rollouts. Memory is no limit: 16,384 slots peaked at 0.44 GB
+ADAPTIVE_SWEEP_SLOTS = 65_536
 
 
 def jax_device_count() -> int:
@@ -102,7 +106,8 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
     if (backend or backends.default_backend()) == "mjx":
         # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
         # (its slowest rollouts draining) is a small share of its time
-        opts["slots"] = max(1, min(MJX_SWEEP_SLOTS, -(-len(df) // (4 * max(1, jax_device_count())))))
+        cap = ADAPTIVE_SWEEP_SLOTS if (options or {}).get("stepping") == "adaptive" else MJX_SWEEP_SLOTS
+        opts["slots"] = max(1, min(cap, -(-len(df) // (4 * max(1, jax_device_count())))))
     else:
         # MuJoCo C, the same quarter: with a slot per row the chunk's few slowest rollouts run alone
         # for most of its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
