@@ -23,6 +23,10 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --impl warp ...       # (a) on MJX-Warp physics (needs warp-lang)
     python bench/sweep.py --skip a,b,c,d --stepping uniform,adaptive --c-rows 1024 --c-slots 256 --reps 2  # (e)
     python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform,adaptive --rows 65536 --slots 16384  # (f), a GPU
+    # (f) at a sweep's adaptive size (the 3x check, docs/method.md §12.1): each half its own call on one
+    # warm machine (uniform ~9 min at 3 rows per slot; at 4, ~11 min, over a 10 min call), then merged
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping adaptive --rows 196608 --slots 65536 --out $OUT/a.json
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform --rows 196608 --slots 65536 --out $OUT/u.json
     python bench/sweep.py --rows 65536 --slots 16384 --impl warp,jax --skip b,d  # (a) per impl, rows compared
 """
 from __future__ import annotations
