@@ -145,7 +145,7 @@ class SimConfig:
         # None stays None (``hold_kp_1_s`` resolves it): dataclasses.replace(cfg, paper_compat=True) or
         # a new control_hz then gets that config's default, not the one resolved before
         kp = self.servo_kp_1_s
-        need("servo_kp_1_s", kp is None or (fin(kp) and not isinstance(kp, bool) and 0 <= kp <= 0.5 * self.control_hz),
+        need("servo_kp_1_s", kp is None or (fin(kp) and 0 <= kp <= 0.5 * self.control_hz),
              "must be in [0, control_hz / 2] 1/s (the hold, sampled at the control rate, is stable below that)")
         # a TOML integer (max_time_s = 30) or a numpy float is the float it stands for: the same repr,
         # the same run's hash (validated above: every float field holds a real number or None)

@@ -229,10 +229,10 @@ def chunk_code(f) -> str | None:
 def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chunk_size: int,
                  field: str = "--out", code: str | None = None) -> list[list[str] | None]:
     """Every chunk file already there (of ``paths``) is readable parquet with ``columns``, its
-    chunk's count of rows and, given ``code``, written by that code (``code_digest``; from its footer:
-    nothing else is read); returns each one's columns (None where it is missing). Else the one-line
-    error naming the chunk and what to do."""
-    names = []
+    chunk's count of rows and written by ``code`` (``code_digest``; None: by one code, whichever;
+    from its footer: nothing else is read); returns each one's columns (None where it is missing).
+    Else the one-line error naming the chunk and what to do."""
+    names, first = [], None
     for c, path in enumerate(paths):
         if not path.exists():
             names.append(None)
@@ -253,6 +253,11 @@ def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chu
             raise InputError(field, f"{path} was computed by other skinjax code (code digest {ran_by or 'not recorded'}"
                                     f", this code {code}); its rows would mix with this code's: delete the run's "
                                     "chunks/ to recompute them, or run into a new directory")
+        first = first or (path, ran_by)
+        if ran_by != first[1]:  # one report of two versions' rows: refused as a resume is
+            raise InputError(field, f"{first[0]} and {path} were computed by different skinjax code (code digests "
+                                    f"{first[1] or 'not recorded'} and {ran_by or 'not recorded'}); delete the chunks "
+                                    "of the one you do not want and rerun to recompute them")
         names.append(have)
     return names
 
@@ -405,12 +410,6 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> 
             raise InputError("DIR", f"{done[0][0]} and {path} have different columns ({odd[:3]} in one only; another "
                                     "run or an older skinjax wrote one of them); delete that one and rerun to "
                                     "recompute it")
-    codes = {p: chunk_code(_chunk_file(p, "DIR")) for p, _ in done}
-    for path in codes:
-        if codes[path] != codes[done[0][0]]:  # one report of two versions' rows: refused as a resume is
-            raise InputError("DIR", f"{done[0][0]} and {path} were computed by different skinjax code (code digests "
-                                    f"{codes[done[0][0]] or 'not recorded'} and {codes[path] or 'not recorded'}); "
-                                    "delete the chunks of the one you do not want and rerun to recompute them")
     done = [p for p, _ in done]
     rows = pd.concat([_read_chunk(p, "DIR") for p in done], ignore_index=True)
     return Run(rows, len(done), len(paths), n_rows, [c for c, h in enumerate(have) if h is None])

@@ -138,8 +138,6 @@ def sim_entries(sim: dict) -> dict:
     """A run's ``SimConfig`` fields as a setting file's ``[sim]``: those in ``SETTING_SIM`` that are
     set, the hold's gain left out where it is the default the run's other fields resolve (None, or
     the resolved value an older run's provenance recorded)."""
-    from skinjax import rollout
-
     out = {k: v for k, v in sim.items() if k in SETTING_SIM and v is not None}
     if "servo_kp_1_s" in out:
         implied = {k: sim[k] for k in ("paper_compat", "control_hz") if k in sim}
@@ -168,17 +166,13 @@ def load(path: str) -> Setting:
     sim = data.get("sim", {})
     if not isinstance(sim, dict) or any(k not in SETTING_SIM for k in sim):
         raise InputError("sim", f"only {', '.join(SETTING_SIM)} may be given")
-    # a robot or task file relative to the setting file, as a spec's are to the spec
-    from skinjax import rollout, system
-    from skinjax.sweeps.spec import files_from
+    from skinjax import system
+    from skinjax.sweeps import spec
 
-    sim = files_from(sim, pathlib.Path(path).resolve().parent)
-    # the scenarios of the setting's own robot and task, not the default's
-
-    try:
-        known = system.build(rollout.SimConfig(**sim)).scenarios
-    except InputError as e:
-        raise InputError(f"sim.{e.field}", e.reason) from None
+    # a robot or task file relative to the setting file, as a spec's are to the spec; the scenarios
+    # are those of the setting's own robot and task, not the default's
+    sim = spec.files_from(sim, pathlib.Path(path).resolve().parent)
+    known = system.build(spec.sim_config(sim, None)).scenarios
     bad = [s for s in scen if s not in known]
     if bad:
         raise InputError("claim.scenarios", f"unknown scenario {bad[0]!r} for this robot and task; "

@@ -212,8 +212,9 @@ def files_from(sim: dict, base_dir: pathlib.Path | None) -> dict:
     return sim
 
 
-def _sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
-    """``[sim]`` -> ``SimConfig``; a robot or task given as a file is relative to the spec's directory."""
+def sim_config(sim: dict, base_dir: pathlib.Path | None) -> SimConfig:
+    """``[sim]`` -> ``SimConfig``; a robot or task given as a file is relative to ``base_dir`` (the
+    spec's directory); a refused field is named ``sim.FIELD``."""
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     for k in sim:
         if k not in fields:
@@ -329,7 +330,7 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
     for table in ("axes", "fixed", "sample", "sim"):
         if table in doc and not isinstance(doc[table], dict):
             raise InputError(table, "must be a table ([name])")
-    cfg = _sim_config(doc.get("sim", {}), base_dir)
+    cfg = sim_config(doc.get("sim", {}), base_dir)
     columns = P.columns(cfg)  # the scenario vocabulary is the simulated task's and robot's
     axes, fixed = doc.get("axes", {}), doc.get("fixed", {})
     for field in list(axes) + list(fixed):
