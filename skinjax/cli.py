@@ -221,19 +221,24 @@ def cmd_pareto(args) -> int:
         from skinjax.sweeps import setting
 
         check_file(args.export, "--export", (".toml",))
-        setting._condition(args.condition)
+        setting.check_condition(args.dir, args.condition, by)
     elif args.condition:
         raise InputError("--condition", "only with --export")
-    r = pareto.report(args.dir, by=by, x=args.x, y=args.y, panel=args.panel, partial=args.partial,
-                      max_bound=args.max_bound)
+    mb = args.max_bound
+    if mb is not None and not (math.isfinite(mb) and 0 < mb < 1):  # before pareto.report writes anything
+        raise InputError("--max-bound", f"must be a probability in (0, 1), e.g. 0.05 (got {mb:g})")
+    r = pareto.analyse(args.dir, by=by, x=args.x, y=args.y, panel=args.panel, partial=args.partial,
+                       max_bound=args.max_bound)
+    # the export's refusals (no safe setting for the condition) also come before any file is written
+    e = setting.export(r, args.export, args.condition) if args.export else None
+    pareto.write(r)
     if r["progress"]:
         print(f"partial: {r['progress']} done; the summary covers those only")
     cols = [c for c in r["front"].columns if c not in ("peak_force_max_n", "reacted_pct", "timed_out")]
     print(f"front ({len(r['front'])} of {len(r['summary'])} settings; {args.x} vs {args.y}):")
     print(r["front"].sort_values(args.x)[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"wrote summary.csv, front.csv and a figure to {r['dir']}")
-    if args.export:
-        e = setting.export(r, args.export, args.condition)
+    if e is not None:
         c = e["claim"]
         print(f"exported {e['path']}: {e['setting'].get('policy')} / {e['setting'].get('reaction')} at "
               f"{e['setting'].get('v_max_m_s')} m/s, {c['over']} of {c['contacts']} contacts over the limit, "

@@ -6,10 +6,6 @@ import pytest
 
 from skinjax.sweeps import pareto
 
-SUMMARY_COLUMNS = ["policy", "reaction", "total_time_s", "peak_force_max_n", "peak_force_mean_n", "exceeded_pct",
-                   "reacted_pct", "n", "n_nonfinite"]
-
-
 def test_pareto_mask_known_front():
     costs = np.array([[1, 5], [2, 3], [3, 4], [4, 1], [2, 3], [5, 5]])
     # [3,4] is dominated by [2,3]; [5,5] by everything; equal rows are both kept
@@ -39,88 +35,109 @@ def test_pareto_mask_matches_brute_force(n, k, levels):
         assert np.all(got[:, None] == got[None, :], where=same)
 
 
-def sweep_rows():
-    """3 policies x 2 reactions x 5 reps; flagged (non-finite) rows carry huge values that would
-    show if they were averaged in. Every setting keeps at least one finite rollout."""
-    r = np.random.default_rng(3)
-    rows = []
-    for pol, rea in itertools.product(["uniform", "body_parts", "effective_mass"], ["stop", "avoid"]):
-        for rep in range(5):
-            rows.append({"policy": pol, "reaction": rea, "rep": rep, "total_time_s": float(r.uniform(4, 9)),
-                         "peak_force_n": float(r.choice([0.0, r.uniform(50, 400)])),
-                         "exceeded_limit": bool(r.random() < 0.4), "reacted": bool(r.random() < 0.6),
-                         "nonfinite": False})
-    df = pd.DataFrame(rows)
-    flagged = [1, 7, 8, 22, 29]  # uniform/stop once, uniform/avoid twice, effective_mass/stop and /avoid once
-    cols = ["nonfinite", "total_time_s", "peak_force_n", "exceeded_limit", "reacted"]
-    df.loc[flagged, cols] = [True, 1e6, 1e9, True, True]
-    return df.sample(frac=1.0, random_state=0).reset_index(drop=True)  # settings interleaved
+def quadratic_front(summary, x, y):
+    """The front as it was computed before (every setting compared with every other), as reference."""
+    costs = np.stack([summary[m].to_numpy(float) * (-1.0 if pareto.MEASURES[m][1] else 1.0) for m in (x, y)], axis=1)
+    ok = np.all(np.isfinite(costs), axis=1)
+    mask = np.zeros(len(summary), bool)
+    mask[ok] = brute_force_front(costs[ok])
+    return mask
 
 
-def independent_summary(rows, by):
-    out = []
-    keys = list(dict.fromkeys(map(tuple, rows[by].itertuples(index=False))))  # first appearance
-    for key in keys:
-        sel = np.all([rows[b] == v for b, v in zip(by, key)], axis=0)
-        g = rows[sel]
-        ok = g[~g["nonfinite"]]
-        t, f = ok["total_time_s"].to_list(), ok["peak_force_n"].to_list()
-        out.append(dict(zip(by, key), total_time_s=sum(t) / len(t), peak_force_max_n=max(f),
-                        peak_force_mean_n=sum(f) / len(f),
-                        exceeded_pct=100.0 * sum(map(bool, ok["exceeded_limit"])) / len(ok),
-                        reacted_pct=100.0 * sum(map(bool, ok["reacted"])) / len(ok),
-                        n=len(ok), n_nonfinite=int(g["nonfinite"].sum())))
-    return pd.DataFrame(out)
+@pytest.mark.parametrize("n", [1, 2, 7, 50, 400])
+def test_front_equals_the_quadratic_one_with_ties_nan_and_one_setting(n):
+    r = np.random.default_rng(n)
+    for trial in range(10):
+        s = pd.DataFrame({"tasks_per_hour": r.integers(0, 6, n).astype(float),
+                          "over_limit_pct": r.integers(0, 4, n) * 12.5})
+        if n > 2:
+            s.loc[r.choice(n, max(1, n // 7), replace=False), "over_limit_pct"] = np.nan  # no contact
+            s.loc[r.choice(n, 1), "tasks_per_hour"] = np.nan  # every rollout non-finite
+        np.testing.assert_array_equal(pareto.front(s, "tasks_per_hour", "over_limit_pct"),
+                                      quadratic_front(s, "tasks_per_hour", "over_limit_pct"))
 
 
-def test_summary_whole_frame():
-    rows = sweep_rows()
-    by = ["policy", "reaction"]
-    got = pareto.summarize(rows, by)
-    assert list(got.columns) == SUMMARY_COLUMNS
-    expected = independent_summary(rows, by)
-    assert len(got) == 6 and expected["n_nonfinite"].tolist() != [0] * 6
-    got = got.sort_values(by).reset_index(drop=True)
-    expected = expected.sort_values(by).reset_index(drop=True)
-    for col in SUMMARY_COLUMNS:
-        if col in by:
-            assert got[col].tolist() == expected[col].tolist()
-        else:
-            np.testing.assert_allclose(got[col].to_numpy(float), expected[col].to_numpy(float), rtol=1e-12, err_msg=col)
+def test_pareto_mask_of_nonfinite_rows_and_empty_input():
+    assert pareto.pareto_mask(np.zeros((0, 2))).tolist() == []
+    assert pareto.pareto_mask(np.array([[np.nan, 1.0], [2.0, 2.0], [np.inf, 0.0]])).tolist() == [False, True, False]
 
 
-def test_summary_one_column_grouping_and_front():
-    rows = pd.DataFrame({
-        "policy": ["a", "a", "b", "b", "c"], "total_time_s": [5.0, 7.0, 9.0, np.nan, 6.0],
-        "peak_force_n": [200.0, 100.0, 50.0, np.nan, 300.0], "exceeded_limit": [False, False, False, False, True],
-        "reacted": [True, False, True, False, False], "nonfinite": [False, False, False, True, False],
-    })
-    s = pareto.summarize(rows, ["policy"])
-    expected = pd.DataFrame({
-        "policy": ["a", "b", "c"], "total_time_s": [6.0, 9.0, 6.0], "peak_force_max_n": [200.0, 50.0, 300.0],
-        "peak_force_mean_n": [150.0, 50.0, 300.0], "exceeded_pct": [0.0, 0.0, 100.0], "reacted_pct": [50.0, 100.0, 0.0],
-        "n": [2, 1, 1], "n_nonfinite": [0.0, 1.0, 0.0],
-    })
-    pd.testing.assert_frame_equal(s.reset_index(drop=True), expected, check_dtype=False)
-    front = pareto.pareto_front(s)
-    assert front["policy"].tolist() == ["a", "b"]  # c is no faster than a and harder
-    pd.testing.assert_frame_equal(front, s.iloc[[0, 1]].reset_index(drop=True))
+def reference_productivity_safety(rows, by):
+    """The per-setting statistics as computed before the chunked reducer: a pandas group-by with a
+    Python quantile per group (kept here as the reference the vectorised one must equal)."""
+    good = rows[~rows["nonfinite"].astype(bool)].copy()
+    lim = good["region_force_limit_n"].where(good["region_force_limit_n"] > 0)
+    good["_ratio"] = (good["peak_force_n"] / lim).where(good["contact"].astype(bool))
+    good["_over"] = (good["exceeded_limit"].astype(bool) & good["contact"].astype(bool)).astype(float)
+    good["_contact"] = good["contact"].astype(bool)
+    g = good.groupby(by, sort=True, dropna=False)
+    out = g.agg(total_time_s=("total_time_s", "mean"), total_time_std_s=("total_time_s", "std"),
+                n=("total_time_s", "size"), contacts=("_contact", "sum"),
+                over=("_over", "sum"), peak_over_limit_p95=("_ratio", lambda s: s.quantile(0.95)),
+                peak_over_limit_max=("_ratio", "max"), peak_force_max_n=("peak_force_n", "max"),
+                reacted_pct=("reacted", lambda s: 100 * s.astype(bool).mean()),
+                timed_out=("timed_out", "sum")).reset_index()
+    out["tasks_per_hour"] = 3600.0 / out["total_time_s"]
+    out["over_limit_pct"] = 100.0 * out["over"] / out["contacts"].where(out["contacts"] > 0)
+    out["over_limit_bound_pct"] = 100.0 * pareto.over_limit_bound(out["over"].to_numpy(), out["contacts"].to_numpy())
+    out["tasks_per_hour_lo"], out["tasks_per_hour_hi"] = pareto.tasks_per_hour_interval(
+        out["total_time_s"], out["total_time_std_s"], out["n"])
+    flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, dropna=False).size().rename("n_nonfinite")
+    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna(
+        {"n_nonfinite": 0, "n": 0, "contacts": 0, "over": 0, "timed_out": 0})
+    return out[by + pareto.SUMMARY].astype({"n": int, "n_nonfinite": int, "contacts": int, "over": int,
+                                            "timed_out": int})
 
 
-def test_pareto_front_of_a_summary_matches_brute_force():
-    s = pareto.summarize(sweep_rows(), ["policy", "reaction"])
-    costs = s[["total_time_s", "peak_force_max_n"]].to_numpy()
-    front = pareto.pareto_front(s)
-    expected = s[brute_force_front(costs)].sort_values("total_time_s").reset_index(drop=True)
-    pd.testing.assert_frame_equal(front, expected)
-    assert front["total_time_s"].is_monotonic_increasing
+def random_rows(n, seed):
+    """Rows of 3 policies x 4 speeds x 2 regions, shuffled (settings interleaved across chunks):
+    contacts and misses, limits, non-finite rollouts (huge values that would show if averaged in),
+    a setting whose every rollout is non-finite, and one with a single rollout."""
+    r = np.random.default_rng(seed)
+    df = pd.DataFrame({"policy": r.choice(["uniform", "body_parts", "effective_mass"], n),
+                       "v_max_m_s": r.choice([0.25, 0.5, 1.0, 2.0], n), "region": r.choice(["hand", "chest"], n)})
+    df["contact"] = r.random(n) < 0.7
+    df["region_force_limit_n"] = r.choice([140.0, 280.0], n)
+    df["peak_force_n"] = np.where(df["contact"], r.uniform(20, 400, n), 0.0)
+    df["exceeded_limit"] = df["peak_force_n"] > df["region_force_limit_n"]
+    df["total_time_s"] = r.uniform(4, 20, n)
+    df["reacted"], df["timed_out"] = r.random(n) < 0.5, r.random(n) < 0.05
+    df["nonfinite"] = r.random(n) < 0.03
+    bad = (df["policy"] == "uniform") & (df["v_max_m_s"] == 2.0) & (df["region"] == "chest")
+    df.loc[bad, "nonfinite"] = True
+    df.loc[df["nonfinite"], ["total_time_s", "peak_force_n"]] = [1e9, 1e9]
+    one = pd.DataFrame([{**df.iloc[0].to_dict(), "policy": "lone", "nonfinite": False, "total_time_s": 7.0}])
+    return pd.concat([df, one], ignore_index=True).sample(frac=1.0, random_state=seed).reset_index(drop=True)
 
 
-def test_summary_keeps_a_setting_with_only_nonfinite_rollouts():
-    rows = pd.DataFrame({"policy": ["a", "b"], "total_time_s": [5.0, np.nan], "peak_force_n": [100.0, np.nan],
-                         "exceeded_limit": [False, False], "reacted": [True, False], "nonfinite": [False, True]})
-    s = pareto.summarize(rows, ["policy"]).set_index("policy")
-    assert s.loc["b", "n"] == 0 and s.loc["b", "n_nonfinite"] == 1
+@pytest.mark.parametrize("chunk", [None, 1, 97, 1000])
+def test_productivity_safety_chunked_equals_the_reference(chunk):
+    rows = random_rows(3000, 7)
+    by = ["policy", "v_max_m_s", "region"]
+    want = reference_productivity_safety(rows, by)
+    frames = rows if chunk is None else (rows.iloc[i:i + chunk] for i in range(0, len(rows), chunk))
+    got = pareto.productivity_safety(frames, by)
+    assert len(got) == 3 * 4 * 2 + 1 and (got["n_nonfinite"] > 0).any() and (got["n"] == 0).sum() == 1
+    pd.testing.assert_frame_equal(got.reset_index(drop=True), want.reset_index(drop=True), check_dtype=False,
+                                  rtol=1e-10)
+
+
+def test_answer_per_condition_and_the_contacts_it_rests_on(tmp_path):
+    rows = random_rows(3000, 3)
+    rows["exceeded_limit"] &= rows["v_max_m_s"] >= 1.0  # the slow settings stay under the limit
+    s = pareto.productivity_safety(rows, ["policy", "v_max_m_s", "region"])
+    ans = pareto.answer(s, ["region"])
+    assert ans["region"].tolist() == ["chest", "hand"]
+    for r in ans.itertuples():
+        safe = s[(s.region == r.region) & (s.over == 0) & (s.n > 0)]
+        best = safe.loc[safe.tasks_per_hour.idxmax()]
+        assert (r.best_policy, r.best_v_max_m_s, r.best_contacts) == (best.policy, best.v_max_m_s, best.contacts)
+        uni = safe[safe.policy == "uniform"]
+        assert r.uniform_tasks_per_hour == uni.tasks_per_hour.max()
+    md = pareto.answer_markdown(tmp_path, ans, len(rows), "tasks_per_hour", "over_limit_pct")
+    n = int(ans["best_contacts"].iloc[0])
+    assert f"region = chest: the choice rests on {n} contacts" in md
+    assert f"{100 * (1 - 0.05 ** (1 / n)):.3g} %" in md
 
 
 # ----------------------------------------------------------------------------- `skinjax pareto` on a run directory

@@ -1,44 +1,60 @@
-"""Productivity-safety Pareto fronts over sweep results."""
+"""Productivity-safety Pareto fronts over sweep results (``skinjax pareto``, docs/method.md §16.3).
+
+Built for a million rows: the per-setting statistics are reduced chunk by chunk (``Reducer``: a
+pandas group-by per chunk, partial sums merged at the end), so memory grows with the settings, not
+the rows; the front is found by a sort (``pareto_mask``), not by comparing every pair.
+"""
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
 from skinjax.params import REGION_SET  # the columns a region sets (params.apply_regions)
-from skinjax.sweeps.runner import finite_rows
-
-
-def summarize(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """Per setting (the ``by`` columns): mean total time, worst and mean peak force, share of
-    contacts over the limit and share reacted. Non-finite rollouts are counted, never averaged."""
-    good = finite_rows(rows)
-    g = good.groupby(by, sort=False)
-    out = g.agg(total_time_s=("total_time_s", "mean"), peak_force_max_n=("peak_force_n", "max"),
-                peak_force_mean_n=("peak_force_n", "mean"), exceeded_pct=("exceeded_limit", lambda s: 100 * s.mean()),
-                reacted_pct=("reacted", lambda s: 100 * s.mean()), n=("total_time_s", "size")).reset_index()
-    flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, sort=False).size().rename("n_nonfinite")
-    # a setting whose every rollout is non-finite stays in the summary, with n = 0
-    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna({"n_nonfinite": 0, "n": 0})
-    return out.astype({"n": int, "n_nonfinite": int})
 
 
 def pareto_mask(costs: np.ndarray) -> np.ndarray:
-    """(N, K) costs to minimise -> (N,) bool, True where no other row is <= in all and < in one."""
+    """(N, K) costs to minimise -> (N,) bool, True where no other row is <= in all and < in one
+    (equal rows are kept together). A row with a non-finite cost is never on the front.
+
+    K = 2: sorted by the first cost (ties by the second), a row is on the front when it is the
+    best of its first cost's ties in the second and strictly better there than every row with a
+    smaller first cost (a running minimum): O(N log N). K > 2: the sort-filter-skyline algorithm
+    (Chomicki et al., ICDE 2003): rows in lexicographic order, where a dominating row always comes
+    first, each compared with the front kept so far only (a dominated row's dominators include a
+    front row): O(N log N + N F) for a front of F rows. K = 1: the rows at the minimum."""
     c = np.asarray(costs, float)
-    keep = np.ones(len(c), bool)
-    for i in range(len(c)):
-        if not keep[i]:
-            continue
-        dominated = np.all(c <= c[i], axis=1) & np.any(c < c[i], axis=1)
-        if dominated.any():
-            keep[i] = False
+    if c.ndim != 2:
+        raise ValueError(f"costs must be (N, K), got shape {c.shape}")
+    n, k = c.shape
+    keep = np.zeros(n, bool)
+    ok = np.flatnonzero(np.all(np.isfinite(c), axis=1))
+    if len(ok) == 0 or k == 0:
+        keep[ok] = True
+        return keep
+    f = c[ok]
+    if k == 1:
+        keep[ok[f[:, 0] == f[:, 0].min()]] = True
+        return keep
+    order = np.lexsort(f.T[::-1])  # by the first cost, then the second, ...
+    s = f[order]
+    if k == 2:
+        x, y = s[:, 0], s[:, 1]
+        start = np.r_[True, x[1:] != x[:-1]]  # the first (smallest second cost) of each first-cost tie
+        gid = np.cumsum(start) - 1
+        gmin = y[start]  # each tie group's best second cost
+        before = np.r_[np.inf, np.minimum.accumulate(gmin)[:-1]]  # best of every smaller first cost
+        on = (y == gmin[gid]) & (gmin[gid] < before[gid])
+        keep[ok[order[on]]] = True
+        return keep
+    front: list[int] = []
+    for i in range(len(s)):
+        if front:
+            fr = s[front]
+            if np.any(np.all(fr <= s[i], axis=1) & np.any(fr < s[i], axis=1)):
+                continue
+        front.append(i)
+    keep[ok[order[front]]] = True
     return keep
-
-
-def pareto_front(summary: pd.DataFrame, costs=("total_time_s", "peak_force_max_n")) -> pd.DataFrame:
-    """Rows of ``summary`` on the front of the given costs (all minimised), sorted by the first."""
-    mask = pareto_mask(summary[list(costs)].to_numpy())
-    return summary[mask].sort_values(list(costs)[0]).reset_index(drop=True)
 
 
 # ----------------------------------------------------------------------------- `skinjax pareto`
@@ -60,6 +76,7 @@ CONDITIONS = ("region", "contact_type", "human_mass_kg", "stiffness_n_m", "pad_s
 
 
 CONFIDENCE = 0.95  # of the bound on the over-limit probability and of the tasks/h interval
+QUANTILE = 0.95  # of peak force / limit per setting (``peak_over_limit_p95``)
 
 
 def over_limit_bound(over, contacts, confidence: float = CONFIDENCE) -> np.ndarray:
@@ -78,6 +95,11 @@ def over_limit_bound(over, contacts, confidence: float = CONFIDENCE) -> np.ndarr
     return ub.reshape(shape)
 
 
+def best_bound(contacts, confidence: float = CONFIDENCE) -> np.ndarray:
+    """The smallest bound ``contacts`` can give: none of them over, 1 - (1 - confidence)^(1/n)."""
+    return over_limit_bound(0, contacts, confidence)
+
+
 def tasks_per_hour_interval(mean_s, std_s, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
     """The two-sided ``confidence`` interval of tasks/h = 3600 / mean total time, from Student's t
     interval of the mean over the setting's rollouts (its scenarios and repetitions); NaN for n < 2."""
@@ -91,91 +113,226 @@ def tasks_per_hour_interval(mean_s, std_s, n, confidence: float = CONFIDENCE) ->
     return lo, hi
 
 
-def setting_columns(rows: pd.DataFrame) -> list[str]:
-    """The design and condition columns that vary across the sweep; with a varying region, the
-    columns the region sets are left to it."""
-    vary = lambda c: c in rows and rows[c].nunique(dropna=False) > 1
-    skip = REGION_SET if vary("region") else ()
-    return [c for c in DESIGN + CONDITIONS if vary(c) and c not in skip]
+def setting_columns(rows) -> list[str]:
+    """The design and condition columns that vary across the sweep (``rows``: a frame, or an
+    iterable of frames, e.g. a run's chunks); with a varying region, the columns the region sets
+    are left to it."""
+    frames = [rows] if isinstance(rows, pd.DataFrame) else rows
+    seen: dict[str, set] = {}
+    for df in frames:
+        for c in DESIGN + CONDITIONS:
+            if c in df and len(seen.setdefault(c, set())) < 2:  # NaN counts as one value
+                seen[c].update(None if isinstance(v, float) and v != v else v for v in pd.unique(df[c]))
+    vary = {c for c, v in seen.items() if len(v) > 1}
+    skip = REGION_SET if "region" in vary else ()
+    return [c for c in DESIGN + CONDITIONS if c in vary and c not in skip]
 
 
-def productivity_safety(rows: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """Per setting: productivity (tasks per hour = 3600 / mean total time, detection penalties
-    included) and safety (share of contacts whose peak force exceeds the row's limit, p95 and worst
-    peak force over that limit). Non-finite rollouts are counted apart, never averaged in."""
-    good = finite_rows(rows).copy()
-    lim = good["region_force_limit_n"].where(good["region_force_limit_n"] > 0)
-    good["_ratio"] = (good["peak_force_n"] / lim).where(good["contact"].astype(bool))
-    good["_over"] = (good["exceeded_limit"].astype(bool) & good["contact"].astype(bool)).astype(float)
-    good["_contact"] = good["contact"].astype(bool)
-    g = good.groupby(by, sort=True, dropna=False)
-    out = g.agg(total_time_s=("total_time_s", "mean"), total_time_std_s=("total_time_s", "std"),
-                n=("total_time_s", "size"), contacts=("_contact", "sum"),
-                over=("_over", "sum"), peak_over_limit_p95=("_ratio", lambda s: s.quantile(0.95)),
-                peak_over_limit_max=("_ratio", "max"), peak_force_max_n=("peak_force_n", "max"),
-                reacted_pct=("reacted", lambda s: 100 * s.astype(bool).mean()),
-                timed_out=("timed_out", "sum")).reset_index()
-    out["tasks_per_hour"] = 3600.0 / out["total_time_s"]
-    out["over_limit_pct"] = 100.0 * out["over"] / out["contacts"].where(out["contacts"] > 0)
-    out["over_limit_bound_pct"] = 100.0 * over_limit_bound(out["over"].to_numpy(), out["contacts"].to_numpy())
-    out["tasks_per_hour_lo"], out["tasks_per_hour_hi"] = tasks_per_hour_interval(
-        out["total_time_s"], out["total_time_std_s"], out["n"])
-    flagged = rows[rows["nonfinite"].astype(bool)].groupby(by, dropna=False).size().rename("n_nonfinite")
-    # a setting whose every rollout is non-finite stays, with n = 0 and no measure (NaN, never on a front)
-    out = out.merge(flagged.reset_index(), on=by, how="outer").fillna(
-        {"n_nonfinite": 0, "n": 0, "contacts": 0, "over": 0, "timed_out": 0})
-    cols = by + ["tasks_per_hour", "tasks_per_hour_lo", "tasks_per_hour_hi", "total_time_s", "over_limit_pct",
-                 "over_limit_bound_pct", "over", "peak_over_limit_p95", "peak_over_limit_max",
-                 "peak_force_max_n", "reacted_pct", "contacts", "n", "n_nonfinite", "timed_out"]
-    return out[cols].astype({"n": int, "n_nonfinite": int, "contacts": int, "over": int, "timed_out": int})
+# the result columns ``productivity_safety`` reads (the grid gives region_force_limit_n)
+NEEDS = ("total_time_s", "peak_force_n", "contact", "exceeded_limit", "reacted", "timed_out", "nonfinite")
+READS = NEEDS + ("region_force_limit_n",)
+SUMMARY = ["tasks_per_hour", "tasks_per_hour_lo", "tasks_per_hour_hi", "total_time_s", "over_limit_pct",
+           "over_limit_bound_pct", "over", "peak_over_limit_p95", "peak_over_limit_max", "peak_force_max_n",
+           "reacted_pct", "contacts", "n", "n_nonfinite", "timed_out"]
+
+
+class Reducer:
+    """Per-setting statistics over rows given a chunk at a time (``add``), in memory that grows
+    with the settings: each chunk is reduced by one group-by to partial sums (count, sum, sum of
+    squared deviations, maxima), merged in ``result`` (Chan et al.'s pairwise variance update).
+    The p95 of peak force / limit is exact: it keeps each contact row's ratio with its setting's
+    chunk-local code (12 bytes a contact row), sorted once at the end."""
+
+    def __init__(self, by: list[str]):
+        self.by = list(by)
+        self.parts: list[pd.DataFrame] = []
+        self.keys: list[pd.DataFrame] = []  # per chunk: its settings' by-values, in its codes' order
+        self.codes: list[np.ndarray] = []
+        self.ratios: list[np.ndarray] = []
+
+    def add(self, rows: pd.DataFrame) -> Reducer:
+        by = self.by
+        fin = ~rows["nonfinite"].to_numpy(bool)
+        contact = rows["contact"].to_numpy(bool) & fin
+        lim = rows["region_force_limit_n"].to_numpy(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(contact & (lim > 0), rows["peak_force_n"].to_numpy(float) / lim, np.nan)
+        t = np.where(fin, rows["total_time_s"].to_numpy(float), np.nan)
+        # local setting codes; groupby's codes are in sorted key order, so the keys table below matches
+        g = rows.groupby(by, sort=True, dropna=False)
+        code = g.ngroup().to_numpy(np.int64)
+        keys = g.size().index.to_frame(index=False)
+        n_g = len(keys)
+        cnt = np.bincount(code, weights=fin, minlength=n_g)
+        tsum = np.bincount(code, weights=np.where(fin, t, 0.0), minlength=n_g)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = tsum / cnt
+        dev = np.where(fin, t - mean[code], 0.0)
+        part = pd.DataFrame({
+            "n": cnt, "mean": mean, "m2": np.bincount(code, weights=dev * dev, minlength=n_g),
+            "contacts": np.bincount(code, weights=contact, minlength=n_g),
+            "over": np.bincount(code, weights=contact & rows["exceeded_limit"].to_numpy(bool), minlength=n_g),
+            "reacted": np.bincount(code, weights=fin & rows["reacted"].to_numpy(bool), minlength=n_g),
+            "timed_out": np.bincount(code, weights=fin & rows["timed_out"].to_numpy(bool), minlength=n_g),
+            "n_nonfinite": np.bincount(code, weights=~fin, minlength=n_g),
+            "ratio_max": _group_max(code, ratio, n_g),
+            "peak_force_max_n": _group_max(code, np.where(fin, rows["peak_force_n"].to_numpy(float), np.nan), n_g),
+        })
+        self.keys.append(keys)
+        self.parts.append(part)
+        has = ~np.isnan(ratio)
+        self.codes.append(code[has].astype(np.int32))
+        self.ratios.append(ratio[has])
+        return self
+
+    def result(self) -> pd.DataFrame:
+        """The per-setting summary (``SUMMARY`` columns after the ``by`` ones), sorted by them."""
+        by = self.by
+        if not self.parts:
+            return pd.DataFrame(columns=by + SUMMARY)
+        keys = pd.concat(self.keys, ignore_index=True)
+        parts = pd.concat(self.parts, ignore_index=True)
+        # each chunk's settings -> one global id (sorted by the by-values), vectorised
+        ids = keys.groupby(by, sort=True, dropna=False).ngroup().to_numpy(np.int64)
+        uniq = keys.groupby(by, sort=True, dropna=False).size().index.to_frame(index=False)
+        m = len(uniq)
+        add = lambda col: np.bincount(ids, weights=parts[col].to_numpy(float), minlength=m)
+        n = add("n")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.bincount(ids, weights=np.nan_to_num(parts["mean"].to_numpy() * parts["n"].to_numpy()),
+                               minlength=m) / n
+            d = np.where(parts["n"].to_numpy() > 0, parts["mean"].to_numpy() - mean[ids], 0.0)
+            m2 = add("m2") + np.bincount(ids, weights=parts["n"].to_numpy() * d * d, minlength=m)
+            std = np.where(n >= 2, np.sqrt(m2 / (n - 1)), np.nan)
+        contacts, over = add("contacts"), add("over")
+        out = uniq.copy()
+        out["total_time_s"] = np.where(n > 0, mean, np.nan)
+        out["tasks_per_hour"] = 3600.0 / out["total_time_s"]
+        out["tasks_per_hour_lo"], out["tasks_per_hour_hi"] = tasks_per_hour_interval(out["total_time_s"], std, n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["over_limit_pct"] = np.where(contacts > 0, 100.0 * over / contacts, np.nan)
+            out["reacted_pct"] = np.where(n > 0, 100.0 * add("reacted") / n, np.nan)
+        out["over_limit_bound_pct"] = 100.0 * over_limit_bound(over, contacts)
+        out["over"] = over
+        out["peak_over_limit_p95"] = self._quantile(ids, m)
+        out["peak_over_limit_max"] = _group_max(ids, parts["ratio_max"].to_numpy(float), m)
+        out["peak_force_max_n"] = _group_max(ids, parts["peak_force_max_n"].to_numpy(float), m)
+        out["contacts"], out["n"], out["n_nonfinite"], out["timed_out"] = contacts, n, add("n_nonfinite"), add("timed_out")
+        out = out[by + SUMMARY]
+        return out.astype({c: np.int64 for c in ("n", "n_nonfinite", "contacts", "over", "timed_out")})
+
+    def _quantile(self, ids: np.ndarray, m: int) -> np.ndarray:
+        """Each setting's ``QUANTILE`` of its contacts' peak / limit, linear between order statistics
+        (numpy's and pandas' default); NaN for a setting without one."""
+        offsets = np.cumsum([0] + [len(k) for k in self.keys[:-1]])
+        gid = np.concatenate([ids[o + c] for o, c in zip(offsets, self.codes)]) if self.codes else np.zeros(0, int)
+        r = np.concatenate(self.ratios) if self.ratios else np.zeros(0)
+        out = np.full(m, np.nan)
+        if not len(r):
+            return out
+        order = np.lexsort((r, gid))
+        gid, r = gid[order], r[order]
+        count = np.bincount(gid, minlength=m)
+        start = np.cumsum(count) - count
+        has = count > 0
+        pos = QUANTILE * (count[has] - 1)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, count[has] - 1)
+        a, b = r[start[has] + lo], r[start[has] + hi]
+        out[has] = a + (b - a) * (pos - lo)
+        return out
+
+
+def _group_max(code: np.ndarray, v: np.ndarray, m: int) -> np.ndarray:
+    """Per group of ``code`` the largest non-NaN ``v`` (NaN where none), vectorised."""
+    out = np.full(m, -np.inf)
+    ok = ~np.isnan(v)
+    np.maximum.at(out, code[ok], v[ok])
+    out[np.bincount(code[ok], minlength=m) == 0] = np.nan
+    return out
+
+
+def productivity_safety(rows, by: list[str]) -> pd.DataFrame:
+    """Per setting (the ``by`` columns): productivity (tasks per hour = 3600 / mean total time,
+    detection penalties included, with its 95 % interval) and safety (the share of contacts whose
+    peak force exceeds the row's limit and its 95 % bound, p95 and worst peak force over that
+    limit). ``rows``: a frame or an iterable of frames (chunks). Non-finite rollouts are counted
+    apart (``n_nonfinite``), never averaged in; a setting whose every rollout is non-finite stays,
+    with n = 0 and no measure (NaN, never on a front)."""
+    red = Reducer(by)
+    for df in [rows] if isinstance(rows, pd.DataFrame) else rows:
+        red.add(df)
+    return red.result()
 
 
 def front(summary: pd.DataFrame, x: str, y: str) -> np.ndarray:
-    """Non-dominated mask of ``summary`` over measures ``x`` and ``y`` (each in its better direction)."""
+    """Non-dominated mask of ``summary`` over measures ``x`` and ``y`` (each in its better direction);
+    a setting without both measures is never on it."""
     costs = np.stack([summary[m].to_numpy(float) * (-1.0 if MEASURES[m][1] else 1.0) for m in (x, y)], axis=1)
-    ok = np.all(np.isfinite(costs), axis=1)
-    mask = np.zeros(len(summary), bool)
-    mask[ok] = pareto_mask(costs[ok])
-    return mask
+    return pareto_mask(costs)
 
 
-def plot(summary: pd.DataFrame, mask: np.ndarray, x: str, y: str, panel: str | None, path) -> None:
-    """All settings faint, the front highlighted and joined; one panel per value of ``panel``."""
+def panel_fronts(summary: pd.DataFrame, x: str, y: str, panel: str | None) -> dict:
+    """Each panel's settings (a mask of ``summary``) and its own front, computed once: {key: (sel, mask)}."""
+    if panel is None:
+        return {None: (np.ones(len(summary), bool), front(summary, x, y))}
+    col = summary[panel].astype(str).to_numpy()
+    out = {}
+    for key in sorted(set(col)):
+        sel = col == key
+        m = np.zeros(len(summary), bool)
+        m[sel] = front(summary[sel], x, y)
+        out[key] = (sel, m)
+    return out
+
+
+DENSE = 5_000  # settings per panel above which they are drawn as a density, not as points
+
+
+def plot(summary: pd.DataFrame, fronts: dict, x: str, y: str, panel: str | None, path) -> None:
+    """One panel per value of ``panel`` (``panel_fronts``): the settings faint (as points, or as a
+    hexagonal density above ``DENSE`` of them: readable at 200,000), the front drawn on top and
+    joined. Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = sorted(summary[panel].astype(str).unique()) if panel else [None]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False, sharey=True)
-    for ax, key in zip(axes[0], keys):
-        sel = (summary[panel].astype(str) == key).to_numpy() if panel else np.ones(len(summary), bool)
+    from skinjax.files import atomic_write
+
+    fig, axes = plt.subplots(1, len(fronts), figsize=(4.2 * len(fronts), 3.6), squeeze=False, sharey=True)
+    for ax, (key, (sel, m)) in zip(axes[0], fronts.items()):
         sub = summary[sel]
-        m = front(sub, x, y) if panel else mask  # each panel's own front
-        ax.scatter(sub[x], sub[y], s=10, color="0.7", label="settings")
-        f = sub[m].sort_values(x)
-        ax.plot(f[x], f[y], "o-", color="C3", ms=4, label="front")
+        xs, ys = sub[x].to_numpy(float), sub[y].to_numpy(float)
+        ok = np.isfinite(xs) & np.isfinite(ys)
+        if ok.sum() > DENSE:
+            hb = ax.hexbin(xs[ok], ys[ok], gridsize=80, bins="log", cmap="Greys", mincnt=1, rasterized=True,
+                           linewidths=0)
+            fig.colorbar(hb, ax=ax, label="settings")
+        else:
+            ax.scatter(xs[ok], ys[ok], s=10, color="0.7", label="settings", rasterized=True)
+        f = summary[m].sort_values(x)
+        ax.plot(f[x], f[y], "o-", color="C3", ms=4, label=f"front ({len(f)})", zorder=3)
         ax.set_xlabel(MEASURES[x][0])
-        ax.set_title(f"{panel} = {key}" if panel else "all settings", fontsize=9)
+        ax.set_title(f"{panel} = {key} ({int(sel.sum())} settings)" if panel else f"all {len(sub)} settings",
+                     fontsize=9)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(MEASURES[y][0])
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    finally:
+        plt.close(fig)
 
 
-# the result columns ``productivity_safety`` reads (the grid gives region_force_limit_n)
-NEEDS = ("total_time_s", "peak_force_n", "contact", "exceeded_limit", "reacted", "timed_out", "nonfinite")
-
-
-def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: str = "over_limit_pct",
-           panel: str | None = None, partial: bool = False, max_bound: float | None = None) -> dict:
-    """``skinjax pareto``: summaries, the front and figures for a sweep directory (into ``DIR/pareto``).
-    A run with chunks still missing is refused unless ``partial``; then the report says how much of
-    it it covers (``progress``: chunks and rows done / in all). Every chunk is checked first
-    (``runner.read_run``: damaged, foreign or short of a column ``NEEDS`` is refused), and nothing is
-    written before all of it is accepted."""
+def analyse(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: str = "over_limit_pct",
+            panel: str | None = None, partial: bool = False, max_bound: float | None = None) -> dict:
+    """Everything ``skinjax pareto`` reports on a sweep directory, computed and checked, nothing
+    written (``write`` does that): every refusal comes before any file is touched. A run with chunks
+    still missing is refused unless ``partial``; then the report says how much of it it covers
+    (``progress``). Every chunk is checked first (``runner.read_run``: damaged, foreign or short of a
+    column ``NEEDS`` is refused), then read one at a time into the per-setting statistics."""
     import pathlib
 
     from skinjax.errors import InputError
@@ -184,37 +341,88 @@ def report(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: s
     for name, m in (("--x", x), ("--y", y)):
         if m not in MEASURES:
             raise InputError(name, f"unknown measure {m!r}; choose from {', '.join(MEASURES)}")
+    if max_bound is not None and not (isinstance(max_bound, (int, float)) and not isinstance(max_bound, bool)
+                                      and 0 < max_bound < 1):
+        raise InputError("--max-bound", f"must be a probability in (0, 1), e.g. 0.05 for 5 % (got {max_bound!r})")
     out_dir = pathlib.Path(out_dir)
-    run = runner.read_run(out_dir, needs=NEEDS)
+    run = runner.read_run(out_dir, needs=NEEDS, lazy=True)
     if not run.complete and not partial:
         first = ", ".join(f"{c:05d}" for c in run.missing[:3]) + (" ..." if len(run.missing) > 3 else "")
         raise InputError("DIR", f"{str(out_dir)!r} is unfinished ({run.progress()} done; missing chunks {first}); "
                                 "finish it (`skinjax sweep FILE.toml --out DIR` resumes it) or pass --partial "
                                 "to summarize what is done")
-    rows = run.rows
-    by = by or setting_columns(rows)
-    missing = [c for c in by if c not in rows]
+    # which columns vary, from the grid's design columns alone (one pass, nothing per row kept)
+    grid = _grid_frames(out_dir / "grid.parquet", [c for c in DESIGN + CONDITIONS])
+    by = by or setting_columns(grid)
+    have = set(_schema(out_dir / "grid.parquet"))
+    missing = [c for c in by if c not in have]
     if missing:
         raise InputError("--by", f"no column {missing[0]!r} in the results")
     if not by:
         raise InputError("--by", "nothing varies in this sweep; name the columns to group by")
     if panel is not None and panel not in by:
         raise InputError("--panel", f"{panel!r} is not one of the --by columns ({', '.join(by)})")
-    summary = productivity_safety(rows, by)
-    mask = front(summary, x, y)
-    dest = runner.check_writable(out_dir / "pareto", "DIR")
-    runner.atomic_write_text(summary.to_csv(index=False), dest / "summary.csv")
-    runner.atomic_write_text(summary[mask].sort_values(x).to_csv(index=False), dest / "front.csv")
-    plot(summary, mask, x, y, panel, dest / f"front_{x}_{y}.png")
-    if max_bound is not None and not (isinstance(max_bound, (int, float)) and 0 < max_bound < 1):
-        raise InputError("--max-bound", f"must be a probability in (0, 1) (got {max_bound!r})")
-    ans = answer(summary, [c for c in by if c in CONDITIONS], max_bound)
-    runner.atomic_write_text(ans.to_csv(index=False), dest / "answer.csv")
+    red = Reducer(by)
+    for rows in run.frames():
+        red.add(rows[[c for c in dict.fromkeys(by + list(READS)) if c in rows]])
+    summary = red.result()
+    fronts = panel_fronts(summary, x, y, panel)
+    mask = fronts[None][1] if panel is None else front(summary, x, y)
+    conditions = [c for c in by if c in CONDITIONS]
+    ans = answer(summary, conditions, max_bound)
     progress = None if run.complete else run.progress()
-    runner.atomic_write_text(answer_markdown(out_dir, ans, len(rows), x, y, progress, max_bound), dest / "answer.md")
-    return {"summary": summary, "front": summary[mask], "answer": ans, "chunks_done": run.chunks_done,
-            "chunks_total": run.chunks_total, "rows_done": run.rows_done, "rows_total": run.rows_total,
-            "progress": progress, "dir": dest, "rows": rows, "by": by, "max_bound": max_bound}
+    return {"summary": summary, "front": summary[mask], "mask": mask, "fronts": fronts, "answer": ans,
+            "chunks_done": run.chunks_done, "chunks_total": run.chunks_total, "rows_done": run.rows_done,
+            "rows_total": run.rows_total, "progress": progress, "dir": out_dir / "pareto", "run_dir": out_dir,
+            "run": run, "by": by, "conditions": conditions, "max_bound": max_bound, "x": x, "y": y, "panel": panel}
+
+
+def write(r: dict) -> dict:
+    """Write ``analyse``'s report into ``DIR/pareto``: ``summary.csv``, ``front.csv``, the figure,
+    ``answer.csv`` and ``answer.md``, each atomically."""
+    from skinjax.sweeps import runner
+
+    dest = runner.check_writable(r["dir"], "DIR")
+    x, y = r["x"], r["y"]
+    runner.atomic_write_text(r["summary"].to_csv(index=False), dest / "summary.csv")
+    runner.atomic_write_text(r["front"].sort_values(x).to_csv(index=False), dest / "front.csv")
+    plot(r["summary"], r["fronts"], x, y, r["panel"], dest / f"front_{x}_{y}.png")
+    runner.atomic_write_text(r["answer"].to_csv(index=False), dest / "answer.csv")
+    runner.atomic_write_text(answer_markdown(r["run_dir"], r["answer"], r["rows_done"], x, y, r["progress"],
+                                             r["max_bound"]), dest / "answer.md")
+    return r
+
+
+def report(out_dir, **kw) -> dict:
+    """``skinjax pareto``: ``analyse`` (every check), then ``write``."""
+    return write(analyse(out_dir, **kw))
+
+
+def setting_rows(r: dict, key: dict) -> pd.DataFrame:
+    """The rows of one setting of ``analyse``'s run (``key``: column -> value), read a chunk at a time."""
+    parts = []
+    for rows in r["run"].frames():
+        sel = np.ones(len(rows), bool)
+        for c, v in key.items():
+            sel &= (rows[c] == v).to_numpy()
+        parts.append(rows[sel])
+    return pd.concat(parts, ignore_index=True)
+
+
+def _schema(path) -> list[str]:
+    import pyarrow.parquet as pq
+
+    return pq.read_schema(path).names
+
+
+def _grid_frames(path, columns: list[str]):
+    """The grid's ``columns`` (those it has), one row group at a time."""
+    import pyarrow.parquet as pq
+
+    f = pq.ParquetFile(path)
+    cols = [c for c in columns if c in f.schema_arrow.names]
+    for i in range(f.num_row_groups):
+        yield f.read_row_group(i, columns=cols).to_pandas()
 
 
 def safe_settings(summary: pd.DataFrame, max_bound: float | None = None) -> pd.DataFrame:
@@ -229,34 +437,41 @@ def safe_settings(summary: pd.DataFrame, max_bound: float | None = None) -> pd.D
 def answer(summary: pd.DataFrame, conditions: list[str], max_bound: float | None = None) -> pd.DataFrame:
     """Per condition (e.g. body region): the most productive safe setting (``safe_settings``),
     beside the most productive such UNIFORM setting and the ratio of their tasks per hour; with
-    the contacts behind each verdict and the bound."""
+    the contacts behind each verdict and the bound. One group-by, no Python per setting."""
     safe = safe_settings(summary, max_bound)
-    groups = safe.groupby(conditions, sort=True) if conditions else [((), safe)]
-    out = []
-    for key, g in groups:
-        if g.empty:  # no safe setting (and no condition to group by): nothing to answer
-            continue
-        key = key if isinstance(key, tuple) else (key,)
-        best = g.loc[g["tasks_per_hour"].idxmax()]
-        uni = g[g["policy"] == "uniform"] if "policy" in g else g.iloc[:0]
-        ub = uni.loc[uni["tasks_per_hour"].idxmax()] if len(uni) else None
-        row = dict(zip(conditions, key))
-        row.update({f"best_{c}": best[c] for c in ("policy", "reaction", "v_max_m_s") if c in best})
-        row.update(best_tasks_per_hour=best["tasks_per_hour"], best_tasks_per_hour_lo=best["tasks_per_hour_lo"],
-                   best_contacts=int(best["contacts"]), best_over=int(best["over"]),
-                   best_over_limit_bound_pct=best["over_limit_bound_pct"],
-                   best_peak_over_limit_max=best["peak_over_limit_max"],
-                   uniform_v_max_m_s=ub["v_max_m_s"] if ub is not None and "v_max_m_s" in ub else np.nan,
-                   uniform_tasks_per_hour=ub["tasks_per_hour"] if ub is not None else np.nan)
-        row["gain_over_uniform"] = row["best_tasks_per_hour"] / row["uniform_tasks_per_hour"]
-        out.append(row)
-    return pd.DataFrame(out)
+    if safe.empty:
+        return pd.DataFrame()
+    key = conditions or None
+    pick = lambda s: s.loc[s.groupby(conditions, sort=True)["tasks_per_hour"].idxmax()] if key else \
+        s.loc[[s["tasks_per_hour"].idxmax()]]
+    best = pick(safe)
+    uni = safe[safe["policy"] == "uniform"] if "policy" in safe else safe.iloc[:0]
+    out = best[conditions].reset_index(drop=True)
+    for c in ("policy", "reaction", "v_max_m_s"):
+        if c in best:
+            out[f"best_{c}"] = best[c].to_numpy()
+    out["best_tasks_per_hour"] = best["tasks_per_hour"].to_numpy()
+    out["best_tasks_per_hour_lo"] = best["tasks_per_hour_lo"].to_numpy()
+    out["best_contacts"] = best["contacts"].to_numpy(np.int64)
+    out["best_over"] = best["over"].to_numpy(np.int64)
+    out["best_over_limit_bound_pct"] = best["over_limit_bound_pct"].to_numpy()
+    out["best_peak_over_limit_max"] = best["peak_over_limit_max"].to_numpy()
+    ub = pick(uni) if len(uni) else uni
+    if conditions:
+        ub = out[conditions].merge(ub, on=conditions, how="left")
+    else:
+        ub = ub.reset_index(drop=True).reindex(range(len(out)))
+    out["uniform_v_max_m_s"] = ub["v_max_m_s"].to_numpy() if "v_max_m_s" in ub else np.nan
+    out["uniform_tasks_per_hour"] = ub["tasks_per_hour"].to_numpy() if "tasks_per_hour" in ub else np.nan
+    out["gain_over_uniform"] = out["best_tasks_per_hour"] / out["uniform_tasks_per_hour"]
+    return out
 
 
 def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, progress: str | None = None,
                     max_bound: float | None = None) -> str:
-    """The answer table with what produced it (spec, command, wall time, device) from provenance;
-    ``progress``: how much of an unfinished run it covers (``Run.progress``)."""
+    """The answer table with what produced it (spec, command, wall time, device) from provenance,
+    and per choice the contacts it rests on and the best bound they allow; ``progress``: how much of
+    an unfinished run it covers (``Run.progress``)."""
     import glob
     import json
     import pathlib
@@ -266,10 +481,11 @@ def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, pro
     lines = [f"# {pathlib.Path(out_dir).name}: the most productive safe setting per condition", ""]
     for p in provs:
         dev = p.get("device", {})
+        st = (p.get("backend_options") or {}).get("stepping")
         lines.append(f"- `{p.get('command', 'skinjax sweep')}`: {p.get('rows')} rollouts, shard {p.get('shard')},"
                      f" wall {p.get('wall_s', '?')} s on {dev.get('kind')} ({dev.get('platform')}, "
-                     f"{dev.get('cpu_count')} CPU cores), {p.get('backend')} backend,"
-                     f" git {str(p.get('git_revision'))[:10]}")
+                     f"{dev.get('cpu_count')} CPU cores), {p.get('backend')} backend"
+                     + (f", {st} stepping" if st else "") + f", git {str(p.get('git_revision'))[:10]}")
     if progress:
         lines.append(f"- **Partial run**: {progress} done; the answer covers those only.")
     lines += [f"- {n_rows} rollouts read; settings compared on {x} vs {y}; scenarios and repetitions averaged.",
@@ -278,8 +494,18 @@ def answer_markdown(out_dir, ans: pd.DataFrame, n_rows: int, x: str, y: str, pro
                f"- Safe: the 95 % upper bound (Clopper-Pearson) on the probability that a contact's peak "
                f"tissue-spring force exceeds its ISO/TS 15066 limit is at most {100 * max_bound:g} %."),
               "- `best_contacts`: the contacts behind the verdict; `best_over_limit_bound_pct`: the 95 % upper "
-              "bound on P(over the limit) from them (0 of n gives about 300/n %).", ""]
+              "bound on P(over the limit) from them (0 of n gives 1 - 0.05^(1/n), about 300/n %).", ""]
     if len(ans):
+        conds = [c for c in ans.columns if not c.startswith(("best_", "uniform_", "gain_"))]
+        for r in ans.itertuples(index=False):
+            d = r._asdict()
+            what = ", ".join(f"{c} = {d[c]}" for c in conds) or "all settings"
+            n = int(d["best_contacts"])
+            lines.append(f"- {what}: the choice rests on {n} contacts, {int(d['best_over'])} over the limit; "
+                         f"95 % bound {d['best_over_limit_bound_pct']:.3g} % (the best {n} contacts allow: "
+                         f"{100 * float(best_bound(n)):.3g} %)" + (" - fewer than 30 contacts: not a safety "
+                                                                   "claim" if n < 30 else ""))
+        lines.append("")
         lines.append("| " + " | ".join(ans.columns) + " |")
         lines.append("|" + "---|" * len(ans.columns))
         fmt = lambda v: f"{v:.3g}" if isinstance(v, float) else str(v)

@@ -353,10 +353,20 @@ class Run:
     chunks_total: int
     rows_total: int
     missing: list[int]
+    paths: tuple[pathlib.Path, ...] = ()  # the finished chunk files, in frame order
+    rows_in: int = 0  # rows of the finished chunks (from their footers)
 
     @property
     def rows_done(self) -> int:
-        return len(self.rows)
+        return self.rows_in if self.rows is None else len(self.rows)
+
+    def frames(self):
+        """The finished chunks' rows, one frame at a time (``read_run(lazy=True)``: nothing held)."""
+        if self.rows is not None:
+            yield self.rows
+            return
+        for p in self.paths:
+            yield _read_chunk(p, "DIR")
 
     @property
     def complete(self) -> bool:
@@ -366,11 +376,12 @@ class Run:
         return (f"{self.chunks_done}/{self.chunks_total} chunks, {self.rows_done}/{self.rows_total} rows")
 
 
-def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> Run:
+def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",), lazy: bool = False) -> Run:
     """A run directory's finished chunks (or its ``rollouts.parquet`` alone, a finished run kept
     without them), each checked first from its footer: readable, with the grid's columns, the
     result columns ``needs`` and every column another chunk has, and its chunk's count of rows.
-    A damaged, empty or foreign file is refused (``InputError`` naming it), never mixed in."""
+    A damaged, empty or foreign file is refused (``InputError`` naming it), never mixed in.
+    ``lazy``: the rows are not read here; ``Run.frames`` reads them a chunk at a time."""
     import pyarrow.parquet as pq
 
     out_dir = pathlib.Path(out_dir)
@@ -391,6 +402,8 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> 
     whole = out_dir / "rollouts.parquet"
     if not found and whole.exists():  # a finished run kept without its chunks (results/sweeps/)
         check_chunks([whole], columns, n_rows, max(n_rows, 1), "DIR")
+        if lazy:
+            return Run(None, 1, 1, n_rows, [], (whole,), n_rows)
         rows = _read_chunk(whole, "DIR")
         return Run(rows, 1, 1, n_rows, [])
     if not found:
@@ -410,9 +423,13 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",)) -> 
             raise InputError("DIR", f"{done[0][0]} and {path} have different columns ({odd[:3]} in one only; another "
                                     "run or an older skinjax wrote one of them); delete that one and rerun to "
                                     "recompute it")
+    missing = [c for c, h in enumerate(have) if h is None]
+    if lazy:
+        n_in = sum(_chunk_rows(c, n_rows, size) for c, h in enumerate(have) if h is not None)
+        return Run(None, len(done), len(paths), n_rows, missing, tuple(p for p, _ in done), n_in)
     done = [p for p, _ in done]
     rows = pd.concat([_read_chunk(p, "DIR") for p in done], ignore_index=True)
-    return Run(rows, len(done), len(paths), n_rows, [c for c, h in enumerate(have) if h is None])
+    return Run(rows, len(done), len(paths), n_rows, missing)
 
 
 def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:

@@ -66,7 +66,7 @@ def export(rep: dict, path: str, condition: str | None = None) -> dict:
     from skinjax.files import check_file
 
     dest = check_file(path, "--export", (".toml",))
-    ans, rows, by = rep["answer"], rep["rows"], rep["by"]
+    ans, by = rep["answer"], rep["by"]
     if not len(ans):
         raise InputError("--export", "no setting is safe in this run: nothing to export")
     want = _condition(condition)
@@ -81,10 +81,7 @@ def export(rep: dict, path: str, condition: str | None = None) -> dict:
     a = pick.iloc[0]
     key = {c: a[c] for c in by if c in ans}  # the condition
     key.update({c: a[f"best_{c}"] for c in ("policy", "reaction", "v_max_m_s") if f"best_{c}" in a})
-    sel = np.ones(len(rows), bool)
-    for c, v in key.items():
-        sel &= (rows[c] == v).to_numpy()
-    mine = rows[sel]
+    mine = pareto.setting_rows(rep, key)  # its rows, read a chunk at a time
     setting = {}
     for name in P.COLUMNS:
         if name in NOT_SETTING or name not in mine:
