@@ -1,7 +1,8 @@
-"""Command line: ``skinjax thresholds | model-path | params | simulate | run | serve | reproduce | sweep | pareto |
-verify | optimize``.
+"""Command line: skinjax model-path | robot | thresholds | params | simulate | run | serve | sweep | pareto |
+verify | optimize | reproduce | check (README.md; docs/guide.md).
 
-Bad input ends with one line ``skinjax: error: <field>: <reason>`` and exit code 2.
+Bad input ends with one line "skinjax: error: <field>: <reason>" and exit code 2, before anything is
+written.
 """
 from __future__ import annotations
 
@@ -246,6 +247,22 @@ def cmd_pareto(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    """Verify the parquet files of a run directory or a tree of them (results/): each page's checksum
+    and its rows' digest (docs/method.md §16.3); exit 1 if any is damaged."""
+    from skinjax.sweeps import runner
+
+    r = runner.check_tree(args.dir)
+    for path, why in r.damaged:
+        print(f"damaged: {path} ({why}); delete it and rerun to recompute it")
+    for path in r.unverified:
+        print(f"no digest: {path} (an older skinjax or another program wrote it: read through, not verified)")
+    runner.say_removed(r.temps, args.dir)
+    print(f"checked {r.files} parquet files in {args.dir}: {len(r.damaged)} damaged, {len(r.unverified)} without a "
+          f"digest, {r.files - len(r.unverified) - sum(p.suffix == '.parquet' for p, _ in r.damaged)} verified")
+    return 1 if r.damaged else 0
+
+
 def cmd_verify(args) -> int:
     from tqdm.auto import tqdm
 
@@ -292,7 +309,7 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--scenario", required=True,
                     help="PHASE:PART, PHASE a segment of the task (the UR10e's: +y,-z,-x); PART upper,lower,hand; "
                     "or none")
-    sp.add_argument("--reps", type=int, default=1)
+    sp.add_argument("--reps", type=int, default=1, help="repetitions of the scenario (default 1)")
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sp.add_argument("--out", default=None, help="write every rollout to FILE.parquet or FILE.csv")
     sp.add_argument("--v-max", type=float, default=D.V_MAX_M_S, help="TCP speed, m/s")
@@ -303,9 +320,9 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k, m_H and the limits)")
     sp.add_argument("--contact-type", default=D.CONTACT_TYPE,
                     help="transient (a free body part) | quasi_static (clamped against a fixed support)")
-    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--seed", type=int, default=0, help="first seed (trigger point, skin noise; default 0)")
     sp.add_argument("--max-time", type=float, default=D.MAX_TIME_S, help="s of simulated time per rollout")
-    sp.add_argument("--paper-compat", action="store_true")
+    sp.add_argument("--paper-compat", action="store_true", help="the authors' UR10e and quirks (docs/method.md §14)")
     sp.add_argument("--robot", default="nominal", help="nominal (the UR10e, default) | iiwa14 (KUKA LBR iiwa 14, "
                     "joint-torque sensing: docs/method.md §15.5) | FILE.toml (a robot description)")
     sp.add_argument("--task", default="", help="FILE.toml: the task's waypoints (default: the robot's own; "
@@ -314,8 +331,10 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
 
 
 def _run_arguments(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument("--policy", default="effective_mass", help="uniform | body_parts | link_velocity | effective_mass")
-    sp.add_argument("--reaction", default="stop", help="stop | avoid")
+    # a flag a setting file also sets defaults to None (not given): beside --config it is refused
+    sp.add_argument("--policy", default=None, help="uniform | body_parts | link_velocity | effective_mass "
+                    "(default effective_mass)")
+    sp.add_argument("--reaction", default=None, help="stop (default) | avoid | decide (docs/method.md §15.4)")
     sp.add_argument("--scenario", default="-x:hand", help="PHASE:PART, PHASE in +y,-z,-x; PART in upper,lower,hand; "
                     "or none (default -x:hand)")
     sp.add_argument("--speed", type=_num, default=D.RUN_SPEED,
@@ -328,14 +347,17 @@ def _run_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--record-size", default="{}x{}".format(*D.RECORD_SIZE_PX), help="WIDTHxHEIGHT in pixels")
     sp.add_argument("--quiet", action="store_true", help="no status line")
     sp.add_argument("--rep", type=int, default=0, help="repetition (seeds the trigger point and the skin noise)")
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--v-max", type=_num, default=D.V_MAX_M_S, help="TCP speed, m/s")
-    sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help="kg")
-    sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help="body-part spring, N/m")
-    sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help="policy force limit, N")
-    sp.add_argument("--region", default="", help="ISO/TS 15066 body region (sets k, m_H and the limits)")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the rollout (default 0)")
+    sp.add_argument("--v-max", type=_num, default=None, help=f"TCP speed, m/s (default {D.V_MAX_M_S:g})")
+    sp.add_argument("--human-mass", type=_num, default=None, help=f"kg (default {D.HUMAN_MASS_KG:g})")
+    sp.add_argument("--stiffness", type=_num, default=None, help=f"body-part spring, N/m (default {D.STIFFNESS_N_M:g})")
+    sp.add_argument("--force-limit", type=_num, default=None,
+                    help=f"policy force limit, N (default {D.FORCE_LIMIT_N:g})")
+    sp.add_argument("--region", default=None,
+                    help="ISO/TS 15066 body region (sets k, m_H and the limits; default none)")
     sp.add_argument("--max-time", type=_num, default=D.MAX_TIME_S, help="s of simulated time")
-    sp.add_argument("--paper-compat", action="store_true")
+    sp.add_argument("--paper-compat", action="store_true", default=None,
+                    help="the authors' UR10e and quirks (docs/method.md §14)")
     sp.add_argument("--config", default=None,
                     help="SETTING.toml (skinjax pareto --export): the rollout runs that setting (policy, reaction, "
                     "speed, levels, thresholds, region, robot); the trace adds each pad's pressure threshold")
@@ -354,16 +376,18 @@ def _serve_arguments(sp: argparse.ArgumentParser) -> None:
                     help=f"output rate, Hz (default {D.SERVE_RATE_HZ:g}); the watchdog allows "
                          f"{D.WATCHDOG_PERIODS} periods")
     sp.add_argument("--per-message", action="store_true", help="also answer every fresh message at once")
-    sp.add_argument("--policy", default="effective_mass", help="a registered policy (docs/method.md §5): uniform | "
+    # a flag a setting file also sets defaults to None (not given): beside --config it is refused
+    sp.add_argument("--policy", default=None, help="a registered policy (docs/method.md §5): uniform | "
                     "body_parts | link_velocity | effective_mass (default) | one a module registers")
-    sp.add_argument("--robot", default="nominal", help="nominal (the UR10e, default) | iiwa14 | FILE.toml "
+    sp.add_argument("--robot", default=None, help="nominal (the UR10e, default) | iiwa14 | FILE.toml "
                     "(a robot description, docs/method.md §15.1)")
-    sp.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
-    sp.add_argument("--stiffness", type=_num, default=D.STIFFNESS_N_M, help=f"N/m (default {D.STIFFNESS_N_M:g})")
-    sp.add_argument("--force-limit", type=_num, default=D.FORCE_LIMIT_N, help=f"N (default {D.FORCE_LIMIT_N:g})")
+    sp.add_argument("--human-mass", type=_num, default=None, help=f"kg (default {D.HUMAN_MASS_KG})")
+    sp.add_argument("--stiffness", type=_num, default=None, help=f"N/m (default {D.STIFFNESS_N_M:g})")
+    sp.add_argument("--force-limit", type=_num, default=None, help=f"N (default {D.FORCE_LIMIT_N:g})")
     sp.add_argument("--mass-set", default=None, help="one of the robot's mass sets (default its first: the "
                     "UR10e's paper; or ur)")
-    sp.add_argument("--paper-compat", action="store_true", help="the authors' UR10e and quirks (robot nominal)")
+    sp.add_argument("--paper-compat", action="store_true", default=None,
+                    help="the authors' UR10e and quirks (robot nominal)")
     sp.add_argument("--stamp-max-age", type=_num, default=None,
                     help="s: also refuse messages whose epoch stamp (ROS) is older than this on the host clock")
     sp.add_argument("--max-bytes", type=int, default=D.MAX_MESSAGE_BYTES, help="largest datagram or line")
@@ -382,13 +406,16 @@ def _reproduce_arguments(sp: argparse.ArgumentParser) -> None:
                     help=f"repetitions per scenario (paper: {DEFAULT_REPS}; --study sensitivity: 100 per mode)")
     sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     sp.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
-    sp.add_argument("--out", default=None, help=f"output directory (default {DEFAULT_OUT}, or {DEFAULT_OUT}-compat)")
+    from skinjax.paper.study import DEFAULT_OUT as STUDY_OUT
+
+    sp.add_argument("--out", default=None, help=f"output directory (default {DEFAULT_OUT}, {DEFAULT_OUT}-compat or, "
+                    f"with --study, {STUDY_OUT}; the committed results/ is written only when --out names it)")
     sp.add_argument("--scenarios", default="all", help="comma-separated PHASE:PART subset (default all 9)")
     sp.add_argument("--policies", default="all", help="comma-separated subset (default all 4)")
     sp.add_argument("--chunk-size", type=int, default=0, help="rollouts per resumable chunk (default: backend's)")
-    sp.add_argument("--no-figures", action="store_true")
+    sp.add_argument("--no-figures", action="store_true", help="write the tables and report, no figures")
     sp.add_argument("--beside", default=None, help=f"with --paper-compat: a default run whose tables join the report "
-                    f"(default {DEFAULT_OUT} when it holds a finished run)")
+                    f"(default: a finished paper run beside --out, else {DEFAULT_OUT})")
     sp.add_argument("--study", default=None, help="sensitivity: the successor paper's stop-or-continue study "
                     "(docs/method.md §15.6), both robots")
     sp.add_argument("--robots", default="all", help="with --study: comma-separated nominal,iiwa14 (default all)")
@@ -405,11 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     rb = sub.add_parser("robot", help="check a robot description (built-in key or TOML file) and print it")
     rb.add_argument("robot", nargs="?", default="nominal", help="nominal (UR10e) | authors | iiwa14 | FILE.toml")
-    rb.add_argument("--json", action="store_true")
+    rb.add_argument("--json", action="store_true", help="one JSON object instead of lines")
     rb.set_defaults(fn=cmd_robot)
 
     th = sub.add_parser("thresholds", help="per-pad thresholds for one robot state")
-    th.add_argument("--policy", required=True)
+    th.add_argument("--policy", required=True,
+                    help="uniform | body_parts | link_velocity | effective_mass | one a module registers")
     th.add_argument("--q", required=True, help="joint angles, rad, comma-separated (6 on the UR10e)")
     th.add_argument("--qd", required=True, help="joint velocities, rad/s, comma-separated")
     th.add_argument("--human-mass", type=_num, default=D.HUMAN_MASS_KG, help=f"kg (default {D.HUMAN_MASS_KG})")
@@ -419,11 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "paper | ur)")
     th.add_argument("--robot", default="nominal", help="nominal (the UR10e) | iiwa14 | FILE.toml")
     th.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
-    th.add_argument("--json", action="store_true")
+    th.add_argument("--json", action="store_true", help="a JSON list of the pads instead of a table")
     th.set_defaults(fn=cmd_thresholds)
 
     pa = sub.add_parser("params", help="the parameter columns a sweep can vary: units, defaults, ranges")
-    pa.add_argument("--json", action="store_true")
+    pa.add_argument("--json", action="store_true", help="a JSON list of the columns instead of a table")
     pa.add_argument("--robot", default="nominal", help="the robot whose scenarios to list: a name or FILE.toml")
     pa.add_argument("--task", default="", help="FILE.toml: another task (default: the robot's own)")
     pa.set_defaults(fn=cmd_params)
@@ -455,7 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.set_defaults(fn=cmd_sweep)
 
     pr = sub.add_parser("pareto", help="productivity-safety summaries and fronts of a sweep directory")
-    pr.add_argument("dir")
+    pr.add_argument("dir", help="a sweep's output directory (skinjax sweep; default runs/<spec name>); "
+                    "the report goes to DIR/pareto")
     pr.add_argument("--by", default=None, help="comma-separated setting columns (default: those that vary)")
     pr.add_argument("--x", default="tasks_per_hour", help="productivity measure (default tasks_per_hour)")
     pr.add_argument("--y", default="over_limit_pct", help="safety measure (default over_limit_pct)")
@@ -465,7 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "instead of none seen")
     pr.add_argument("--export", default=None, help="write the most productive safe setting to SETTING.toml")
     pr.add_argument("--condition", default=None,
-                    help="with --export: which condition's setting, COLUMN=VALUE[,...] (default: the first)")
+                    help="with --export: which condition's setting, COLUMN=VALUE[,...], e.g. region=hand_fingers; "
+                    "needed when the run has several conditions")
     pr.add_argument("--partial", action="store_true",
                     help="summarize a run whose chunks are not all done (refused without it); says how partial")
     pr.set_defaults(fn=cmd_pareto)
@@ -487,6 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="fresh contacts each of the found and the best anchor setting is verified on "
                     "(default twice the coverage set)")
     op.set_defaults(fn=cmd_optimize)
+    ck = sub.add_parser("check", help="verify a run directory's (or results/'s) parquet files: page checksums and "
+                        "row digests; exit 1 if any is damaged")
+    ck.add_argument("dir", help="a run directory, a tree of them (results/) or one .parquet file")
+    ck.set_defaults(fn=cmd_check)
     _reproduce_arguments(sub.add_parser("reproduce", help="the paper's experiment, side by side"))
     return p
 

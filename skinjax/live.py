@@ -253,7 +253,8 @@ class LastLevels:
         self.levels = np.asarray(v.cs.thresholds.levels)[slot].astype(np.int64)
 
 
-# what a setting file fixes in ``run`` (flag, its default): given beside --config, refused
+# what a setting file fixes in ``run`` (flag, its default); each flag defaults to None (not given):
+# given beside --config, even at its default, it is refused
 RUN_SETTING_FLAGS = (("policy", "effective_mass"), ("reaction", "stop"), ("v_max", D.V_MAX_M_S),
                      ("human_mass", D.HUMAN_MASS_KG), ("stiffness", D.STIFFNESS_N_M),
                      ("force_limit", D.FORCE_LIMIT_N), ("region", ""), ("paper_compat", False))
@@ -269,7 +270,7 @@ def setting_rollout(args):
     from skinjax.sweeps import setting
 
     s, _, thresholds_n = setting.for_live(args.config, args, RUN_SETTING_FLAGS)
-    if args.scenario not in s.scenarios:
+    if s.scenarios and args.scenario not in s.scenarios:  # a file without [claim] names none
         print(f"skinjax run: note: {args.scenario!r} is not among the scenarios the setting was chosen on "
               f"({', '.join(s.scenarios)})", file=sys.stderr)
     df = pd.DataFrame({"scenario": [args.scenario], "seed": [args.seed], "rep": [args.rep]})
@@ -305,6 +306,9 @@ def main(args) -> int:
         df, sim, thresholds_n = setting_rollout(args)
         cfg = SimConfig(max_time_s=args.max_time, **sim)
     else:
+        from skinjax.sweeps import setting
+
+        setting.fill_defaults(args, RUN_SETTING_FLAGS)
         df = P.grid(policy=args.policy, reaction=args.reaction, scenario=args.scenario, v_max_m_s=args.v_max,
                     human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness, force_limit_n=args.force_limit,
                     region=args.region, seed=args.seed, rep=args.rep)

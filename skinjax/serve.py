@@ -762,9 +762,11 @@ def replay(loop: Loop, df, speed: float = 1.0) -> dict:
 
 
 # ----------------------------------------------------------------------------- command
+# what a setting file fixes in ``serve`` (flag, its column or None for the file's [sim], its default); each
+# flag defaults to None (not given): given beside --config, even at its default, it is refused
 SETTING_FLAGS = (("policy", "policy", "effective_mass"), ("human_mass", "human_mass_kg", D.HUMAN_MASS_KG),
                  ("stiffness", "stiffness_n_m", D.STIFFNESS_N_M), ("force_limit", "force_limit_n", D.FORCE_LIMIT_N),
-                 ("robot", None, "nominal"))
+                 ("robot", None, "nominal"), ("mass_set", None, None), ("paper_compat", None, False))
 
 
 def apply_setting(args) -> tuple[np.ndarray, tuple[int, int, int], tuple[float, float, float]]:
@@ -777,17 +779,35 @@ def apply_setting(args) -> tuple[np.ndarray, tuple[int, int, int], tuple[float, 
 
     s, v, thresholds_n = setting.for_live(args.config, args, [(flag, default) for flag, _, default in SETTING_FLAGS])
     for flag, col, default in SETTING_FLAGS:
-        setattr(args, flag, s.sim.get("robot", default) if col is None else v[col])
+        setattr(args, flag, s.sim.get(flag, default) if col is None else v[col])
     return (thresholds_n, (int(v["upper_arm_level"]), int(v["lower_arm_level"]), int(v["hand_level"])),
             tuple(float(v[c]) for c in P.PART_FORCE_LIMITS))
 
 
+def start_line(args, est, levels, part_limits) -> str:
+    """What ``serve`` serves, in one line: the policy, robot, limits and setting file."""
+    parts = ", ".join(f"{name} {'-' if math.isnan(f) else f'{f:g} N'}"
+                      for name, f in zip(("upper_arm", "lower_arm", "hand"), part_limits))
+    return (f"skinjax serve: policy {args.policy}, robot {est.meta.robot} ({est.n_joints} joints"
+            f"{', mass set ' + args.mass_set if args.mass_set else ''}{', paper-compat' if args.paper_compat else ''}),"
+            f" force limit {args.force_limit:g} N (per part: {parts}), human mass {args.human_mass:g} kg,"
+            f" stiffness {args.stiffness:g} N/m, levels upper/lower/hand {'/'.join(str(x) for x in levels)},"
+            f" setting {getattr(args, 'config', None) or 'none (flags and defaults)'}")
+
+
+class OutputClosed(Exception):
+    """stdout's reader went away (a broken pipe): ``serve`` stops as at the end of its input."""
+
+
 def main(args) -> int:
     from skinjax import policies, realtime
+    from skinjax.sweeps import setting
 
     thresholds_n, levels, part_limits = None, D.BODY_PART_LEVELS, (float("nan"),) * 3
     if getattr(args, "config", None):
         thresholds_n, levels, part_limits = apply_setting(args)
+    else:
+        setting.fill_defaults(args, [(flag, default) for flag, _, default in SETTING_FLAGS])
     policies.get(args.policy)  # an unregistered policy: InputError("policy", ...) before anything opens
     sources = [n for n in ("stdin", "udp", "rtde", "replay") if getattr(args, n) not in (None, False)]
     if len(sources) != 1:
@@ -832,10 +852,15 @@ def main(args) -> int:
         write = sys.stdout.write
 
         def emit(line: str) -> None:
-            write(line + "\n")
-            sys.stdout.flush()
+            try:
+                write(line + "\n")
+                sys.stdout.flush()
+            except BrokenPipeError:  # its reader ended (`| head`): stop, and still report (stderr)
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the last line, exit: no error
+                raise OutputClosed from None
 
     est.update(est.start_pose_rad, np.zeros(est.n_joints))  # one-time costs (the jitted path compiles) first
+    print(start_line(args, est, levels, part_limits), file=sys.stderr, flush=True)
     # the heap so far (JAX, MuJoCo, pandas: ~10^6 objects) out of the collector's reach: a full
     # collection walking it would stall a reply for milliseconds; what the loop allocates is still collected
     gc.collect()
@@ -849,8 +874,11 @@ def main(args) -> int:
         source = RtdeSource(args.rtde, args.rtde_frequency)
     loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
                 max_bytes=args.max_bytes, pad_thresholds_n=thresholds_n)
-    if df is not None:
-        replay(loop, df, speed=args.speed)
-    else:
-        run_loop(loop, source)
+    try:
+        if df is not None:
+            replay(loop, df, speed=args.speed)
+        else:
+            run_loop(loop, source)
+    except OutputClosed:  # the loop has stopped (run_loop closed its source): its stop line and counts
+        loop.finish(loop.clock(), "stdout closed")
     return 0

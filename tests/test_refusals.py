@@ -176,3 +176,114 @@ def test_an_empty_sweep_spec_is_refused(capsys, tmp_path):
     spec.write_text("# nothing yet\n")
     line = refused(capsys, str(spec), "sweep", str(spec), "--out", str(tmp_path / "o"), "--dry-run")
     assert "empty" in line and not (tmp_path / "o").exists()
+
+
+# ----------------------------------------------------------------------------- every refusal before any write
+# A finished two-region run (16 rollouts in 2 chunks of 8), its pareto report and an exported setting,
+# made once; each refusal below runs in a fresh copy of it, which must be byte-identical afterwards
+# (same files, same bytes, same modification times: nothing written, created or rewritten).
+TWO_REGIONS = """name = "two_regions"
+reps = 2
+
+[axes]
+policy = ["uniform", "effective_mass"]
+v_max_m_s = [0.25, 0.75]
+region = ["hand_fingers", "lower_arm_wrist"]
+
+[fixed]
+reaction = "stop"
+scenario = "-x:hand"
+"""
+
+
+def _content(d: pathlib.Path) -> dict:
+    import hashlib
+
+    return {str(p.relative_to(d)): (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir",
+                                    p.stat().st_mtime_ns) for p in sorted(d.rglob("*"))}
+
+
+@pytest.fixture(scope="module")
+def run_template(tmp_path_factory):
+    from skinjax.sweeps import sweep
+
+    base = tmp_path_factory.mktemp("refusals")
+    (base / "two_regions.toml").write_text(TWO_REGIONS)
+    run = base / "run"
+    sweep.run(str(base / "two_regions.toml"), out=str(run), chunk_size=8, options={"stepping": "adaptive"})
+    assert main(["pareto", str(run), "--export", str(run / "setting.toml"), "--condition",
+                 "region=hand_fingers"]) == 0
+    return run
+
+
+D = "{D}"  # the copy of the run directory
+REFUSALS = [  # (command, the field its one line names, words the line must hold)
+    (["pareto", D, "--max-bound", "30"], "--max-bound", ["(0, 1)", "30"]),
+    (["pareto", D, "--max-bound", "0"], "--max-bound", []),
+    (["pareto", D, "--export", D + "/hand.toml", "--condition", "region=hand"], "--condition",
+     ["'hand'", "hand_fingers", "lower_arm_wrist"]),
+    (["pareto", D, "--export", D + "/hand.toml", "--condition", "colour=red"], "--condition", ["region"]),
+    (["pareto", D, "--export", D + "/hand.toml", "--condition", "region"], "--condition", ["COLUMN=VALUE"]),
+    (["pareto", D, "--export", D + "/hand.toml"], "--condition", ["hand_fingers", "lower_arm_wrist"]),
+    (["pareto", D, "--export", D + "/hand.csv", "--condition", "region=hand_fingers"], "--export", []),
+    (["pareto", D, "--export", D + "/pareto", "--condition", "region=hand_fingers"], "--export", []),
+    (["pareto", D, "--condition", "region=hand_fingers"], "--condition", ["--export"]),
+    (["pareto", D, "--x", "bogus"], "--x", ["tasks_per_hour"]),
+    (["pareto", D, "--by", "colour"], "--by", ["colour"]),
+    (["pareto", D, "--panel", "colour"], "--panel", []),
+    (["pareto", D + "/nowhere"], "DIR", []),
+    (["verify", D + "/setting.toml", "--contacts", "0"], "--contacts", []),
+    (["verify", D + "/setting.toml", "--out", D + "/verify.csv"], "--out", []),
+    (["verify", D + "/setting.toml", "--out", D + "/pareto"], "--out", []),
+    (["verify", D + "/nowhere.toml"], "SETTING", ["nowhere.toml"]),
+    (["verify", D + "/spec.toml"], "setting", []),
+    (["serve", "--config", D + "/setting.toml", "--policy", "effective_mass", "--stdin"], "--policy",
+     ["--config"]),
+    (["serve", "--config", D + "/setting.toml", "--human-mass", "5.6", "--stdin"], "--human-mass", []),
+    (["serve", "--config", D + "/setting.toml", "--force-limit", "280", "--stdin"], "--force-limit", []),
+    (["serve", "--config", D + "/setting.toml", "--robot", "nominal", "--stdin"], "--robot", []),
+    (["serve", "--config", D + "/nowhere.toml", "--stdin"], "--config", ["nowhere.toml"]),
+    (["serve", "--config", D + "/setting.toml"], "input", ["--stdin"]),
+    (["serve", "--stdin", "--rate", "0"], "--rate", []),
+    (["serve", "--replay", D + "/spec.toml"], "--replay", []),
+    (["serve", "--stdin", "--policy", "bogus"], "policy", []),
+    (["run", "--config", D + "/setting.toml", "--policy", "effective_mass", "--speed", "0", "--quiet"], "--policy",
+     ["--config"]),
+    (["run", "--config", D + "/setting.toml", "--reaction", "stop", "--speed", "0", "--quiet"], "--reaction", []),
+    (["run", "--config", D + "/setting.toml", "--paper-compat", "--speed", "0", "--quiet"], "--paper-compat", []),
+    (["run", "--config", D + "/nowhere.toml", "--speed", "0", "--quiet"], "--config", ["nowhere.toml"]),
+    (["run", "--speed", "0", "--quiet", "--trace", D + "/pareto"], "--trace", ["directory"]),
+    (["run", "--speed", "0", "--quiet", "--trace", D + "/trace.txt"], "--trace", []),
+    (["run", "--speed", "-1"], "--speed", []),
+    (["sweep", D + "/spec.toml", "--out", D, "--chunk-size", "4"], "--chunk-size", ["chunks of 8", "not 4"]),
+    (["sweep", D + "/spec.toml", "--out", D, "--chunk-size", "0"], "--chunk-size", []),
+    (["sweep", D + "/spec.toml", "--out", D, "--backend", "bogus"], "--backend", []),
+    (["sweep", "examples/tiny.toml", "--out", D], "--out", ["different"]),
+    (["sweep", D + "/nowhere.toml", "--out", D], None, []),
+    (["optimize", "examples/optimize_hand.toml", "--out", D], "--out", []),
+    (["optimize", "examples/optimize_hand.toml", "--out", D + "/opt", "--verify-contacts", "0"],
+     "--verify-contacts", []),
+    (["optimize", "examples/optimize_hand.toml", "--out", D + "/opt", "--backend", "bogus"], "--backend",
+     ["mujoco", "mjx"]),
+    (["optimize", D + "/spec.toml", "--out", D + "/opt"], None, []),
+]
+
+
+@pytest.mark.parametrize("argv, field, words", REFUSALS, ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_every_refusal_leaves_the_run_directory_byte_identical(run_template, tmp_path, capsys, argv, field, words):
+    import shutil
+
+    d = tmp_path / "copy"
+    shutil.copytree(run_template, d, copy_function=shutil.copy2)
+    before = _content(d)
+    argv = [a.replace(D, str(d)) for a in argv]
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("skinjax: error: "), (rc, out, err)
+    if field is not None:
+        assert lines[0].startswith(f"skinjax: error: {field}: "), lines[0]
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert _content(d) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copy"]  # nothing made beside it either

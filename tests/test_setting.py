@@ -135,8 +135,8 @@ def test_export_then_serve_config_answers_with_the_sweeps_parameters(tiny_run, t
     s = setting.load(str(path))
     rows = pd.read_parquet(tiny_run / "rollouts.parquet")
     row = rows[(rows.policy == s.values["policy"]) & (rows.v_max_m_s == s.values["v_max_m_s"])].iloc[0]
-    args = argparse.Namespace(config=str(path), policy="effective_mass", human_mass=5.6, stiffness=75000.0,
-                              force_limit=280.0, robot="nominal")
+    args = argparse.Namespace(config=str(path), policy=None, human_mass=None, stiffness=None,  # none given
+                              force_limit=None, robot=None)
     thr, levels, part_limits = serve.apply_setting(args)
     assert np.isnan(part_limits).all()  # the sweep gave no part its own F_lim
     assert args.policy == row.policy and args.human_mass == row.human_mass_kg

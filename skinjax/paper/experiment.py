@@ -18,7 +18,7 @@ from skinjax.errors import InputError
 from skinjax.policies import POLICIES
 from skinjax.rollout import PAPER_REACTIONS, SimConfig
 
-DEFAULT_OUT = pathlib.Path("results/paper")
+DEFAULT_OUT = pathlib.Path("runs/paper")  # the committed results/paper only when --out names it
 DEFAULT_REPS = 10  # as in the paper
 MUJOCO_CHUNK = 144  # rollouts per resumable chunk on the CPU; MJX runs the whole grid as one batch
 
@@ -117,9 +117,11 @@ def _command(reps, paper_compat, backend, scenarios, policies, out, beside=None)
 
 def _beside_dir(beside, paper_compat: bool, out_dir: pathlib.Path) -> tuple[pathlib.Path | None, bool]:
     """The default run to put beside a paper-compatible report, and whether the user named it."""
-    if beside is None:
-        found = paper_compat and (DEFAULT_OUT / "rollouts.parquet").exists()
-        return (DEFAULT_OUT if found else None), False
+    if beside is None:  # a finished default run next to the output (results/paper beside results/paper-compat)
+        for d in (out_dir.parent / DEFAULT_OUT.name, DEFAULT_OUT):
+            if paper_compat and (d / "rollouts.parquet").exists() and d.resolve() != out_dir.resolve():
+                return d, False
+        return None, False
     d = pathlib.Path(beside)
     if not paper_compat:
         raise InputError("--beside", "only a --paper-compat report puts the default run beside it")
@@ -163,11 +165,12 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
               beside: str | pathlib.Path | None = None) -> dict[str, pd.DataFrame]:
     """Run (or resume) the experiment and write rollouts, tables (CSV), figures and ``report.md``.
 
-    ``scenarios`` / ``policies`` default to all 9 / all 4; ``out`` to ``results/paper`` (or
-    ``results/paper-compat``); ``backend`` to the machine's default; ``chunk_size`` 0 to the
-    backend's. ``beside``: a default run's directory whose tables (same contact type) join a
-    paper-compatible report as ``default_*`` columns (default: ``results/paper`` when it holds a
-    finished run). Bad input raises ``InputError`` before anything is simulated. Returns the tables.
+    ``scenarios`` / ``policies`` default to all 9 / all 4; ``out`` to ``runs/paper`` (or
+    ``runs/paper-compat``; the committed ``results/paper`` only when named); ``backend`` to the
+    machine's default; ``chunk_size`` 0 to the backend's. ``beside``: a default run's directory whose
+    tables (same contact type) join a paper-compatible report as ``default_*`` columns (default: a
+    finished ``paper`` run beside the output directory, else ``runs/paper``). Bad input raises
+    ``InputError`` before anything is simulated. Returns the tables.
     """
     from skinjax.paper import figures as figs, report, tables
     from skinjax.sweeps import runner

@@ -23,7 +23,7 @@ from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 
 STUDIES = ("sensitivity",)
-DEFAULT_OUT = pathlib.Path("results/study-sensitivity")
+DEFAULT_OUT = pathlib.Path("runs/study-sensitivity")  # results/study-sensitivity only when --out names it
 DEFAULT_REPS = 100  # per mode, speed and scenario: the successor's 100 repetitions per mode
 SPEEDS_M_S = (0.2, 0.4, 0.6)
 # mode -> the policy whose estimate DECIDE judges (§15.4)

@@ -173,21 +173,14 @@ def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None)
     if searched_levels and held:  # decode sorts the three together: a held one would move
         raise InputError(f"fixed.{held[0]}", "the level fractions are searched together; search it too or none")
     cov = doc["coverage"]
-    for f in cov:
-        # what the exported setting's verify can draw again: the disturbances, not the conditions
-        if f not in setting.NOT_SETTING or f == "rep":
-            raise InputError(f"coverage.{f}", "not a coverage column (scenario, spawn_pad, approach_deg, "
-                                              "trigger_progress, trigger_jitter, seed); a condition goes in [fixed]")
-        if f in fixed or f in doc["search"]:
-            raise InputError(f"coverage.{f}", "given in [coverage] and in [fixed] or [search]")
+    for f in cov:  # the rest of [coverage] is checked as a sweep's is (spec.parse_plan): one spelling
+        if f in doc["search"]:
+            raise InputError(f"coverage.{f}", "given in [coverage] and in [search]")
     scen = cov.get("scenario", fixed.get("scenario", P.DEFAULTS["scenario"]))
     if scen == "none" or (isinstance(scen, list) and "none" in scen):
         raise InputError("coverage.scenario", "'none' has no contact to judge a candidate on")
-    try:
-        plan = S.parse_plan(text, source, base_dir, doc={"name": name, "axes": cov, "fixed": fixed,
-                                                         "sim": doc.get("sim", {})})
-    except InputError as e:  # named as this file names it
-        raise InputError(e.field.replace("axes.", "coverage.", 1), e.reason) from None
+    plan = S.parse_plan(text, source, base_dir, doc={"name": name, "coverage": cov, "fixed": fixed,
+                                                     "sim": doc.get("sim", {})})
     n = plan.n_rows
     need = math.ceil(math.log(0.05) / math.log(1 - eps))  # 0 of n contacts bounds P at 1 - 0.05^(1/n)
     if n < need:
@@ -227,11 +220,8 @@ def decode(sp: OptSpec, x: np.ndarray) -> dict:
 
 
 def coverage_frame(sp: OptSpec) -> pd.DataFrame:
-    """The coverage set: the plan's rows, each its own seed (the same for every candidate)."""
-    df = S._frame(sp.coverage).reset_index(drop=True)
-    if "seed" not in sp.coverage.axes and "seed" not in sp.fixed:
-        df["seed"] = np.arange(len(df), dtype=np.int64)
-    return df
+    """The coverage set: the plan's rows, each its own seed (the same for every candidate; ``spec._frame``)."""
+    return S._frame(sp.coverage).reset_index(drop=True)
 
 
 def candidate_frame(sp: OptSpec, cov: pd.DataFrame, policy: str, values: dict) -> pd.DataFrame:
@@ -313,13 +303,19 @@ def _export(sp: OptSpec, rec: dict, dest: pathlib.Path, out: pathlib.Path, comma
              "over_limit_bound_pct": 100.0 * rec["bound"], "tasks_per_hour": rec["tasks_per_hour"], "scenarios": scen}
     sim = {k: v for k, v in setting.sim_entries(dataclasses.asdict(sp.cfg)).items()
            if v != getattr(type(sp.cfg)(), k)}
-    prov = {"run": str(out), "command": command, "git_revision": S.git_revision() or "", "backend": backend}
+    prov = {"run": str(out), "command": command, "git_revision": _git_revision() or "", "backend": backend}
     setting.write(dest, _setting_of(sp, rec), claim, sim, prov)
 
 
 def _best(recs: list[dict]) -> dict | None:
     safe = [r for r in recs if r["safe"]]
     return max(safe, key=lambda r: r["tasks_per_hour"]) if safe else None
+
+
+def _git_revision() -> str | None:
+    from skinjax.sweeps import runner
+
+    return runner.git_revision()  # only where this package's directory tops its git tree
 
 
 def run(path: str, out: str | None = None, backend: str | None = None, options: dict | None = None,
@@ -339,6 +335,8 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
     from skinjax.sweeps import runner
 
     b = backend or backends.default_backend()
+    if b not in backends.BACKENDS:  # before the directory is made
+        raise InputError("--backend", f"unknown {b!r}; choose one of {', '.join(backends.BACKENDS)}")
     physics = {"backend": b, **runner._physics_options(options, sp.cfg)}
     st = _load_state(out_dir, sp, physics)
     out_dir.mkdir(parents=True, exist_ok=True)

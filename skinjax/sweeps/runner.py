@@ -7,21 +7,39 @@ of other columns or of another count of rows (``check_chunks``: from its footer,
 runs or is written). ``read_run`` reads a run for a report with the same checks. Each chunk also
 records the digest of the code that computed it (``code_digest``, ``write_chunk``): a resume never
 adds this code's rows to chunks of other code, and a report never concatenates two codes' chunks.
+
+Every chunk, grid and ``rollouts.parquet`` is written with page checksums and the digest of its rows
+(``skinjax.files``) and verified where it is read: a resume reads every chunk already there before
+anything is written, ``read_run`` each it returns; a byte changed on disk is named like a truncated
+chunk ("is damaged ...; delete it and rerun"). One process writes a run directory, or one shard of
+it (``run_lock``); the temporary files a killed writer left are removed by the next resume or read.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import json
+import os
 import pathlib
+import sys as _sys
 
 import pandas as pd
 from tqdm.auto import tqdm
 
 from skinjax import backends, params as P, rollout, system
 from skinjax.errors import InputError
-from skinjax.files import atomic_write, atomic_write_bytes, atomic_write_parquet, atomic_write_text, check_dir  # noqa: F401 (the writers re-exported)
+from skinjax.files import (  # noqa: F401 (the writers re-exported)
+    atomic_write,
+    atomic_write_bytes,
+    atomic_write_parquet,
+    atomic_write_text,
+    check_dir,
+    read_parquet,
+    remove_stale_temps,
+    verify_parquet,
+)
 
 # the writers live in skinjax.files (umask, atomic rename); sweeps and reports import them from here too
 
@@ -42,6 +60,24 @@ READERS = ("cli.py", "live.py", "serve.py", "realtime.py", "paper/figures.py", "
            "paper/tables.py", "paper/reference.py", "paper/reference_study.py", "sweeps/pareto.py",
            "sweeps/optimize.py", "sweeps/setting.py")
 CODE_KEY = "skinjax_code_digest"  # a chunk's parquet metadata: the code that computed its rows
+
+
+@functools.cache
+def git_revision() -> str | None:
+    """This package's git revision: only where the directory holding the package is the top of its
+    git tree (a checkout of skinjax); None elsewhere, e.g. installed inside another repository."""
+    import subprocess
+
+    here = pathlib.Path(__file__).resolve().parents[2]  # the directory holding skinjax/
+    try:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, timeout=5,
+                             cwd=here).stdout.strip()
+        if not top or pathlib.Path(top).resolve() != here:
+            return None
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                              cwd=here).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 @functools.cache
@@ -180,20 +216,33 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
         try:
-            old = pd.read_parquet(grid_path, columns=["grid_hash"]) if _has_hash(grid_path) else None
+            # the whole grid read through, its pages and rows verified: a changed byte is named
+            old = read_parquet(grid_path, columns=["grid_hash"]) if _has_hash(grid_path) else None
+            verify_parquet(grid_path)
         except Exception as e:  # a damaged grid file is bad input, never a traceback
             raise InputError("--out", f"cannot read {grid_path} ({_one_line(e)}); delete it and rerun the same "
                                       "spec to rewrite it, or run into a new directory") from None
         if old is None or old["grid_hash"].iloc[0] != h:  # no hash: an unknown run, refused too
+            was = run_chunk_size(out_dir)
+            if was is not None and was != chunk_size:  # the one difference a user makes most: name it
+                raise InputError("--chunk-size", f"{str(out_dir)!r} holds a run in chunks of {was}, not {chunk_size}; "
+                                                 f"resume it with --chunk-size {was} (or leave it out), or choose "
+                                                 "another directory")
             raise InputError("--out", f"{str(out_dir)!r} holds a different run; choose another directory or remove it")
         ran_on = _run_backend(out_dir)
         if ran_on not in (None, backend):  # the other physics: its chunks must not mix with these
             raise InputError("--backend", f"{str(out_dir)!r} was run on {ran_on}; resume it with --backend {ran_on}")
     paths = chunk_paths(out_dir, len(df), chunk_size)
     # the chunks already there are this run's and this code's, whole, before anything is written or run
-    check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size, code=code_digest())
+    # (every chunk read through, its pages and rows verified: a changed byte is named here)
+    check_chunks(paths, list(df.columns) + list(rollout.METRIC_COLUMNS), len(df), chunk_size, code=code_digest(),
+                 verify=True)
     if not grid_path.exists():
-        atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path)
+        try:  # created only if still absent: of two shards starting at once, one writes it
+            atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path,
+                                 exclusive=True)
+        except FileExistsError:  # the other's grid: checked as a resume's (its run must be this one)
+            return prepare(v, out_dir, cfg, chunk_size, options, backend)
     return v, paths
 
 
@@ -227,11 +276,12 @@ def chunk_code(f) -> str | None:
 
 
 def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chunk_size: int,
-                 field: str = "--out", code: str | None = None) -> list[list[str] | None]:
+                 field: str = "--out", code: str | None = None, verify: bool = False) -> list[list[str] | None]:
     """Every chunk file already there (of ``paths``) is readable parquet with ``columns``, its
     chunk's count of rows and written by ``code`` (``code_digest``; None: by one code, whichever;
     from its footer: nothing else is read); returns each one's columns (None where it is missing).
-    Else the one-line error naming the chunk and what to do."""
+    ``verify``: each is also read through, its page checksums and the digest of its rows checked
+    (``_read_chunk``). Else the one-line error naming the chunk and what to do."""
     names, first = [], None
     for c, path in enumerate(paths):
         if not path.exists():
@@ -258,15 +308,153 @@ def check_chunks(paths: list[pathlib.Path], columns: list[str], n_rows: int, chu
             raise InputError(field, f"{first[0]} and {path} were computed by different skinjax code (code digests "
                                     f"{first[1] or 'not recorded'} and {ran_by or 'not recorded'}); delete the chunks "
                                     "of the one you do not want and rerun to recompute them")
+        if verify:
+            _read_chunk(path, field)
         names.append(have)
     return names
 
 
 def _read_chunk(path: pathlib.Path, field: str) -> pd.DataFrame:
+    """A chunk's rows, its page checksums and the digest of its rows verified (``files.read_parquet``)."""
     try:
-        return pd.read_parquet(path)
-    except Exception as e:  # damaged since it was checked
+        return read_parquet(path)
+    except Exception as e:  # damaged since it was checked, or a changed byte the footer does not show
         raise InputError(field, f"{path} is damaged ({_one_line(e)}); delete it and rerun to recompute it") from None
+
+
+LOCK = ".skinjax.lock"  # a run directory's writer lock (``run_lock``)
+_STARTED = __import__("time").strftime("%Y-%m-%d %H:%M:%S %Z")  # this process's, as a lock names its holder
+_HELD: dict[tuple[str, tuple[int, int]], list[int]] = {}  # the run locks this process holds (re-entered)
+
+
+def shard_lock_name(shard: tuple[int, int]) -> str:
+    return f".skinjax-shard{shard[0]}of{shard[1]}.lock"
+
+
+def _holder(path: pathlib.Path) -> dict | None:
+    """Who a lock file says holds it (``_lock``: pid, host, shard), or None."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _holder_text(out_dir: pathlib.Path, path: pathlib.Path) -> str:
+    """The process holding a lock, named: the whole run's holder, else (the whole run's lock held
+    shared) the running shards'."""
+    from skinjax.files import host, pid_alive
+
+    def live(h: dict | None) -> bool:
+        return bool(h) and (h.get("host") != host() or pid_alive(int(h.get("pid", 0))))
+
+    h = _holder(path)
+    if not live(h) and path.name == LOCK:
+        shards = [_holder(q) for q in sorted(out_dir.glob(".skinjax-shard*.lock"))]
+        h = next((x for x in shards if live(x)), h)
+    if not h:
+        return "another process"
+    shard = f", shard {h['shard']}" if h.get("shard", "0/1") != "0/1" else ""
+    return f"pid {h.get('pid', '?')} on {h.get('host', '?')}{shard}, since {h.get('since', '?')}"
+
+
+def _lock(path: pathlib.Path, exclusive: bool, shard: tuple[int, int], field: str) -> int | None:
+    """``flock`` ``path`` (made if absent) without waiting; the descriptor holding it (closed, or the
+    process gone, it is released), None where the file system has no locks. A held one: the one-line
+    refusal naming its holder."""
+    import fcntl
+
+    from skinjax.files import host
+
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        who = _holder_text(path.parent, path)
+        what = "" if shard == (0, 1) else f"shard {shard[0]}/{shard[1]} of "
+        raise InputError(field, f"{what}{str(path.parent)!r} is being written by another sweep ({who}); wait for "
+                                "it to end, or run one sweep in parallel with --shard i/N (each process its own i)"
+                         ) from None
+    except OSError as e:  # a file system without locks (some network ones): run unlocked, said once
+        os.close(fd)
+        print(f"skinjax: note: cannot lock {path} ({e.strerror or e}); make sure one process writes "
+              f"{path.parent}", file=_sys.stderr)
+        return None
+    if exclusive:  # its holder, for a refusal (a shared holder, a shard, says so in its own file)
+        info = json.dumps({"pid": os.getpid(), "host": host(), "shard": f"{shard[0]}/{shard[1]}",
+                           "since": _STARTED}).encode()
+        if os.pread(fd, len(info) + 1, 0) != info:  # this process again: the file as it was
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, info, 0)
+    return fd
+
+
+def _remove_unstarted(out_dir: pathlib.Path, shard: tuple[int, int]) -> None:
+    """Remove a run directory this process made and failed in before any chunk was there: it holds
+    only what this run wrote (its spec, provenance, grid, lock, an empty chunks/), no other shard's lock."""
+    import shutil
+
+    ours = {LOCK, shard_lock_name(shard), "spec.toml", "grid.parquet", "chunks"}
+    try:
+        names = [p.name for p in out_dir.iterdir() if not (p.name.startswith(".") and p.name.endswith(".tmp"))]
+        chunks = out_dir / "chunks"
+        if all(n in ours or (n.startswith("provenance") and n.endswith(".json")) for n in names) and \
+                (not chunks.is_dir() or not any(chunks.glob("[0-9]*.parquet"))):
+            shutil.rmtree(out_dir)
+    except OSError:  # left as it is: a rerun resumes it
+        pass
+
+
+def say_removed(gone: list[pathlib.Path], where: pathlib.Path) -> None:
+    if gone:
+        print(f"skinjax: removed {len(gone)} temporary file{'s' if len(gone) > 1 else ''} that an interrupted run "
+              f"left in {where}", file=_sys.stderr)
+
+
+def clean_temps(out_dir: pathlib.Path) -> list[pathlib.Path]:
+    """Remove the temporary files killed writers left in a run directory and its chunks/ (the
+    writer of each gone: ``files.stale``; a live one's are kept) and say so in one line."""
+    out_dir = pathlib.Path(out_dir)
+    gone = remove_stale_temps(out_dir, out_dir / "chunks")
+    say_removed(gone, out_dir)
+    return gone
+
+
+@contextlib.contextmanager
+def run_lock(out_dir: pathlib.Path, shard: tuple[int, int] = (0, 1), field: str = "--out"):
+    """One writer per run directory, from its first check to its end: an advisory lock
+    (``fcntl.flock``) on ``DIR/.skinjax.lock``, exclusive for a whole run and shared for a shard,
+    which also takes its own ``DIR/.skinjax-shardIofN.lock`` exclusively. Shards run concurrently;
+    a second process of one shard, or a whole run beside a running shard, is refused in one line
+    naming the holder. A lock goes with its process however it ends, so one a killed run left is
+    simply taken. Re-entered by the process holding it, it does nothing. The directory is made
+    (``check_writable``); the temporary files killed writers left in it are removed
+    (``clean_temps``); a directory this call made is removed again if the run fails before any
+    chunk is there."""
+    out_dir = pathlib.Path(out_dir)
+    key = (str(out_dir.resolve()), tuple(shard))
+    if key in _HELD:
+        yield
+        return
+    existed = out_dir.exists()
+    check_writable(out_dir, field)
+    fds = []
+    ok = False
+    try:
+        fds.append(_lock(out_dir / LOCK, shard[1] == 1, shard, field))
+        if shard[1] > 1:
+            fds.append(_lock(out_dir / shard_lock_name(shard), True, shard, field))
+        _HELD[key] = fds
+        clean_temps(out_dir)
+        yield
+        ok = True
+    finally:
+        _HELD.pop(key, None)
+        if not ok and not existed:
+            _remove_unstarted(out_dir, shard)
+        for fd in fds:
+            if fd is not None:
+                os.close(fd)
 
 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
@@ -278,8 +466,14 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
 
     N processes with shards 0/N .. N-1/N on one directory split the work without overlap.
     ``options``: the backend's keyword options (``run_frame``). ``prepared``: what ``prepare``
-    returned for these arguments, when the caller has already run it.
+    returned for these arguments, when the caller has already run it. One process per directory
+    (per shard) writes it (``run_lock``).
     """
+    with run_lock(out_dir, shard):  # held to the end (a caller holding it already: re-entered)
+        return _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared)
+
+
+def _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared) -> pd.DataFrame:
     i_shard, n_shards = shard
     v, paths = prepared or prepare(df, out_dir, cfg, chunk_size, options, backend)
     df = v.frame
@@ -317,7 +511,7 @@ def _grid_value(out_dir: pathlib.Path, column: str):
     """One value the run in ``out_dir`` recorded in its grid; None where there is no grid, an older
     one without the column, or a damaged one (``prepare`` names that)."""
     try:
-        return pd.read_parquet(pathlib.Path(out_dir) / "grid.parquet", columns=[column])[column].iloc[0]
+        return read_parquet(pathlib.Path(out_dir) / "grid.parquet", columns=[column])[column].iloc[0]
     except Exception:
         return None
 
@@ -348,7 +542,7 @@ class Run:
     """What a run directory holds (``read_run``): its finished rows in frame order, how many of its
     chunks and rows are done, and which chunks are missing."""
 
-    rows: pd.DataFrame
+    rows: pd.DataFrame | None
     chunks_done: int
     chunks_total: int
     rows_total: int
@@ -388,10 +582,12 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",), laz
     grid_path = out_dir / "grid.parquet"
     if not grid_path.exists():
         raise InputError("DIR", f"{str(out_dir)!r} holds no run (no grid.parquet)")
+    clean_temps(out_dir)  # what killed writers left (a live writer's are kept)
     try:
         grid = pq.ParquetFile(grid_path)
         names, n_rows = grid.schema_arrow.names, grid.metadata.num_rows
-        size = int(pd.read_parquet(grid_path, columns=["chunk_size"])["chunk_size"].iloc[0]) \
+        verify_parquet(grid_path)  # read through, a column at a time: its pages and rows verified
+        size = int(read_parquet(grid_path, columns=["chunk_size"])["chunk_size"].iloc[0]) \
             if "chunk_size" in names else None
     except Exception as e:  # not a sweep's grid: name it, never a traceback
         raise InputError("DIR", f"cannot read {grid_path} ({_one_line(e)}); rerun the sweep "
@@ -430,6 +626,56 @@ def read_run(out_dir: pathlib.Path, needs: tuple[str, ...] = ("nonfinite",), laz
     done = [p for p, _ in done]
     rows = pd.concat([_read_chunk(p, "DIR") for p in done], ignore_index=True)
     return Run(rows, len(done), len(paths), n_rows, missing)
+
+
+@dataclasses.dataclass(frozen=True)
+class Checked:
+    """What ``check_tree`` found: the parquet files read, those damaged (with why), those without a
+    digest of their rows (an older skinjax or another writer: read through, page checksums only where
+    written), the runs whose chunks do not form one run, and the temporary files removed."""
+
+    files: int
+    damaged: list[tuple[pathlib.Path, str]]
+    unverified: list[pathlib.Path]
+    temps: list[pathlib.Path]
+
+
+def check_tree(root: pathlib.Path) -> Checked:
+    """Verify every parquet file under ``root`` (a run directory, a tree of them such as results/, or
+    one file): read through, each page's checksum and its rows' digest checked
+    (``files.verify_parquet``); then each run directory's chunks as a report reads them (``read_run``:
+    this run's numbering, counts of rows and columns; nothing is held). Temporary files killed writers
+    left are removed (``files.remove_stale_temps``)."""
+    from skinjax.files import Damaged
+
+    root = pathlib.Path(root)
+    if not root.exists():
+        raise InputError("DIR", f"{str(root)!r} does not exist")
+    if root.is_file():
+        paths, dirs = [root], []
+    else:
+        hidden = lambda p: any(part.startswith(".") for part in p.relative_to(root).parts)
+        paths = sorted(p for p in root.rglob("*.parquet") if p.is_file() and not hidden(p))
+        dirs = sorted({root, *(p for p in root.rglob("*") if p.is_dir() and not hidden(p))})
+    temps = [t for d in dirs for t in remove_stale_temps(d)]
+    damaged, unverified = [], []
+    for p in paths:
+        try:
+            if not verify_parquet(p):
+                unverified.append(p)
+        except Damaged as e:
+            damaged.append((p, str(e)))
+        except Exception as e:  # truncated, not parquet, unreadable
+            damaged.append((p, _one_line(e)))
+    bad = {p for p, _ in damaged}
+    for d in dirs:
+        if (d / "grid.parquet").is_file() and not any(q.is_relative_to(d) for q in bad):
+            try:
+                read_run(d, needs=(), lazy=True)
+            except InputError as e:
+                if "has no finished chunk yet" not in e.reason:
+                    damaged.append((d, e.reason))
+    return Checked(len(paths), damaged, unverified, temps)
 
 
 def collect(out_dir: pathlib.Path) -> tuple[pd.DataFrame, int, int]:

@@ -60,6 +60,31 @@ def _condition(text: str | None) -> dict:
     return out
 
 
+def check_condition(run_dir, condition: str | None, by: list[str] | None = None) -> None:
+    """``pareto DIR --export``'s ``--condition``, checked against the run's grid before anything is
+    written: each COLUMN must be a condition the answer groups by and each VALUE one the run holds
+    (the message lists the valid ones); without ``--condition`` the run must hold one condition only.
+    A run whose grid cannot be read is left to ``pareto.report``, which names what is wrong."""
+    want = _condition(condition)
+    try:
+        grid = pd.read_parquet(pathlib.Path(run_dir) / "grid.parquet")
+    except Exception:
+        return
+    conds = [c for c in (by or pareto.setting_columns(grid)) if c in pareto.CONDITIONS and c in grid]
+    values = {c: sorted(pd.unique(grid[c].astype(str))) for c in conds}
+    for k, v in want.items():
+        if k not in values:
+            raise InputError("--condition", f"{k!r} is not a condition of this run; its conditions: "
+                                            f"{', '.join(conds) or 'none'}")
+        if v not in values[k]:
+            raise InputError("--condition", f"{k}={v!r} is not in this run; valid {k} values: {', '.join(values[k])}")
+    several = {c: vs for c, vs in values.items() if c not in want and len(vs) > 1}
+    if several:
+        c, vs = next(iter(several.items()))
+        raise InputError("--condition", f"this run has {len(vs)} values of {c} ({', '.join(vs)}); name one, "
+                                        f"e.g. --condition {c}={vs[0]}")
+
+
 def export(rep: dict, path: str, condition: str | None = None) -> dict:
     """The most productive safe setting of ``rep`` (``pareto.report``'s result) for ``condition``
     (COLUMN=VALUE pairs of the answer's conditions; default: the answer's first row) into ``path``."""
@@ -143,10 +168,14 @@ def sim_entries(sim: dict) -> dict:
     return out
 
 
-def load(path: str) -> Setting:
+def load(path: str, field: str = "SETTING", need_claim: bool = True) -> Setting:
+    """Read and check a setting file. ``field``: the argument that named it (a file that cannot be
+    read is refused under that name: ``--config`` for the live commands); ``need_claim``: whether its
+    ``[claim]`` is needed (``verify``: yes; ``serve`` and ``run`` read only ``[setting]`` and ``[sim]``,
+    and a ``[claim]`` they are given is still checked)."""
     from skinjax import _toml
 
-    data = _toml.load_path(path, "SETTING")
+    data = _toml.load_path(path, field)
     if not isinstance(data.get("setting"), dict) or not data["setting"]:
         raise InputError("setting", f"{path}: no [setting] table")
     values = data["setting"]
@@ -154,8 +183,11 @@ def load(path: str) -> Setting:
     if unknown:
         raise InputError(f"setting.{unknown[0]}", "not a setting's parameter column (skinjax params lists them)")
     claim = data.get("claim", {})
+    if not isinstance(claim, dict):
+        raise InputError("claim", f"{path}: [claim] must be a table")
     scen = claim.get("scenarios", [])
-    if not (isinstance(scen, list) and scen and all(isinstance(s, str) for s in scen)):
+    given = need_claim or "claim" in data  # serve / run need no [claim]; one they are given is checked
+    if given and not (isinstance(scen, list) and scen and all(isinstance(s, str) for s in scen)):
         raise InputError("claim.scenarios", "expected a non-empty list of scenario names")
     mb = claim.get("max_bound", DEFAULT_MAX_BOUND)
     if isinstance(mb, bool) or not isinstance(mb, (int, float)) or not 0 < mb < 1:
@@ -177,15 +209,29 @@ def load(path: str) -> Setting:
     return Setting(values=values, scenarios=tuple(scen), max_bound=float(mb), sim=sim)
 
 
+def given_flags(args, flags) -> list[str]:
+    """The ``--flag`` names of ``flags`` ((attribute, default) pairs) given on the command line: each
+    such flag defaults to None (not given), so a flag given at its default value counts too."""
+    return [f"--{flag.replace('_', '-')}" for flag, _ in flags if getattr(args, flag, None) is not None]
+
+
+def fill_defaults(args, flags) -> None:
+    """Without ``--config``: each of ``flags`` not given takes its default."""
+    for flag, default in flags:
+        if getattr(args, flag, None) is None:
+            setattr(args, flag, default)
+
+
 def for_live(path: str, args, flags) -> tuple[Setting, dict, np.ndarray]:
     """A setting file for a live command (``serve --config``, ``run --config``): each of ``flags``
-    ((attribute, default) pairs) given beside it is refused (one source of truth). Returns the
-    setting, every parameter column's value (the file's over the defaults) and each level's
-    pressure threshold (N: level fraction x pressure range)."""
-    s = load(path)
-    for flag, default in flags:
-        if getattr(args, flag, default) != default:
-            raise InputError(f"--{flag.replace('_', '-')}", f"set by --config {path}; leave it out")
+    ((attribute, default) pairs, the flag None when not given) given beside it is refused (one source
+    of truth), even at its default value. The file needs ``[setting]`` and may have ``[sim]``; its
+    ``[claim]`` is not needed. Returns the setting, every parameter column's value (the file's over the
+    defaults) and each level's pressure threshold (N: level fraction x pressure range)."""
+    given = given_flags(args, flags)
+    if given:
+        raise InputError(given[0], f"set by --config {path}; leave it out (given beside it: {', '.join(given)})")
+    s = load(path, "--config", need_claim=False)
     v = {**{c.name: c.default for c in P.COLUMNS.values()}, **s.values}
     return s, v, np.array([v["level0"], v["level1"], v["level2"]], np.float64) * float(v["pressure_range_n"])
 

@@ -147,6 +147,17 @@ def _check_memory(n_rows: int) -> None:
                                  f"machine's {_size(have)}; split the sweep")
 
 
+def _wall_parts(prov_path: pathlib.Path) -> list[float]:
+    """The wall time of each earlier invocation of a run, from its provenance (older ones recorded
+    only ``wall_s``; none: a new run)."""
+    try:
+        old = json.loads(prov_path.read_text())
+    except (OSError, ValueError):
+        return []
+    parts = old.get("wall_s_parts", [old["wall_s"]] if "wall_s" in old else [])
+    return [float(x) for x in parts if isinstance(x, (int, float))]
+
+
 def run(spec_path: str, out: str | None = None, backend: str | None = None, shard: str | None = None,
         dry_run: bool = False, ray: str | None = None, chunk_size: int | None = None,
         options: dict | None = None) -> pd.DataFrame | None:
@@ -177,6 +188,8 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
               f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
               f" {_memory_note(n_rows)}; results would go to {out_dir}")
         print(f"values: {checked}")
+        for line in S.coverage_lines(plan):
+            print(line)
         note = slow_rows_note(plan)
         if note:
             print(note)
@@ -190,7 +203,15 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
         from skinjax.sweeps import ray_runner
 
         ray_runner.require_ray()
-    runner.check_writable(out_dir)
+    # one writer per directory (per shard), from its first check to the end; a second is refused
+    with runner.run_lock(out_dir, (i, n)):
+        return _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, chunk, out_dir)
+
+
+def _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, chunk, out_dir):
+    """``run`` once it holds its directory's lock (``runner.run_lock``)."""
+    if ray is not None:
+        from skinjax.sweeps import ray_runner
     _check_dir(out_dir, sp)
     # another run there, another backend's, or a damaged or foreign chunk is refused before anything
     # is written (spec, provenance, grid)
@@ -201,18 +222,28 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
                        + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
                        + ["--chunk-size", str(chunk)] + (["--ray", ray] if ray is not None else [])
                        + [f"{_flag(k)}={v}" for k, v in opts.items()])
+    prov_path = out_dir / f"provenance{tag}.json"
+    parts = _wall_parts(prov_path)  # the wall time of each earlier invocation of this run (a resume's)
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts,
-                                  "command": command}
-    runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
+                                  "command": command, "git_revision": runner.git_revision()}
+    runner.atomic_write_text(S.dumps(prov), prov_path)
     t0 = time.perf_counter()
-    if ray is not None:
-        rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts, prepared=prepared)
-    else:
-        rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name, shard=(i, n),
-                                    options=opts, prepared=prepared)
-    # this invocation's wall time (a resumed run counts only what it ran), for the report
-    prov["wall_s"] = round(time.perf_counter() - t0, 1)
-    runner.atomic_write_text(S.dumps(prov), out_dir / f"provenance{tag}.json")
+
+    def record_wall(done: bool) -> None:  # wall_s: all invocations; wall_s_parts: each one's own
+        mine = round(time.perf_counter() - t0, 1)
+        prov.update(wall_s=round(sum(parts) + mine, 1), wall_s_parts=[*parts, mine], interrupted=not done)
+        runner.atomic_write_text(S.dumps(prov), prov_path)
+
+    try:
+        if ray is not None:
+            rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts, prepared=prepared)
+        else:
+            rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name,
+                                        shard=(i, n), options=opts, prepared=prepared)
+    except BaseException:  # a kill (Ctrl-C) or a failure: the part that ran still counts
+        record_wall(False)
+        raise
+    record_wall(True)
     finish(out_dir)
     note = slow_rows_note(plan)
     if note:  # after the work: what the results mean, not a refusal
