@@ -62,7 +62,6 @@ READERS = ("cli.py", "live.py", "serve.py", "realtime.py", "paper/figures.py", "
 CODE_KEY = "skinjax_code_digest"  # a chunk's parquet metadata: the code that computed its rows
 
 
-@functools.cache
 def git_revision() -> str | None:
     """This package's git revision: only where the directory holding the package is the top of its
     git tree (a checkout of skinjax); None elsewhere, e.g. installed inside another repository."""
