@@ -7,15 +7,17 @@ arguments of ``mujoco_c.run`` (params, cfg and its ``MujocoOptions``) are pickle
 stdout carries one line per finished rollout count; the result (``Records``, stage seconds) or the
 ``InputError`` is pickled to RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other
 workers at once). Anything else a library prints goes to stderr. A worker whose caller dies (even
-by SIGKILL, which no ``finally`` sees) is killed with it: on Linux by the kernel
-(``PR_SET_PDEATHSIG``), elsewhere by a thread that polls the parent pid, which may wait while a
-compile holds the GIL. The module lives outside ``skinjax.backends`` so that ``-m`` imports nothing
-heavy before the signal is armed.
+by SIGKILL, which no ``finally`` sees) ends with it and removes the call's scratch directory (the
+directory of ARGS_PATH, which the dead caller can no longer remove): on Linux the kernel signals it
+(``PR_SET_PDEATHSIG``, SIGTERM, whose handler runs at the main thread's next bytecode), and a
+thread polls the parent pid everywhere (it may wait while a compile holds the GIL). The module
+lives outside ``skinjax.backends`` so that ``-m`` imports nothing heavy before the signal is armed.
 """
 from __future__ import annotations
 
 import os
 import pickle
+import shutil
 import signal
 import sys
 import threading
@@ -24,28 +26,36 @@ import time
 PARENT_ENV = "SKINJAX_WORKER_PARENT"  # the caller's pid, set by mujoco_c._run_workers
 
 
-def _die_with_parent() -> None:
+def _orphaned(scratch: str) -> None:
+    """The caller is gone: remove its scratch directory (no one else will) and end at once."""
+    shutil.rmtree(scratch, ignore_errors=True)
+    os._exit(3)
+
+
+def _die_with_parent(scratch: str) -> None:
     parent = int(os.environ.get(PARENT_ENV) or os.getppid())
+    signal.signal(signal.SIGTERM, lambda signum, frame: _orphaned(scratch))
     try:
         import ctypes
 
         PR_SET_PDEATHSIG = 1
-        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) != 0:
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM) != 0:
             raise OSError
-    except (OSError, AttributeError):  # not Linux: poll
+    except (OSError, AttributeError):  # not Linux: the poll alone
+        pass
 
-        def poll() -> None:
-            while os.getppid() == parent:
-                time.sleep(0.5)
-            os._exit(3)
+    def poll() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        _orphaned(scratch)
 
-        threading.Thread(target=poll, daemon=True).start()
+    threading.Thread(target=poll, daemon=True).start()
     if os.getppid() != parent:  # the caller died before the signal was armed
-        os._exit(3)
+        _orphaned(scratch)
 
 
 def main() -> int:
-    _die_with_parent()
+    _die_with_parent(os.path.dirname(os.path.abspath(sys.argv[1])))
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # stray prints must not enter the protocol
     with open(sys.argv[1], "rb") as f:

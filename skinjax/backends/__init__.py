@@ -37,9 +37,28 @@ def enable_compile_cache() -> str | None:
     if os.environ.get("SKINJAX_COMPILE_CACHE", "1") == "0":
         return None
     current = jax.config.jax_compilation_cache_dir
-    if not current:
+    ours = not current
+    if ours:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         current = os.path.join(base, "skinjax", "jax")
+    try:  # an unwritable cache (no HOME, a read-only one) is said once here, not warned at every compile
+        import tempfile
+
+        os.makedirs(current, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=current, prefix=".skinjax-write-test.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        import sys
+
+        print(f"skinjax: note: the JAX compile cache is off ({current}: {e.strerror or e}); every run compiles "
+              "again; set XDG_CACHE_HOME or JAX_COMPILATION_CACHE_DIR to a writable directory to keep it",
+              file=sys.stderr)
+        os.environ["SKINJAX_COMPILE_CACHE"] = "0"  # worker processes inherit it: said once
+        if not ours:
+            jax.config.update("jax_compilation_cache_dir", None)
+        return None
+    if ours:
         jax.config.update("jax_compilation_cache_dir", current)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return current

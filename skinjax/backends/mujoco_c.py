@@ -254,9 +254,10 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     and XLA runtime) and ``nthread // workers`` MuJoCo threads, on every ``workers``-th row of the
     longest-first queue."""
     import pickle
-    import tempfile
+    import shutil
 
     from skinjax.errors import InputError
+    from skinjax.files import scratch_dir
 
     B = int(np.asarray(params.policy_id).shape[0])
     order = longest_first(params.task.v_max_m_s, B)
@@ -265,7 +266,11 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1, stepping=opts.stepping,
                           coarse_substeps=opts.coarse_substeps)
     reader, env = _ProgressReader(workers, opts.progress), _worker_env()
-    with tempfile.TemporaryDirectory(prefix="skinjax-workers-") as tmp:
+    # named by its owner (``files.scratch_dir``): removed here on every exit, by the workers when this
+    # process is killed outright (``_c_worker``), and, as a last resort, by the next call's sweep of
+    # those whose owner is gone
+    tmp = scratch_dir("skinjax-workers")
+    try:
         procs, readers = [], []
         try:
             for w, idx in enumerate(shards):
@@ -294,6 +299,8 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
         parts = [_load(f"{tmp}/{w}.pkl") for w in range(len(procs))]
         if any(p is None for p in parts):
             raise RuntimeError("a MuJoCo C worker wrote no result (its error is above)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *(state for state, _ in parts))
     stage_s = {k: sum(st[k] for _, st in parts) for k in parts[0][1]}
     return Result(scheduler.in_row_order(out, B, np.concatenate(shards)), params, None, stage_s)

@@ -382,25 +382,28 @@ def _lock(path: pathlib.Path, exclusive: bool, shard: tuple[int, int], field: st
     if exclusive:  # its holder, for a refusal (a shared holder, a shard, says so in its own file)
         info = json.dumps({"pid": os.getpid(), "host": host(), "shard": f"{shard[0]}/{shard[1]}",
                            "since": _STARTED}).encode()
-        if os.pread(fd, len(info) + 1, 0) != info:  # this process again: the file as it was
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, info, 0)
+        try:
+            if os.pread(fd, len(info) + 1, 0) != info:  # this process again: the file as it was
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, info, 0)
+        except OSError:  # a full disk: the lock holds all the same (the run's first write names the disk)
+            pass
     return fd
 
 
 def _remove_unstarted(out_dir: pathlib.Path, shard: tuple[int, int]) -> None:
-    """Remove a run directory this process made and failed in before any chunk was there: it holds
-    only what this run wrote (its spec, provenance, grid, lock, an empty chunks/), no other shard's lock."""
+    """Remove a run directory this process made and failed in before writing anything into it (a
+    full disk at once): it holds only its lock and temporary files (an empty chunks/ at most), no
+    other shard's lock. One with a grid or a spec is a run a rerun resumes, and is kept."""
     import shutil
 
-    ours = {LOCK, shard_lock_name(shard), "spec.toml", "grid.parquet", "chunks"}
+    ours = {LOCK, shard_lock_name(shard), "chunks"}
     try:
         names = [p.name for p in out_dir.iterdir() if not (p.name.startswith(".") and p.name.endswith(".tmp"))]
         chunks = out_dir / "chunks"
-        if all(n in ours or (n.startswith("provenance") and n.endswith(".json")) for n in names) and \
-                (not chunks.is_dir() or not any(chunks.glob("[0-9]*.parquet"))):
+        if all(n in ours for n in names) and (not chunks.is_dir() or not any(chunks.iterdir())):
             shutil.rmtree(out_dir)
-    except OSError:  # left as it is: a rerun resumes it
+    except OSError:  # left as it is
         pass
 
 
