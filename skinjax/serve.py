@@ -860,7 +860,6 @@ def main(args) -> int:
                 raise OutputClosed from None
 
     est.update(est.start_pose_rad, np.zeros(est.n_joints))  # one-time costs (the jitted path compiles) first
-    print(start_line(args, est, levels, part_limits), file=sys.stderr, flush=True)
     # the heap so far (JAX, MuJoCo, pandas: ~10^6 objects) out of the collector's reach: a full
     # collection walking it would stall a reply for milliseconds; what the loop allocates is still collected
     gc.collect()
@@ -872,6 +871,8 @@ def main(args) -> int:
         source = UdpSource(host, port, args.max_bytes)
     elif args.rtde is not None:
         source = RtdeSource(args.rtde, args.rtde_frequency)
+    # every input accepted and the source open: say what is served, in one line
+    print(start_line(args, est, levels, part_limits), file=sys.stderr, flush=True)
     loop = Loop(est, emit, rate_hz=args.rate, per_message=args.per_message, stamp_max_age_s=args.stamp_max_age,
                 max_bytes=args.max_bytes, pad_thresholds_n=thresholds_n)
     try:
