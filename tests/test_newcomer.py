@@ -142,3 +142,18 @@ def test_provenance_keeps_the_wall_time_of_every_part(tmp_path, capsys, monkeypa
     assert not p2["interrupted"] and len(p2["wall_s_parts"]) == 2
     assert p2["wall_s"] == pytest.approx(sum(p2["wall_s_parts"]), abs=0.11)
     assert p2["wall_s_parts"][0] == p1["wall_s_parts"][0]
+
+
+def test_the_timings_table_is_generated_from_the_bench_json():
+    """docs/timings.md is bench/timings.py's output for results/bench/*.json (rerun it after a benchmark),
+    each row naming its machine and date; the README links it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("timings", ROOT / "bench" / "timings.py")
+    timings = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(timings)
+    assert (ROOT / "docs" / "timings.md").read_text() == timings.table(), "run python bench/timings.py"
+    rows = timings.rows()
+    assert rows and all(r["machine"] and r["date"] for r in rows)
+    readme = (ROOT / "README.md").read_text()
+    assert "docs/timings.md" in readme and len(readme.splitlines()) <= 150
