@@ -149,8 +149,9 @@ def _link_or_fail(tmp: str, path: pathlib.Path) -> None:
 
 
 def _column_bytes(col):
-    """Canonical bytes of one column's values (its nulls apart): what was written and what is read
-    back give the same bytes, whatever their chunking or buffer padding."""
+    """Canonical bytes of one column: its kind, its nulls and its values as buffers (zero-copy where
+    the values are fixed-width and have no nulls). What was written and what is read back give the
+    same bytes, whatever their chunking or buffer padding."""
     import numpy as np
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -164,33 +165,62 @@ def _column_bytes(col):
         kind = "text" if pa.types.is_string(t) or pa.types.is_large_string(t) else "bytes"
         arr = pc.fill_null(arr.cast(pa.large_binary()), b"") if arr.null_count else arr.cast(pa.large_binary())
         if len(arr) == 0:
-            return kind, nulls, b""
+            return kind, nulls, []
         offs = np.frombuffer(arr.buffers()[1], dtype=np.int64, count=len(arr) + 1, offset=8 * arr.offset)
         data = arr.buffers()[2]
         body = memoryview(data)[offs[0]:offs[-1]] if data is not None else b""
-        return kind, nulls, (offs - offs[0]).tobytes() + bytes(body)
-    if pa.types.is_boolean(t) or pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_temporal(t):
+        return kind, nulls, [memoryview(offs - offs[0] if offs[0] else offs).cast("B"), body]
+    if pa.types.is_boolean(t):
+        return str(t), nulls, [arr.fill_null(False).to_numpy(zero_copy_only=False).tobytes()]
+    if pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_temporal(t):
         if arr.null_count:
-            arr = pc.fill_null(arr, pa.scalar(0).cast(t) if not pa.types.is_boolean(t) else False)
-        return str(t), nulls, np.ascontiguousarray(arr.to_numpy(zero_copy_only=False)).tobytes()
-    return str(t), nulls, repr(arr.to_pylist()).encode()
+            arr = pc.fill_null(arr, pa.scalar(0).cast(t))
+        w = t.bit_width // 8
+        return str(t), nulls, [memoryview(arr.buffers()[1])[w * arr.offset:w * (arr.offset + len(arr))]]
+    return str(t), nulls, [repr(arr.to_pylist()).encode()]
+
+
+def _put(h, b) -> None:
+    h.update(len(b).to_bytes(8, "little"))
+    h.update(b)
+
+
+def _column_sha(kind: str, nulls: bytes, values: list) -> bytes:
+    """One column's sha256 (run in a thread: hashlib lets go of the GIL on large buffers)."""
+    h = hashlib.sha256()
+    _put(h, kind.encode())
+    _put(h, nulls)
+    for v in values:
+        _put(h, v)
+    return h.digest()
+
+
+_POOL = []  # one thread pool, made on first use, hashing columns side by side
 
 
 def _digest(n_rows: int, metadata: dict | None, columns) -> str:
-    h = hashlib.sha256(b"skinjax rows v1\0")
+    """sha256 over the row count, the pandas metadata and, per column in order, its name and the
+    sha256 of its bytes (``_column_bytes``), the columns hashed on up to 4 threads, 8 in flight."""
+    import collections
+    from concurrent.futures import ThreadPoolExecutor
 
-    def put(b: bytes) -> None:
-        h.update(len(b).to_bytes(8, "little"))
-        h.update(b)
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1), thread_name_prefix="skinjax-digest"))
+    h = hashlib.sha256(b"skinjax rows v2\0")
+    _put(h, str(n_rows).encode())
+    _put(h, (metadata or {}).get(b"pandas", b""))
+    pending = collections.deque()
 
-    put(str(n_rows).encode())
-    put((metadata or {}).get(b"pandas", b""))
+    def drain(n: int) -> None:
+        while len(pending) > n:
+            name, fut = pending.popleft()
+            _put(h, name.encode())
+            h.update(fut.result())
+
     for name, col in columns:
-        kind, nulls, values = _column_bytes(col)
-        put(name.encode())
-        put(kind.encode())
-        put(nulls)
-        put(values)
+        pending.append((name, _POOL[0].submit(_column_sha, *_column_bytes(col))))
+        drain(8)  # a few columns' bytes held at a time, not the table's again
+    drain(0)
     return h.hexdigest()
 
 
