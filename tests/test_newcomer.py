@@ -157,3 +157,18 @@ def test_the_timings_table_is_generated_from_the_bench_json():
     assert rows and all(r["machine"] and r["date"] for r in rows)
     readme = (ROOT / "README.md").read_text()
     assert "docs/timings.md" in readme and len(readme.splitlines()) <= 150
+
+
+def test_outputs_default_to_runs_and_a_compat_report_finds_the_paper_run_beside_it(tmp_path, monkeypatch):
+    from skinjax.paper import experiment, study
+    from skinjax.sweeps import optimize, sweep
+
+    for d in (experiment.DEFAULT_OUT, study.DEFAULT_OUT, sweep.DEFAULT_ROOT, optimize.DEFAULT_OUT):
+        assert d.parts[0] == "runs", d
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results" / "paper").mkdir(parents=True)
+    (tmp_path / "results" / "paper" / "rollouts.parquet").write_bytes(b"")
+    out = pathlib.Path("results") / "paper-compat"
+    assert experiment._beside_dir(None, True, out) == (pathlib.Path("results/paper"), False)
+    assert experiment._beside_dir(None, False, out) == (None, False)
+    assert experiment._beside_dir(None, True, pathlib.Path("results/paper")) == (None, False)  # not itself
