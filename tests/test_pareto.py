@@ -1,10 +1,10 @@
-import itertools
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from skinjax.sweeps import pareto
+
 
 def test_pareto_mask_known_front():
     costs = np.array([[1, 5], [2, 3], [3, 4], [4, 1], [2, 3], [5, 5]])
@@ -47,7 +47,7 @@ def quadratic_front(summary, x, y):
 @pytest.mark.parametrize("n", [1, 2, 7, 50, 400])
 def test_front_equals_the_quadratic_one_with_ties_nan_and_one_setting(n):
     r = np.random.default_rng(n)
-    for trial in range(10):
+    for _ in range(10):
         s = pd.DataFrame({"tasks_per_hour": r.integers(0, 6, n).astype(float),
                           "over_limit_pct": r.integers(0, 4, n) * 12.5})
         if n > 2:

@@ -217,7 +217,8 @@ class Reducer:
         out["peak_over_limit_p95"] = self._quantile(ids, m)
         out["peak_over_limit_max"] = _group_max(ids, parts["ratio_max"].to_numpy(float), m)
         out["peak_force_max_n"] = _group_max(ids, parts["peak_force_max_n"].to_numpy(float), m)
-        out["contacts"], out["n"], out["n_nonfinite"], out["timed_out"] = contacts, n, add("n_nonfinite"), add("timed_out")
+        out["contacts"], out["n"] = contacts, n
+        out["n_nonfinite"], out["timed_out"] = add("n_nonfinite"), add("timed_out")
         out = out[by + SUMMARY]
         return out.astype({c: np.int64 for c in ("n", "n_nonfinite", "contacts", "over", "timed_out")})
 

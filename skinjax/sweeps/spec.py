@@ -14,12 +14,20 @@
     method = "sobol"                           # or "lhs"
     n = 256                                    # points; each is crossed with every list value
     seed = 0
+    [coverage]                                 # optional: the contacts every setting is judged over
+    scenario = "all"                           # every task phase x robot part
+    spawn_pad = "each"                         # every pad of the scenario's part
+    trigger_progress = [0.25, 0.75]            # early and late in the phase
+    approach_deg = [0.0, 30.0]                 # head-on and oblique
     [sim]                                      # static settings (SimConfig)
     max_time_s = 20
 
 Without ``[sample]`` the frame is the full grid over all axes. With it, the range axes are drawn
 as one seeded quasi-random design of ``n`` points (``scipy.stats.qmc``) and crossed with the list
-axes, so every policy (say) sees the same speeds. Everything is checked here, before anything
+axes, so every policy (say) sees the same speeds. ``[coverage]`` crosses every setting (a grid point
+or a sampled point) with one fixed contact set, its columns the fastest: the same rows and seeds in
+every setting (a contact's seed is its place in the set), so settings differ by their parameters
+only and each verdict rests on the whole set (docs/method.md §16.1). Everything is checked here, before anything
 compiles; a problem raises ``InputError`` naming the field. ``parse_plan`` checks the spec and
 counts its rows from the axes' sizes (a ``Plan``; nothing is made per row, which is all
 ``--dry-run`` needs), ``build`` makes and validates the frame, within ``MAX_ROWS``.
@@ -41,7 +49,11 @@ from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 from skinjax.rollout.types import RolloutParams
 
-TOP_KEYS = {"name", "reps", "axes", "fixed", "sample", "sim", "chunk_size"}
+TOP_KEYS = {"name", "reps", "axes", "fixed", "sample", "sim", "chunk_size", "coverage"}
+# the disturbance columns: where and how the body part meets the robot, not what a user chooses;
+# a [coverage] table takes these (optimize's too), and a setting is everything else that varies
+COVERAGE = ("scenario", "spawn_pad", "approach_deg", "trigger_progress", "trigger_jitter", "trigger_delay_s", "seed")
+MIN_CONTACTS = 30  # fewer contacts a setting than this: ``--dry-run`` warns (the best 95 % bound is > 9.5 %)
 SAMPLE_METHODS = ("lhs", "sobol")
 # The row limit: what one run holds in memory (docs/method.md §16). A run holds its frame (254 bytes
 # a row built, pandas' deep size) and its params (108), hashes and writes its grid (``runner.prepare``),
@@ -244,6 +256,7 @@ class Plan:
     fixed: dict
     columns: dict = dataclasses.field(repr=False, compare=False, default=None)
     each_pad: bool = False  # ``spawn_pad = "each"``: every row once per pad of its scenario's part
+    coverage: tuple[str, ...] | None = None  # the [coverage] table's axes, the last (fastest); None: no table
 
     @property
     def scenarios(self) -> list[str]:
@@ -274,6 +287,21 @@ class Plan:
             scen = self.axes.get("scenario")
             n = n // len(scen) * sum(pads[s] for s in scen) if scen else n * next(iter(pads.values()))
         return n
+
+    @property
+    def n_settings(self) -> int:
+        """Settings: the design's points x the sizes of the axes that are not disturbances (``COVERAGE``)."""
+        return self.n_points * math.prod(len(v) for f, v in self.axes.items() if f not in COVERAGE)
+
+    @property
+    def contacts_per_setting(self) -> int:
+        """The rollouts of a setting that meet a body part: its rows but those of scenario 'none'
+        (every setting has the same, from the same axes)."""
+        per = self.n_rows // self.n_settings
+        scen = self.axes.get("scenario")
+        if not scen:
+            return 0 if self.scenarios == ["none"] else per
+        return per * sum(s != "none" for s in scen) // len(scen)
 
     def mean(self, field: str, f) -> float:
         """The mean over the frame's rows of ``f`` (numpy, elementwise) of column ``field``, from
@@ -327,12 +355,13 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
     chunk = doc.get("chunk_size", 0)
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 0:
         raise InputError("chunk_size", f"must be an integer >= 0 (0: the backend's default; got {chunk!r})")
-    for table in ("axes", "fixed", "sample", "sim"):
+    for table in ("axes", "fixed", "sample", "sim", "coverage"):
         if table in doc and not isinstance(doc[table], dict):
             raise InputError(table, "must be a table ([name])")
     cfg = sim_config(doc.get("sim", {}), base_dir)
     columns = P.columns(cfg)  # the scenario vocabulary is the simulated task's and robot's
-    axes, fixed = doc.get("axes", {}), doc.get("fixed", {})
+    axes, fixed, cov = doc.get("axes", {}), doc.get("fixed", {}), doc.get("coverage", {})
+    _check_coverage(cov, axes, fixed)
     for field in list(axes) + list(fixed):
         if field not in P.COLUMNS or field == "rep":
             hint = " (use reps)" if field == "rep" else "; `skinjax params` lists them"
@@ -344,7 +373,7 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
     for f in ranges:
         if P.COLUMNS[f].choices is not None:
             raise InputError(f, "a text column takes a list, not a range")
-    each_pad = axes.get("spawn_pad") == "each"  # not a list of values: every pad of each row's part
+    each_pad = (cov if "coverage" in doc else axes).get("spawn_pad") == "each"  # every pad of each row's part
     lists = {f: _list_values(f, v, columns) for f, v in axes.items()
              if f not in ranges and not (f == "spawn_pad" and each_pad)}
     sample, sampled = (None, {})
@@ -354,20 +383,59 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
         lists = {**{f: _grid_range(f, r) for f, r in ranges.items()}, **lists}
     if "spawn_pad" in fixed and fixed["spawn_pad"] == "each":
         raise InputError("fixed.spawn_pad", '"each" is an axis: put it in [axes]')
+    cov_axes = _coverage_axes(cov, columns)
+    lists = {**lists, **cov_axes}  # the contact set last: the fastest axes, one block per setting
+    pad_field = "coverage.spawn_pad" if "coverage" in doc else "axes.spawn_pad"
     if each_pad and "none" in (lists.get("scenario") or [fixed.get("scenario", P.DEFAULTS["scenario"])]):
-        raise InputError("axes.spawn_pad", '"each" needs scenarios with a body part (got \'none\')')
+        raise InputError(pad_field, '"each" needs scenarios with a body part (got \'none\')')
     fixed_values = {}
     for f, v in fixed.items():
         if isinstance(v, (list, dict)):
             raise InputError(f"fixed.{f}", "takes one value; lists and ranges go in [axes]")
         fixed_values[f] = _list_values(f, v, columns)[0]
     plan = Plan(name=name, cfg=cfg, chunk_size=chunk, text=text, reps=reps, axes=lists, sampled=sampled,
-                sample=sample, fixed=fixed_values, columns=columns, each_pad=each_pad)
+                sample=sample, fixed=fixed_values, columns=columns, each_pad=each_pad,
+                coverage=tuple(cov_axes) if "coverage" in doc else None)
     if each_pad:
         empty = [s for s, n in plan.pads_per_scenario().items() if n == 0]
         if empty:
-            raise InputError("axes.spawn_pad", f'"each" with {empty[0]!r}: its robot part has no pad')
+            raise InputError(pad_field, f'"each" with {empty[0]!r}: its robot part has no pad')
+    if "coverage" in doc and plan.contacts_per_setting == 0:
+        raise InputError("coverage.scenario", "the coverage set has no contact (every scenario is 'none'); "
+                                              "name scenarios with a body part, e.g. scenario = \"all\"")
     return plan
+
+
+def _check_coverage(cov: dict, axes: dict, fixed: dict) -> None:
+    """A [coverage] table names disturbance columns only, none of them also in [axes] or [fixed];
+    with one, the disturbances that vary are all in it (a setting's rows are then one block)."""
+    for f in cov:
+        if f not in COVERAGE:
+            why = "unknown parameter; `skinjax params` lists them" if f not in P.COLUMNS else \
+                "a setting or a condition, not a disturbance: it goes in [axes] or [fixed]"
+            raise InputError(f"coverage.{f}", f"{why} (a coverage column is one of {', '.join(COVERAGE)})")
+        for table, where in (("axes", axes), ("fixed", fixed)):
+            if f in where:
+                raise InputError(f"coverage.{f}", f"given in both [{table}] and [coverage]")
+    if cov:
+        moved = [f for f in axes if f in COVERAGE]
+        if moved:
+            raise InputError(f"axes.{moved[0]}", "a disturbance column: with a [coverage] table it goes there")
+
+
+def _coverage_axes(cov: dict, columns: dict) -> dict:
+    """[coverage]'s columns as grid axes (a list, "all", spawn_pad "each", a range with num); never
+    sampled: every setting runs over the whole set. A refused value is named ``coverage.FIELD``."""
+    out = {}
+    for f, v in cov.items():
+        if f == "spawn_pad" and v == "each":
+            continue  # not an axis: ``_each_pad`` repeats every row once per pad
+        try:
+            out[f] = _grid_range(f, v) if isinstance(v, dict) else _list_values(f, v, columns)
+        except InputError as e:
+            field = e.field if e.field.startswith("coverage.") else f"coverage.{e.field}"
+            raise InputError(field, e.reason) from None
+    return out
 
 
 def _frame(plan: Plan) -> pd.DataFrame:
@@ -391,7 +459,11 @@ def _frame(plan: Plan) -> pd.DataFrame:
     df = pd.DataFrame(cols)
     for f, v in plan.fixed.items():
         df[f] = v
-    return _each_pad(df, plan) if plan.each_pad else df
+    df = _each_pad(df, plan) if plan.each_pad else df
+    if plan.coverage is not None and "seed" not in plan.axes and "seed" not in plan.fixed:
+        # a contact's seed is its place in its setting's block: the same seeds in every setting
+        df["seed"] = np.arange(len(df), dtype=np.int64) % (len(df) // plan.n_settings)
+    return df
 
 
 def _each_pad(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
@@ -494,6 +566,26 @@ def describe(plan: Plan | Spec) -> str:
     if plan.each_pad:
         parts.append("spawn_pad (each pad of the scenario's part)")
     return f"{plan.name}: {plan.n_rows} rollouts; varying {', '.join(parts) or 'nothing'}; reps {plan.reps}"
+
+
+def coverage_lines(plan: Plan | Spec) -> list[str]:
+    """What each setting's verdict can rest on, for ``--dry-run``: its contacts (the same set in every
+    setting) and the best 95 % bound on P(over the limit) they allow (0 of n over: 1 - 0.05^(1/n),
+    ``pareto.best_bound``), with a warning below ``MIN_CONTACTS``."""
+    plan = plan.plan if isinstance(plan, Spec) else plan
+    n, k = plan.n_settings, plan.contacts_per_setting
+    if k == 0:
+        return [f"contacts: none ({n} settings, every scenario 'none'): a productivity sweep, no safety verdict"]
+    best = 100.0 * (1.0 - 0.05 ** (1.0 / k))
+    where = "[coverage]" if plan.coverage is not None else "the disturbance axes"
+    out = [f"contacts: {n} settings x {k} contacts each ({where}, the same set in every setting); the best "
+           f"95 % bound on P(over the limit) they allow: {best:.3g} % (0 of {k} over)"]
+    if k < MIN_CONTACTS:
+        out.append(f"warning: {k} contacts a setting (fewer than {MIN_CONTACTS}) cannot bound P(over the limit) "
+                   f"below {best:.3g} %: no verdict of this sweep is a safety claim; cross each setting with a "
+                   "[coverage] table (scenario, spawn_pad = \"each\", trigger_progress, approach_deg; "
+                   "examples/coverage.toml)")
+    return out
 
 
 def git_revision() -> str | None:
