@@ -67,11 +67,17 @@ def main(argv=None) -> int:
         def write_checked():
             files.atomic_write_parquet(df, checked, metadata=meta)
 
+        def write_crc():  # page checksums alone, no digest
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            files.atomic_write(plain, lambda t: pq.write_table(table, t, write_page_checksum=True))
+
         table = pa.Table.from_pandas(df, preserve_index=False)
+        w_crc = median_s(write_crc, args.repeats)
         w_plain, w_checked = median_s(write_plain, args.repeats), median_s(write_checked, args.repeats)
         digest_s = median_s(lambda: files.rows_digest(table), args.repeats)
         r_plain = median_s(lambda: pd.read_parquet(plain), args.repeats)
         r_checked = median_s(lambda: files.read_parquet(checked), args.repeats)
+        r_crc = median_s(lambda: pq.read_table(checked, page_checksum_verification=True).to_pandas(), args.repeats)
         footer = median_s(lambda: pq.ParquetFile(checked).metadata, args.repeats)
         columns = list(df.columns)
         resume_check = median_s(lambda: runner.check_chunks([checked], columns, len(df), len(df), verify=True),
@@ -90,9 +96,10 @@ def main(argv=None) -> int:
         "load_average_1min": round(os.getloadavg()[0], 2),  # other work on the machine meanwhile
         "write": {"plain_wall_s": round(w_plain, 4), "checked_wall_s": round(w_checked, 4),
                   "cost_ms": round(1e3 * (w_checked - w_plain), 1), "cost_pct": pct(w_plain, w_checked),
-                  "digest_ms": round(1e3 * digest_s, 1)},
+                  "page_checksums_only_wall_s": round(w_crc, 4), "digest_ms": round(1e3 * digest_s, 1)},
         "read": {"plain_wall_s": round(r_plain, 4), "checked_wall_s": round(r_checked, 4),
-                 "cost_ms": round(1e3 * (r_checked - r_plain), 1), "cost_pct": pct(r_plain, r_checked)},
+                 "cost_ms": round(1e3 * (r_checked - r_plain), 1), "cost_pct": pct(r_plain, r_checked),
+                 "page_checksums_only_wall_s": round(r_crc, 4)},
         "resume_check": {"footer_wall_s": round(footer, 5), "read_through_wall_s": round(resume_check, 4),
                          "note": "a resume's check of one chunk already there: the footer before, the whole "
                                  "chunk read through and verified now"},

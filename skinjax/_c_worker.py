@@ -28,7 +28,8 @@ PARENT_ENV = "SKINJAX_WORKER_PARENT"  # the caller's pid, set by mujoco_c._run_w
 
 def _orphaned(scratch: str) -> None:
     """The caller is gone: remove its scratch directory (no one else will) and end at once."""
-    shutil.rmtree(scratch, ignore_errors=True)
+    if os.path.basename(scratch).startswith("skinjax-workers-"):  # only a call's own (``files.scratch_dir``)
+        shutil.rmtree(scratch, ignore_errors=True)
     os._exit(3)
 
 
