@@ -7,17 +7,18 @@ arguments of ``mujoco_c.run`` (params, cfg and its ``MujocoOptions``) are pickle
 stdout carries one line per finished rollout count; the result (``Records``, stage seconds) or the
 ``InputError`` is pickled to RESULT_PATH (an ``InputError`` exits 2, so the caller stops the other
 workers at once). Anything else a library prints goes to stderr. A worker whose caller dies (even
-by SIGKILL, which no ``finally`` sees) ends with it and removes the call's scratch directory (the
-directory of ARGS_PATH, which the dead caller can no longer remove): on Linux the kernel signals it
-(``PR_SET_PDEATHSIG``, SIGTERM, whose handler runs at the main thread's next bytecode), and a
-thread polls the parent pid everywhere (it may wait while a compile holds the GIL). The module
-lives outside ``skinjax.backends`` so that ``-m`` imports nothing heavy before the signal is armed.
+by SIGKILL, which no ``finally`` sees) is killed with it: on Linux by the kernel
+(``PR_SET_PDEATHSIG``), elsewhere by a thread that polls the parent pid, which may wait while a
+compile holds the GIL. The call's scratch directory, which a killed caller cannot remove, is
+removed by its reaper (``start_reaper``): a bare ``python -S`` beside the workers that polls its
+parent, the caller, and removes the directory once the caller is gone (it ends as soon as the
+caller removes the directory itself). The module lives outside ``skinjax.backends`` so that ``-m``
+imports nothing heavy before the signal is armed.
 """
 from __future__ import annotations
 
 import os
 import pickle
-import shutil
 import signal
 import sys
 import threading
@@ -26,37 +27,49 @@ import time
 PARENT_ENV = "SKINJAX_WORKER_PARENT"  # the caller's pid, set by mujoco_c._run_workers
 
 
-def _orphaned(scratch: str) -> None:
-    """The caller is gone: remove its scratch directory (no one else will) and end at once."""
-    if os.path.basename(scratch).startswith("skinjax-workers-"):  # only a call's own (``files.scratch_dir``)
-        shutil.rmtree(scratch, ignore_errors=True)
-    os._exit(3)
+# the reaper, run as ``python -S -c REAPER DIR``: nothing imported but the standard library's basics
+REAPER = """
+import os, shutil, sys, time
+d, parent = sys.argv[1], os.getppid()
+while os.path.isdir(d) and os.getppid() == parent:
+    time.sleep(0.1)
+if os.path.isdir(d) and os.path.basename(d).startswith("skinjax-workers-"):
+    shutil.rmtree(d, ignore_errors=True)
+"""
 
 
-def _die_with_parent(scratch: str) -> None:
+def start_reaper(scratch: str):
+    """A process that removes ``scratch`` once this process is gone, however it ends (a SIGKILL
+    included); it ends by itself once ``scratch`` is removed. The caller kills and waits for it after
+    removing ``scratch`` (``mujoco_c._run_workers``), so it leaves no zombie."""
+    import subprocess
+
+    return subprocess.Popen([sys.executable, "-S", "-c", REAPER, scratch], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _die_with_parent() -> None:
     parent = int(os.environ.get(PARENT_ENV) or os.getppid())
-    signal.signal(signal.SIGTERM, lambda signum, frame: _orphaned(scratch))
     try:
         import ctypes
 
         PR_SET_PDEATHSIG = 1
-        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM) != 0:
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) != 0:
             raise OSError
-    except (OSError, AttributeError):  # not Linux: the poll alone
-        pass
+    except (OSError, AttributeError):  # not Linux: poll
 
-    def poll() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        _orphaned(scratch)
+        def poll() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(3)
 
-    threading.Thread(target=poll, daemon=True).start()
+        threading.Thread(target=poll, daemon=True).start()
     if os.getppid() != parent:  # the caller died before the signal was armed
-        _orphaned(scratch)
+        os._exit(3)
 
 
 def main() -> int:
-    _die_with_parent(os.path.dirname(os.path.abspath(sys.argv[1])))
+    _die_with_parent()
     proto = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)  # stray prints must not enter the protocol
     with open(sys.argv[1], "rb") as f:

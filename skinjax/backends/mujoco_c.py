@@ -256,6 +256,7 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     import pickle
     import shutil
 
+    from skinjax._c_worker import start_reaper
     from skinjax.errors import InputError
     from skinjax.files import scratch_dir
 
@@ -266,10 +267,11 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1, stepping=opts.stepping,
                           coarse_substeps=opts.coarse_substeps)
     reader, env = _ProgressReader(workers, opts.progress), _worker_env()
-    # named by its owner (``files.scratch_dir``): removed here on every exit, by the workers when this
-    # process is killed outright (``_c_worker``), and, as a last resort, by the next call's sweep of
-    # those whose owner is gone
+    # named by its owner (``files.scratch_dir``): removed here on every exit, by its reaper when this
+    # process is killed outright (``_c_worker.start_reaper``), and, as a last resort, by the next
+    # call's sweep of those whose owner is gone
     tmp = scratch_dir("skinjax-workers")
+    reaper = start_reaper(tmp)
     try:
         procs, readers = [], []
         try:
@@ -301,6 +303,8 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
             raise RuntimeError("a MuJoCo C worker wrote no result (its error is above)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        reaper.kill()
+        reaper.wait()
     out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *(state for state, _ in parts))
     stage_s = {k: sum(st[k] for _, st in parts) for k in parts[0][1]}
     return Result(scheduler.in_row_order(out, B, np.concatenate(shards)), params, None, stage_s)
