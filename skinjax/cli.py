@@ -264,14 +264,15 @@ def cmd_check(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    from tqdm.auto import tqdm
-
+    from skinjax.progress import bar as progress_bar
     from skinjax.sweeps import setting
 
-    with tqdm(total=max(args.contacts, 0), desc="verify", unit="rollout", disable=None) as bar:
+    with progress_bar(max(args.contacts, 0), "verify") as bar:
         rc, r = setting.verify(args.setting, contacts=args.contacts, backend=args.backend,
                                seed=setting.VERIFY_SEED if args.seed is None else args.seed, out=args.out,
-                               progress=lambda k: bar.update(k - bar.n))
+                               progress=lambda k: bar.update(k - bar.n),
+                               options={"stepping": args.stepping} if args.stepping else None)
+        bar.chunk_done()
     print(f"{r['setting']}: {r['over']} of {r['contacts']} contacts over the limit (worst peak / limit "
           f"{r['peak_over_limit_max']:.3f}); 95 % upper bound on P(over) {100 * r['over_limit_bound']:.2f} % "
           f"against max_bound {100 * r['max_bound']:g} %: {'holds' if r['holds'] else 'DOES NOT HOLD'}")
@@ -474,8 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MuJoCo C: worker processes, each with its share of the cores, at most the cores "
                     "(same rows; docs/method.md §11)")
     sw.add_argument("--stepping", default=None,
-                    help="uniform (default; every tick at 0.5 ms) | adaptive (a contact-free 2 ms step while no "
-                    "body part is present; on MJX two slot pools; docs/method.md §12.1)")
+                    help="adaptive (default: a contact-free 2 ms step while no body part is present; on MJX two "
+                    "slot pools; docs/method.md §12.1) | uniform (every tick at 0.5 ms; the default where the "
+                    "backend's options exclude adaptive, e.g. --impl warp). A resume keeps the run's own")
     sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
     sw.add_argument("--solver-iterations", type=int, default=None,
                     help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")
@@ -505,6 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     vf.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     vf.add_argument("--seed", type=int, default=None, help="first seed (default: one no sweep uses)")
     vf.add_argument("--out", default=None, help="also write the report to FILE.json")
+    vf.add_argument("--stepping", default=None,
+                    help="adaptive (default) | uniform (docs/method.md §12.1)")
     vf.set_defaults(fn=cmd_verify)
     op = sub.add_parser("optimize", help="search a policy's parameters for the most tasks/h whose bound holds "
                         "(CMA-ES over the sweep engine; resumable)")
@@ -512,7 +516,8 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
     op.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     op.add_argument("--workers", type=int, default=None, help="MuJoCo C: worker processes")
-    op.add_argument("--stepping", default=None, help="uniform (default) | adaptive (docs/method.md §12.1)")
+    op.add_argument("--stepping", default=None,
+                    help="adaptive (default) | uniform (docs/method.md §12.1); a resume keeps the run's own")
     op.add_argument("--verify-contacts", type=int, default=None,
                     help="fresh contacts each of the found and the best anchor setting is verified on "
                     "(default twice the coverage set)")

@@ -72,6 +72,20 @@ def default_backend() -> str:
     return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "mujoco"
 
 
+def default_stepping(backend: str, given: dict | None = None) -> str:
+    """The stepping a sweep, ``verify`` and ``optimize`` run when none is asked for: ``"adaptive"``
+    (docs/method.md §12.1; validated there and 2.4-3x faster) wherever the backend's options with
+    ``given`` take it, else ``"uniform"`` (MJX-Warp, a solver cap, lock-step). ``reproduce`` keeps
+    uniform: its tables are compared bit for bit with the committed ones."""
+    try:
+        OPTIONS[backend](**{**(given or {}), "stepping": "adaptive"})
+    except InputError as e:
+        if e.field == "stepping":
+            return "uniform"
+        raise
+    return "adaptive"
+
+
 def options(backend: str) -> tuple[str, ...]:
     """The options ``backend`` takes (its options dataclass's fields)."""
     return tuple(f.name for f in dataclasses.fields(OPTIONS[backend]))

@@ -321,9 +321,8 @@ def _git_revision() -> str | None:
 def run(path: str, out: str | None = None, backend: str | None = None, options: dict | None = None,
         verify_contacts: int | None = None, command: str = "") -> dict:
     """Run (or resume) an optimize spec into ``out``; returns the report (also ``report.json``/``.md``)."""
-    from tqdm.auto import tqdm
-
-    from skinjax.files import atomic_write_csv, atomic_write_text, check_dir
+    from skinjax.files import atomic_write_csv
+    from skinjax.progress import atomic_write_text, bar as progress_bar, check_dir
 
     sp = load(path)
     out_dir = check_dir(pathlib.Path(out) if out else DEFAULT_OUT / sp.name, "--out")
@@ -337,13 +336,23 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
     b = backend or backends.default_backend()
     if b not in backends.BACKENDS:  # before the directory is made
         raise InputError("--backend", f"unknown {b!r}; choose one of {', '.join(backends.BACKENDS)}")
+    options = dict(options or {})
+    if "stepping" not in options:  # the default; a run begun before it resumes with its own
+        options["stepping"] = backends.default_stepping(b, options)
+        try:
+            was = json.loads(_state_path(out_dir).read_text()).get("physics", {})
+        except (OSError, ValueError, AttributeError):  # none yet, or damaged: _load_state names it
+            was = {}
+        if isinstance(was, dict) and was.get("backend") == b and was.get("stepping", "uniform") != options["stepping"]:
+                options["stepping"] = was.get("stepping", "uniform")
+                print(f"{out_dir}: resuming with --stepping {options['stepping']}, the stepping this run began with")
     physics = {"backend": b, **runner._physics_options(options, sp.cfg)}
     st = _load_state(out_dir, sp, physics)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(sp.text, out_dir / "spec.toml")
     total = (len(ANCHORS) * len(sp.anchor_speeds) + sp.generations * sp.population) * n
     done = (len(st["anchors"] or []) + sum(len(g) for g in st["generations"])) * n
-    with tqdm(total=total, initial=done, desc=f"optimize {sp.name}", unit="rollout", disable=None) as bar:
+    with progress_bar(total, f"optimize {sp.name}", initial=done) as bar:  # a line per generation without a tty
         def progress(base):
             return lambda k: bar.update(base + k - bar.n)
 
@@ -351,6 +360,7 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
             cands = [(pol, {"v_max_m_s": v}) for pol in ANCHORS for v in sp.anchor_speeds]
             st["anchors"] = evaluate(sp, cov, cands, backend, options, progress(bar.n))
             _save_state(out_dir, st)
+            bar.chunk_done()
         opt = _optimizer(sp)
         for g in range(sp.generations):
             xs = [opt.ask() for _ in range(sp.population)]
@@ -364,6 +374,7 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
                     r["x"] = [float(u) for u in x]
                 st["generations"].append(recs)
                 _save_state(out_dir, st)
+                bar.chunk_done()
             opt.tell([(x, r["score"]) for x, r in zip(xs, recs)])
     found = _best([r for g in st["generations"] for r in g])
     anchor = _best(st["anchors"])
@@ -382,9 +393,10 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
             continue
         dest = out_dir / f"{key}_setting.toml"
         _export(sp, rec, dest, out_dir, command, b)
-        with tqdm(total=vc, desc=f"verify {key}", unit="rollout", disable=None) as bar:
+        with progress_bar(vc, f"verify {key}") as bar:
             rc, vr = setting.verify(str(dest), contacts=vc, backend=backend, options=options,
                                     progress=lambda k, bar=bar: bar.update(k - bar.n))
+            bar.chunk_done()
         verified[key] = vr
         atomic_write_text(json.dumps(verified, indent=1), vpath)
     rep["verify"] = {k: v for k, v in verified.items() if k != "run"}

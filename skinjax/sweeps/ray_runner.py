@@ -10,8 +10,8 @@ from __future__ import annotations
 import pathlib
 
 import pandas as pd
-from tqdm.auto import tqdm
 
+from skinjax import progress
 from skinjax.errors import InputError
 from skinjax.sweeps import runner
 
@@ -49,12 +49,13 @@ def run(sp, out_dir: pathlib.Path, backend: str, chunk: int, address: str = "loc
         parts = {c: v.rows(c * chunk, (c + 1) * chunk) for c in todo}  # each with its validated params
         pending = {task.remote(parts[c].frame, sp.cfg, backend, str(paths[c]), options, parts[c].params): c
                    for c in todo}
-        with tqdm(total=len(df), initial=len(df) - sum(len(df.iloc[c * chunk:(c + 1) * chunk]) for c in todo),
-                  desc=f"{sp.name} (ray)", unit="rollout", disable=None) as bar:
+        with progress.bar(len(df), f"{sp.name} (ray)",
+                          initial=len(df) - sum(len(df.iloc[c * chunk:(c + 1) * chunk]) for c in todo)) as bar:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 for ref in ready:
                     bar.update(ray.get(ref))
+                    bar.chunk_done()
                     pending.pop(ref)
     finally:
         if started:

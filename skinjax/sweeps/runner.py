@@ -26,9 +26,8 @@ import pathlib
 import sys as _sys
 
 import pandas as pd
-from tqdm.auto import tqdm
 
-from skinjax import backends, params as P, rollout, system
+from skinjax import backends, params as P, progress, rollout, system
 from skinjax.errors import InputError
 from skinjax.files import (  # noqa: F401 (the writers re-exported)
     atomic_write,
@@ -192,6 +191,17 @@ def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
     return phys
 
 
+def run_hash(df: pd.DataFrame, cfg: rollout.SimConfig, chunk_size: int, options: dict | None,
+             sys: system.System | None = None) -> str:
+    """A run's hash (its grid's): the validated rows, the config, the chunk size, the model and the
+    options that change the physics. Uniform stepping and the other defaults add nothing, so runs
+    started before adaptive stepping became the default keep their hash (``sweep.resume_options``)."""
+    sys = sys or system.build(cfg)
+    physics = _physics_options(options, cfg)
+    return grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=model_digest(sys),
+                               **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
+
+
 def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
             options: dict | None = None, backend: str | None = None) -> tuple[P.Validated, list[pathlib.Path]]:
     """Validate ``df`` (a ``params.Validated`` one, a spec's, is taken as it is), check ``out_dir``
@@ -209,9 +219,7 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
     v = df if isinstance(df, P.Validated) else P.validate(df, sys)
     df = v.frame
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
-    physics = _physics_options(options, cfg)
-    h = grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=model_digest(sys),
-                            **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
+    h = run_hash(df, cfg, chunk_size, options, sys)
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
         try:
@@ -482,20 +490,22 @@ def _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, 
     mine = [c for c in range(len(paths)) if c % n_shards == i_shard]
     total = sum(len(df.iloc[c * chunk_size:(c + 1) * chunk_size]) for c in mine)
     parts = []
-    with tqdm(total=total, desc=desc, unit="rollout", disable=None, smoothing=0.05) as bar:
+    done = sum(_chunk_rows(c, len(df), chunk_size) for c in mine if paths[c].exists())
+    # a bar on a terminal, else a line per chunk (skinjax.progress); the rate counts this process's rows
+    with progress.bar(total, desc, initial=done) as bar:
         for c in mine:
             path = paths[c]
-            rows = v.rows(c * chunk_size, (c + 1) * chunk_size)  # its slice of the validated params
             if path.exists():  # checked by ``prepare``: this run's columns and rows
                 parts.append(_read_chunk(path, "--out"))
-                bar.update(len(rows))
-            else:
-                start = bar.n
-                part = run_frame(rows.frame, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
-                                 options=options, params=rows.params)
-                write_chunk(part, path)
-                parts.append(part)
-                bar.update(start + len(rows) - bar.n)
+                continue
+            rows = v.rows(c * chunk_size, (c + 1) * chunk_size)  # its slice of the validated params
+            start = bar.n
+            part = run_frame(rows.frame, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
+                             options=options, params=rows.params)
+            write_chunk(part, path)
+            parts.append(part)
+            bar.update(start + len(rows) - bar.n)
+            bar.chunk_done()
     return pd.concat(parts, ignore_index=True) if parts else df.iloc[:0]
 
 

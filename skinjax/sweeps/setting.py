@@ -268,12 +268,15 @@ def verify(path: str, contacts: int = 200, backend: str | None = None, seed: int
     """Re-simulate a setting file over a fresh coverage set. Returns (exit code, report): 0 if the
     95 % bound on P(over the limit) is at most the file's ``max_bound``, 1 if not. ``options``: the
     backend's (``runner.run_frame``), e.g. ``stepping``."""
-    from skinjax import system
+    from skinjax import backends, system
     from skinjax.files import atomic_write_text, check_file
     from skinjax.sweeps import runner
 
     s = load(path)
     dest = check_file(out, "--out", (".json",)) if out else None
+    options = dict(options or {})
+    if "stepping" not in options:  # adaptive by default (docs/method.md §12.1)
+        options["stepping"] = backends.default_stepping(backend or backends.default_backend(), options)
     df = coverage(s, contacts, seed)
     cfg = rollout.SimConfig(**s.sim)
     v = P.validate(df, system.build(cfg))

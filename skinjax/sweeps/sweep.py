@@ -139,6 +139,24 @@ def _options(backend: str, options: dict | None) -> dict:
     return given
 
 
+def resume_options(out_dir: pathlib.Path, sp: Spec, backend: str, chunk: int, opts: dict) -> dict:
+    """``opts`` with the stepping: asked for, else the run's own when ``out_dir`` holds a run of this
+    spec begun with the other one (found by its hash: a run begun before adaptive became the default
+    resumes as it began, and says so), else the backend's default (``backends.default_stepping``)."""
+    from skinjax import backends
+
+    if "stepping" in opts:
+        return opts
+    default = backends.default_stepping(backend, opts)
+    was = runner._grid_value(out_dir, "grid_hash") if (out_dir / "grid.parquet").exists() else None
+    if was is not None and runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": default}) != was:
+        other = "uniform" if default == "adaptive" else "adaptive"
+        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}) == was:
+            print(f"{out_dir}: resuming with --stepping {other}, the stepping this run began with")
+            return {**opts, "stepping": other}
+    return {**opts, "stepping": default}
+
+
 def _check_memory(n_rows: int) -> None:
     """A run this machine cannot hold is refused before it starts (``S.RUN_BYTES_PER_ROW``)."""
     need, have = n_rows * S.RUN_BYTES_PER_ROW, machine_memory_bytes()
@@ -199,6 +217,7 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     S.check_rows(plan)
     _check_memory(n_rows)
     sp = S.build(plan)
+    opts = resume_options(out_dir, sp, b, chunk, opts)
     if ray is not None:
         from skinjax.sweeps import ray_runner
 
