@@ -422,10 +422,10 @@ def say_removed(gone: list[pathlib.Path], where: pathlib.Path) -> None:
 
 
 def clean_temps(out_dir: pathlib.Path) -> list[pathlib.Path]:
-    """Remove the temporary files killed writers left in a run directory and its chunks/ (the
-    writer of each gone: ``files.stale``; a live one's are kept) and say so in one line."""
+    """Remove the temporary files killed writers left in a run directory, its chunks/ and pareto/
+    (the writer of each gone: ``files.stale``; a live one's are kept) and say so in one line."""
     out_dir = pathlib.Path(out_dir)
-    gone = remove_stale_temps(out_dir, out_dir / "chunks")
+    gone = remove_stale_temps(out_dir, out_dir / "chunks", out_dir / "pareto")
     say_removed(gone, out_dir)
     return gone
 
