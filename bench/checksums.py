@@ -37,12 +37,19 @@ def chunk_rows(n: int, seed: int = 0) -> pd.DataFrame:
 
 
 def median_s(fn, repeats: int) -> float:
-    ts = []
+    return medians_s([fn], repeats)[0]
+
+
+def medians_s(fns, repeats: int) -> list[float]:
+    """Each function's median wall time, the functions run in turn within each repeat (so a load that
+    comes and goes weighs on them alike)."""
+    ts = [[] for _ in fns]
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        for t, fn in zip(ts, fns):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in ts]
 
 
 def main(argv=None) -> int:
@@ -72,12 +79,11 @@ def main(argv=None) -> int:
             files.atomic_write(plain, lambda t: pq.write_table(table, t, write_page_checksum=True))
 
         table = pa.Table.from_pandas(df, preserve_index=False)
-        w_crc = median_s(write_crc, args.repeats)
-        w_plain, w_checked = median_s(write_plain, args.repeats), median_s(write_checked, args.repeats)
+        w_crc, w_plain, w_checked = medians_s([write_crc, write_plain, write_checked], args.repeats)
         digest_s = median_s(lambda: files.rows_digest(table), args.repeats)
-        r_plain = median_s(lambda: pd.read_parquet(plain), args.repeats)
-        r_checked = median_s(lambda: files.read_parquet(checked), args.repeats)
-        r_crc = median_s(lambda: pq.read_table(checked, page_checksum_verification=True).to_pandas(), args.repeats)
+        r_plain, r_checked, r_crc = medians_s(
+            [lambda: pd.read_parquet(plain), lambda: files.read_parquet(checked),
+             lambda: pq.read_table(checked, page_checksum_verification=True).to_pandas()], args.repeats)
         footer = median_s(lambda: pq.ParquetFile(checked).metadata, args.repeats)
         columns = list(df.columns)
         resume_check = median_s(lambda: runner.check_chunks([checked], columns, len(df), len(df), verify=True),
