@@ -321,8 +321,8 @@ def _git_revision() -> str | None:
 def run(path: str, out: str | None = None, backend: str | None = None, options: dict | None = None,
         verify_contacts: int | None = None, command: str = "") -> dict:
     """Run (or resume) an optimize spec into ``out``; returns the report (also ``report.json``/``.md``)."""
-    from skinjax.files import atomic_write_csv
-    from skinjax.progress import atomic_write_text, bar as progress_bar, check_dir
+    from skinjax.files import atomic_write_csv, atomic_write_text, check_dir
+    from skinjax.progress import bar as progress_bar
 
     sp = load(path)
     out_dir = check_dir(pathlib.Path(out) if out else DEFAULT_OUT / sp.name, "--out")
