@@ -35,7 +35,7 @@ def test_the_readme_tour_has_five_steps_into_runs():
     assert all("results/" not in c for c in cmds)
 
 
-@pytest.mark.slow  # about 2 min on 2 cores: a tiny reproduce, the tiny sweep, 60 verify contacts
+@pytest.mark.slow  # 50-130 s on 2 cores: a tiny reproduce, the tiny sweep, 60 verify contacts
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
 def test_the_readme_tour_leaves_git_status_clean(tmp_path, monkeypatch, capsys):
     clone = tmp_path / "clone"
