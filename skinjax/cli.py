@@ -10,7 +10,9 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
+import threading
 
 from skinjax import defaults as D
 from skinjax.errors import InputError
@@ -530,8 +532,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch system's time limit, `timeout`) during long work: unwound as an interrupt,
+    so a sweep's provenance records the part it ran and its lock and scratch are released."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated
+
+
+LONG_WORK = ("sweep", "optimize", "reproduce", "verify")  # serve and run keep their own SIGTERM handling
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = _join_dash_values(list(sys.argv[1:] if argv is None else argv))
+    if argv[:1] and argv[0] in LONG_WORK and threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        try:
+            return _main(argv)
+        finally:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     if argv[:1] == ["run"] and any(a.startswith("--record") for a in argv) and not os.environ.get("DISPLAY"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is imported: offscreen without a display
     try:
@@ -545,9 +570,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # a disk that fills or a file removed mid-run: the machine's failure, not the input's
         print(f"skinjax: error: {e.filename or 'io'}: {e.strerror or e}; finished results are kept", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("skinjax: interrupted; finished results are kept", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        how = "terminated" if isinstance(e, _Terminated) else "interrupted"
+        print(f"skinjax: {how}; finished results are kept", file=sys.stderr)
+        return 143 if isinstance(e, _Terminated) else 130
 
 
 if __name__ == "__main__":

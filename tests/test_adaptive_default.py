@@ -70,3 +70,28 @@ def test_lines_report_rows_rate_and_time_left(capsys):
         bar.chunk_done()
     err = capsys.readouterr().err
     assert err.startswith("job: 7/10 rollouts (70 %), ") and "left" in err and err.count("\n") == 1
+
+
+def test_sigterm_during_a_sweep_is_an_interrupt_that_records_its_part(tmp_path):
+    """A batch system's time limit (SIGTERM): exit 143, the part it ran in the provenance, no lock left."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = tmp_path / "s.toml"
+    spec.write_text(TINY)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "skinjax.cli", "sweep", str(spec), "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ})
+    deadline = time.monotonic() + 120
+    while not (out / "chunks" / "00000.parquet").exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    if p.returncode == 0:  # it finished first: nothing to show on this machine
+        return
+    assert p.returncode == 143 and "terminated; finished results are kept" in err, err
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["interrupted"] is True and len(prov["wall_s_parts"]) == 1

@@ -272,10 +272,10 @@ def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, c
     assert rc == 2 and e.startswith("skinjax: error: --backend:") and "--backend mujoco" in e, e
     rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--workers", "2", "--backend", "mujoco")
     assert rc == 0, e
-    assert seen == [(4, {"workers": 2})] * 2
+    assert seen == [(4, {"workers": 2, "stepping": "adaptive"})] * 2  # adaptive: the default
     pd.testing.assert_frame_equal(pd.read_parquet(two / "rollouts.parquet"), pd.read_parquet(one / "rollouts.parquet"))
     prov = __import__("json").loads((two / "provenance.json").read_text())
-    assert prov["backend_options"] == {"workers": 2} and "--workers=2" in prov["command"]
+    assert prov["backend_options"] == {"workers": 2, "stepping": "adaptive"} and "--workers=2" in prov["command"]
     assert "--chunk-size 4" in prov["command"]
     # the same spec whose grid is now another run (here: another robot model) is refused before
     # its provenance or anything else in the directory is rewritten
