@@ -25,7 +25,7 @@ from skinjax.backends.common import (
     reduce_sensors,
     sensing_torques,
 )
-from skinjax.backends.result import Result
+from skinjax.backends.result import Clock, Result
 from skinjax.backends.scheduler import row_positions  # noqa: F401 (mjx.row_positions, as before)
 from skinjax.model import ModelMeta, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
@@ -279,8 +279,9 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Resu
 
     local = jax.local_devices()
     n_dev = opts.devices or len(local)
+    clock = Clock()
     B = int(np.asarray(params.policy_id).shape[0])
-    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
+    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev, opts.table_rows)
     n_slots = int(min(opts.slots or DEFAULT_SLOTS, rows))
     chunk_ticks = opts.chunk_ticks
     key = cfg.without_time_limit()  # and the System's digest: an edited robot or task file is another model
@@ -291,6 +292,7 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Resu
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * chunk_ticks)
     unfinished = lambda carry: scheduler.unfinished(bank(carry)[3].banked, B, order)
+    clock.started()
     pending = chunk(start(table, put(n_rows)), table, limit)
     while True:  # one call queued behind the one we wait for: the devices never idle between chunks
         queued = chunk(pending[0], table, limit)
@@ -301,7 +303,10 @@ def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Resu
             break
         guard.update(done, chunk_ticks, lambda q=queued: unfinished(q[0]))
         pending = queued
-    return Result(scheduler.in_row_order(bank(queued[0])[3].out, B, order), params, None)
+    final = jax.block_until_ready(bank(queued[0]))
+    clock.stepped()
+    out = scheduler.in_row_order(final[3].out, B, order)
+    return Result(out, params, None, timing=clock.split())
 
 
 # what a slot carries from one pool to the other (the rest of MJX's data is recomputed by the
@@ -459,8 +464,9 @@ def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Re
 
     local = jax.local_devices()
     n_dev = opts.devices or len(local)
+    clock = Clock()
     B = int(np.asarray(params.policy_id).shape[0])
-    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev)
+    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev, opts.table_rows)
     n_full, n_free = pool_sizes(int(min(opts.slots or DEFAULT_SLOTS, rows)), opts.contact_slots)
     key = cfg.without_time_limit()
     mesh, start, chunk, bank = _adaptive_fns(key, system.build(key).digest, opts.chunk_ticks, n_full, n_free,
@@ -470,6 +476,7 @@ def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Re
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * opts.chunk_ticks)
     unfinished = lambda carry: scheduler.unfinished(bank(carry)[6].banked, B, order)
+    clock.started()
     pending = chunk(start(table, put(n_rows)), table, limit)
     st = np.zeros(5, np.int64)
     while True:  # one call queued behind the one we wait for, as ``_run_refill``
@@ -485,18 +492,21 @@ def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Re
             break
         guard.update(done, opts.chunk_ticks, lambda q=queued: unfinished(q[0]))
         pending = queued
-    final = bank(queued[0])  # the queued chunk ran on done slots only, which count no ticks
+    final = jax.block_until_ready(bank(queued[0]))  # the queued chunk ran on done slots only: no ticks
+    clock.stepped()
     stage_s = {"full_slot_ticks": int(st[0]), "free_slot_ticks": int(st[1]), "held_slot_ticks": int(st[2]),
                "present_slot_ticks": int(st[3]), "contact_slots": n_full, "free_slots": n_free}
-    return Result(scheduler.in_row_order(final[6].out, B, order), params, None, stage_s)
+    out = scheduler.in_row_order(final[6].out, B, order)
+    return Result(out, params, None, stage_s, timing=clock.split())
 
 
-def device_queues(v_max_m_s, B: int, n_dev: int) -> tuple[np.ndarray, np.ndarray, int]:
+def device_queues(v_max_m_s, B: int, n_dev: int, table_rows: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Each device's queue of rows: longest first (``scheduler.longest_first``), the j-th longest row
     to device j mod n_dev, so every device gets a like mix. Returns ``order`` (n_dev * rows,) the
     device-major table's row ids (ids >= B pad a short queue at its end), ``n_rows`` (n_dev,) the
-    real rows of each queue (``_device_rows``) and ``rows`` the queue length."""
-    rows = -(-B // n_dev)
+    real rows of each queue (``_device_rows``) and ``rows`` the queue length: that of
+    ``max(B, table_rows)`` rows (``MjxOptions.table_rows``; the padding ids never run)."""
+    rows = -(-max(B, table_rows or 0) // n_dev)
     ids = np.concatenate([scheduler.longest_first(v_max_m_s, B), np.arange(B, rows * n_dev)])
     return ids.reshape(rows, n_dev).T.reshape(-1), _device_rows(B, n_dev), rows
 
@@ -528,6 +538,9 @@ class MjxOptions:
             docs/method.md §12.1; refill, impl jax and the model's solver only).
         coarse_substeps: physics steps per tick of the contact-free pool (None: ``defaults.COARSE_SUBSTEPS``).
         contact_slots: the contact pool's slots per device, part of ``slots`` (None: ``pool_sizes``).
+        table_rows: the row table's length, the rows padded to it (None: the rows'): a sweep's last,
+            shorter chunk runs the compiled shapes of its others (one compile per process; the
+            padding rows are never queued, so no row changes; docs/method.md §12.1).
     """
 
     impl: str = "jax"
@@ -542,11 +555,12 @@ class MjxOptions:
     stepping: str = "uniform"
     coarse_substeps: int | None = None
     contact_slots: int | None = None
+    table_rows: int | None = None
 
     def __post_init__(self):
         from skinjax.errors import InputError
 
-        for name in ("coarse_substeps", "contact_slots"):
+        for name in ("coarse_substeps", "contact_slots", "table_rows"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InputError(name, f"must be an integer >= 1 (got {v!r})")

@@ -24,6 +24,7 @@ import json
 import os
 import pathlib
 import sys as _sys
+import time
 
 import pandas as pd
 
@@ -127,21 +128,31 @@ RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations", "stepping")
 
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
               backend: str | None = None, progress=None, options: dict | None = None,
-              params: rollout.RolloutParams | None = None) -> pd.DataFrame:
+              params: rollout.RolloutParams | None = None, shape_rows: int | None = None,
+              timing: dict | None = None) -> pd.DataFrame:
     """Run every row of a parameter frame; returns the frame with metric columns appended.
     ``progress`` (optional) is called with the count of finished rollouts; ``options``: keyword
     options of the backend (``backends.options``), e.g. ``workers`` or ``impl``. ``params``: the
     rows' ``RolloutParams`` where the caller has validated them (``params.validate``: a sweep's
-    chunk); ``df`` is then the frame as it runs."""
+    chunk); ``df`` is then the frame as it runs. ``shape_rows``: the rows the compiled shapes are
+    sized for (a sweep's full chunk): on MJX fewer rows run padded to it (``MjxOptions.table_rows``)
+    on its slots, so a run's last chunk compiles nothing new. ``timing``: a dict filled with where
+    the call's time went (``chunk_timing``)."""
+    t0 = time.perf_counter()
     if params is None:  # validated here, once
         v = P.validate(df, cfg)
         df, params = v.frame, v.params
     opts = {"progress": progress} if progress is not None else {}
+    # (MJX, a short chunk: those of the full chunk it is padded to, one compiled shape a run)
+    pad = (backend or backends.default_backend()) == "mjx" and (shape_rows or 0) > len(df)
+    sized = shape_rows if pad else len(df)
     if (backend or backends.default_backend()) == "mjx":
         # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
         # (its slowest rollouts draining) is a small share of its time
         cap = ADAPTIVE_SWEEP_SLOTS if (options or {}).get("stepping") == "adaptive" else MJX_SWEEP_SLOTS
-        opts["slots"] = max(1, min(cap, -(-len(df) // (4 * max(1, jax_device_count())))))
+        opts["slots"] = max(1, min(cap, -(-sized // (4 * max(1, jax_device_count())))))
+        if pad:
+            opts["table_rows"] = shape_rows
     else:
         # MuJoCo C, the same quarter: with a slot per row the chunk's few slowest rollouts run alone
         # for most of its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
@@ -150,7 +161,25 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
     if opts.get("impl") == "warp":
         opts.setdefault("devices", 1)  # MJX-Warp runs on one device
     res = backends.run(params, cfg, backend=backend, **opts)
-    return pd.concat([df.reset_index(drop=True), pd.DataFrame(rollout.results(res.state, params))], axis=1)
+    t1 = time.perf_counter()
+    out = pd.concat([df.reset_index(drop=True), pd.DataFrame(rollout.results(res.state, params))], axis=1)
+    if timing is not None:
+        timing.update(chunk_timing(res.timing, t1 - t0, time.perf_counter() - t1))
+    return out
+
+
+SPLIT = ("compile_s", "compiles", "cache_hits", "device_s", "setup_s", "transfer_s")
+
+
+def chunk_timing(backend_timing: dict | None, backend_s: float, frame_s: float) -> dict:
+    """A run's split of its wall time: the backend's (``Result.timing``: compile, device, setup and
+    record transfer; None each where it cannot split, MuJoCo C), its wall ``backend_s`` and the
+    result frame built (``frame_s``); ``host_s`` the host's share (setup, transfer, frame) where known."""
+    t = {k: (backend_timing or {}).get(k) for k in SPLIT}
+    t |= {"backend_s": round(backend_s, 3), "frame_s": round(frame_s, 3)}
+    t["host_s"] = (None if backend_timing is None
+                   else round(t["setup_s"] + t["transfer_s"] + t["frame_s"], 3))
+    return t
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -470,9 +499,13 @@ def run_lock(out_dir: pathlib.Path, shard: tuple[int, int] = (0, 1), field: str 
 def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfig = rollout.SimConfig(),
                   backend: str | None = None, chunk_size: int = 256, desc: str = "rollouts",
                   shard: tuple[int, int] = (0, 1), options: dict | None = None,
-                  prepared: tuple[P.Validated, list[pathlib.Path]] | None = None) -> pd.DataFrame:
+                  prepared: tuple[P.Validated, list[pathlib.Path]] | None = None,
+                  on_chunk=None) -> pd.DataFrame:
     """Run ``df`` in chunks under ``out_dir``, skipping chunks already on disk; returns the rows of
-    this shard's chunks (chunk c belongs to shard c mod N), in frame order.
+    this shard's chunks (chunk c belongs to shard c mod N), in frame order. Every chunk run has the
+    first chunk's compiled shapes (``run_frame``'s ``shape_rows``); ``on_chunk`` (optional) is
+    called with each chunk's split once it is written (``chunk_timing`` plus chunk, rows, write_s,
+    wall_s).
 
     N processes with shards 0/N .. N-1/N on one directory split the work without overlap.
     ``options``: the backend's keyword options (``run_frame``). ``prepared``: what ``prepare``
@@ -480,10 +513,11 @@ def run_resumable(df: pd.DataFrame, out_dir: pathlib.Path, cfg: rollout.SimConfi
     (per shard) writes it (``run_lock``).
     """
     with run_lock(out_dir, shard):  # held to the end (a caller holding it already: re-entered)
-        return _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared)
+        return _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared, on_chunk)
 
 
-def _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared) -> pd.DataFrame:
+def _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, prepared,
+                   on_chunk=None) -> pd.DataFrame:
     i_shard, n_shards = shard
     v, paths = prepared or prepare(df, out_dir, cfg, chunk_size, options, backend)
     df = v.frame
@@ -499,10 +533,16 @@ def _run_resumable(df, out_dir, cfg, backend, chunk_size, desc, shard, options, 
                 parts.append(_read_chunk(path, "--out"))
                 continue
             rows = v.rows(c * chunk_size, (c + 1) * chunk_size)  # its slice of the validated params
-            start = bar.n
+            start, t0, timing = bar.n, time.perf_counter(), {}
             part = run_frame(rows.frame, cfg, backend, progress=lambda k, s=start: bar.update(s + k - bar.n),
-                             options=options, params=rows.params)
+                             options=options, params=rows.params, shape_rows=min(chunk_size, len(df)),
+                             timing=timing)
+            t1 = time.perf_counter()
             write_chunk(part, path)
+            if on_chunk is not None:
+                t2 = time.perf_counter()
+                on_chunk({"chunk": c, "rows": len(rows), **timing, "write_s": round(t2 - t1, 3),
+                          "wall_s": round(t2 - t0, 3)})
             parts.append(part)
             bar.update(start + len(rows) - bar.n)
             bar.chunk_done()

@@ -176,6 +176,15 @@ def _wall_parts(prov_path: pathlib.Path) -> list[float]:
     return [float(x) for x in parts if isinstance(x, (int, float))]
 
 
+def _chunk_splits(prov_path: pathlib.Path) -> list[dict]:
+    """The per-chunk splits an earlier invocation of the run recorded (``chunks``; none: a new run)."""
+    try:
+        old = json.loads(prov_path.read_text()).get("chunks", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [c for c in old if isinstance(c, dict)] if isinstance(old, list) else []
+
+
 def run(spec_path: str, out: str | None = None, backend: str | None = None, shard: str | None = None,
         dry_run: bool = False, ray: str | None = None, chunk_size: int | None = None,
         options: dict | None = None) -> pd.DataFrame | None:
@@ -243,8 +252,9 @@ def _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, ch
                        + [f"{_flag(k)}={v}" for k, v in opts.items()])
     prov_path = out_dir / f"provenance{tag}.json"
     parts = _wall_parts(prov_path)  # the wall time of each earlier invocation of this run (a resume's)
+    chunks = _chunk_splits(prov_path)  # where each chunk's time went, earlier invocations' too
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts,
-                                  "command": command, "git_revision": runner.git_revision()}
+                                  "command": command, "git_revision": runner.git_revision(), "chunks": chunks}
     runner.atomic_write_text(S.dumps(prov), prov_path)
     t0 = time.perf_counter()
 
@@ -253,12 +263,16 @@ def _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, ch
         prov.update(wall_s=round(sum(parts) + mine, 1), wall_s_parts=[*parts, mine], interrupted=not done)
         runner.atomic_write_text(S.dumps(prov), prov_path)
 
+    def record_chunk(split: dict) -> None:  # as each chunk is written (runner.chunk_timing)
+        chunks.append({"invocation": len(parts), **split})
+        runner.atomic_write_text(S.dumps(prov), prov_path)
+
     try:
         if ray is not None:
             rows = ray_runner.run(sp, out_dir, b, chunk, address=ray, options=opts, prepared=prepared)
         else:
             rows = runner.run_resumable(sp.frame, out_dir, sp.cfg, b, chunk_size=chunk, desc=sp.name,
-                                        shard=(i, n), options=opts, prepared=prepared)
+                                        shard=(i, n), options=opts, prepared=prepared, on_chunk=record_chunk)
     except BaseException:  # a kill (Ctrl-C) or a failure: the part that ran still counts
         record_wall(False)
         raise
