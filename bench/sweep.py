@@ -28,6 +28,23 @@ Compile time is measured apart (JAX's compile events). An env-step is one 0.5 ms
     python bench/sweep.py --skip a,b,c,d --mjx-stepping adaptive --rows 196608 --slots 65536 --out $OUT/a.json
     python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform --rows 196608 --slots 65536 --out $OUT/u.json
     python bench/sweep.py --rows 65536 --slots 16384 --impl warp,jax --skip b,d  # (a) per impl, rows compared
+    # issue 43's check at a sweep chunk's size (262,144 rows on its 65,536 adaptive slots): adaptive over
+    # uniform >= 3x including compile. One call where a call may run ~20 min (uniform ~12-14 min at 4
+    # rows per slot, adaptive ~4 min); else each half its own call on one warm machine, then merged
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform,adaptive --rows 262144 --slots 65536
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping adaptive --rows 262144 --slots 65536 --out $OUT/a.json
+    python bench/sweep.py --skip a,b,c,d --mjx-stepping uniform --rows 262144 --slots 65536 --out $OUT/u.json
+    # a sweep chunk's split (compile, device, host) before and after padding its last chunk, same card,
+    # each a fresh process and compile cache (bench/chunk_shapes.py; ~9 min each on an H100)
+    JAX_COMPILATION_CACHE_DIR=$(mktemp -d) python bench/chunk_shapes.py --workload sweep --rows 393216 \
+        --chunk 262144 --max-time 20 --stepping adaptive --pad 0 --out $OUT/before
+    JAX_COMPILATION_CACHE_DIR=$(mktemp -d) python bench/chunk_shapes.py --workload sweep --rows 393216 \
+        --chunk 262144 --max-time 20 --stepping adaptive --pad 1 --out $OUT/after
+    # and the sweep itself: its provenance.json's ``chunks`` holds each chunk's split
+    skinjax sweep examples/sampled_gpu.toml --backend mjx --chunk-size 126720
+Each (a)-(f) section's ``split`` is where its wall went as a sweep chunk records it
+(``runner.chunk_timing``: compile, device, host setup, record transfer, result frame; None each
+where the backend cannot split, MuJoCo C).
 """
 from __future__ import annotations
 
@@ -47,6 +64,7 @@ from _common import RESULTS, device_info, peak_gpu_bytes, write_section
 from skinjax import backends, params as P, rollout
 from skinjax.model import load_model
 from skinjax.policies import POLICIES
+from skinjax.sweeps.runner import chunk_timing
 
 COMPILE_S = [0.0]
 
@@ -89,6 +107,16 @@ def summarize(res, prm, cfg: rollout.SimConfig, wall_s: float, compile_s: float)
             "timed_out": int(m["timed_out"].sum()), "nonfinite": int(m["nonfinite"].sum())}
 
 
+def split(res, wall_s: float, prm) -> dict:
+    """Where the run's wall went, as a sweep chunk records it (``runner.chunk_timing``: compile, device,
+    host setup and record transfer, the result frame; None where the backend cannot split, MuJoCo C)."""
+    t = time.perf_counter()
+    rollout.results(res.state, prm)
+    out = chunk_timing(res.timing, wall_s, time.perf_counter() - t)
+    print("split", {k: v for k, v in out.items() if v is not None}, flush=True)
+    return out
+
+
 def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax", solver: str | None = None,
                keep: list | None = None, stepping: str = "uniform", contact_slots: int | None = None,
                coarse_substeps: int | None = None) -> dict:
@@ -106,6 +134,7 @@ def refill_mjx(rows: int, slots: int | None, chunk_ticks: int, impl: str = "jax"
     t = time.perf_counter()
     res = backends.run(prm, cfg, backend="mjx", slots=slots, chunk_ticks=chunk_ticks, impl=impl, **opts)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
+    out["split"] = split(res, out["wall_s"], prm)
     out.update(slots=slots or min(rows, 65_536), chunk_ticks=chunk_ticks, devices=len(jax.local_devices()),
                peak_gpu_bytes=peak_gpu_bytes(), impl=impl, solver=solver or "model", stepping=stepping)
     # simulated seconds of the rollouts per wall second, compile included and not
@@ -167,6 +196,7 @@ def c_backend(rows: int, slots: int, nthread: int, groups: int | None = None, wo
     res = backends.run(prm, cfg, backend="mujoco", slots=slots, nthread=nthread, groups=groups, workers=workers,
                        stepping=stepping)
     out = summarize(res, prm, cfg, time.perf_counter() - t, COMPILE_S[0])
+    out["split"] = split(res, out["wall_s"], prm)
     st = dict(res.stage_s)
     out["stepping"] = stepping
     out["sim_s_per_wall_s"] = float(np.asarray(res.state.ticks).astype(np.int64).sum() * cfg.dt_s / out["run_s"])
