@@ -113,25 +113,25 @@ def _chunks(pad: bool, out: pathlib.Path, df, cfg):
     try:
         if not pad:  # as before the padding: each chunk sized by its own rows
             runner.run_frame = lambda *a, shape_rows=None, **k: run_frame(*a, **k)
-        rows = runner.run_resumable(df, out, cfg, "mjx", chunk_size=4, on_chunk=splits.append)
+        rows = runner.run_resumable(df, out, cfg, "mjx", chunk_size=8, on_chunk=splits.append)
     finally:
         runner.run_frame = run_frame
     return rows, splits
 
 
 MJX_DF = P.grid(policy=["effective_mass"], reaction=["stop", "avoid"], scenario=["+y:lower", "+y:hand"],
-                trigger_progress=0.2).iloc[[0, 1, 2, 3, 0, 1]].reset_index(drop=True)
+                trigger_progress=0.2).iloc[[0, 1, 2, 3] * 2 + [0, 1]].reset_index(drop=True)
 MJX_CFG = rollout.SimConfig(max_time_s=0.5)
 
 
 @pytest.mark.slow
 def test_mjx_a_short_last_chunk_compiles_again_unless_padded_and_no_row_changes(tmp_path):
-    """MJX on the CPU, 6 rows in chunks of 4 (uniform refill): as before, the 2-row chunk has other
-    shapes (slots, table) and compiles again in the same process; padded, it runs the 4-row
-    chunk's executables (no compile) and every row is bit for bit the unpadded one."""
+    """MJX on the CPU, 10 rows in chunks of 8 (uniform refill): as before, the 2-row chunk has other
+    shapes (1 slot against 2, a table of 2 rows) and compiles again in the same process; padded, it
+    runs the 8-row chunk's executables (no compile) and every row is bit for bit the unpadded one."""
     before, b = _chunks(False, tmp_path / "before", MJX_DF, MJX_CFG)
     after, a = _chunks(True, tmp_path / "after", MJX_DF, MJX_CFG)
-    assert [c["rows"] for c in b] == [4, 2] == [c["rows"] for c in a]
+    assert [c["rows"] for c in b] == [8, 2] == [c["rows"] for c in a]
     assert b[1]["compiles"] > 0 and b[1]["compile_s"] > 0  # the hypothesis: the last chunk compiles again
     assert a[0]["compiles"] == 0 and a[1]["compiles"] == 0  # the first chunk's shapes, compiled above
     assert all(c["device_s"] is not None and c["host_s"] is not None for c in a + b)
@@ -141,8 +141,8 @@ def test_mjx_a_short_last_chunk_compiles_again_unless_padded_and_no_row_changes(
 @pytest.mark.slow
 def test_mjx_a_second_process_hits_the_persistent_compile_cache(tmp_path):
     """Two processes on one fresh cache directory, the same shapes: the first compiles and writes
-    the cache, the second (a resume's or a second sweep's situation) compiles nothing on XLA and
-    hits the cache, its last chunk included."""
+    the cache, the second (a resume's or a second sweep's situation) loads the big executables from
+    it (jax caches those that compiled for over 1 s), and its padded last chunk compiles nothing."""
     env = os.environ | {"JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache")}
     env.pop("SKINJAX_COMPILE_CACHE", None)
 
@@ -156,5 +156,5 @@ def test_mjx_a_second_process_hits_the_persistent_compile_cache(tmp_path):
     files = len(list((tmp_path / "cache").iterdir()))
     two = run("two")
     assert one[0]["compiles"] > 0 and one[0]["cache_hits"] == 0 and files > 0
-    assert sum(c["compiles"] for c in two) == 0 and two[0]["cache_hits"] > 0 and two[1]["cache_hits"] == 0
-    assert two[0]["compile_s"] < one[0]["compile_s"]
+    assert two[0]["cache_hits"] >= 2 and two[0]["compiles"] < one[0]["compiles"]
+    assert two[1]["compiles"] == 0 == two[1]["cache_hits"] and two[0]["compile_s"] < one[0]["compile_s"] / 2

@@ -63,7 +63,8 @@ def compile_totals() -> dict:
 class Clock:
     """One backend call's split (the MJX engines share it): ``host_s`` setting up (models, row
     table, device put), ``compile_s`` (JAX's compile events while it ran: the first call of a
-    jitted function for a shape; a cache hit compiles ~nothing), ``device_s`` the jitted steps
+    jitted function for a shape, tracing and lowering included; ``compiles`` the XLA compiles done,
+    ``cache_hits`` the executables loaded from the persistent cache instead), ``device_s`` the jitted steps
     waited for (the loop's wall less its compile; on-device banking and refill are in it), and
     ``transfer_s`` the records back to the host. ``started()`` when the stepping starts,
     ``stepped()`` after its last result is ready."""
@@ -81,7 +82,8 @@ class Clock:
         end, c1 = time.perf_counter(), compile_totals()
         t0, t1, t2 = self.t[0], self.t[1], self.t[2]
         compile_s = c1["compile_s"] - self.c0["compile_s"]
-        return {"compile_s": round(compile_s, 3), "compiles": c1["compiles"] - self.c0["compiles"],
-                "cache_hits": c1["cache_hits"] - self.c0["cache_hits"],
+        hits = c1["cache_hits"] - self.c0["cache_hits"]  # a hit is a backend-compile event too
+        return {"compile_s": round(compile_s, 3), "compiles": c1["compiles"] - self.c0["compiles"] - hits,
+                "cache_hits": hits,
                 "device_s": round(max(t2 - t1 - compile_s, 0.0), 3), "setup_s": round(t1 - t0, 3),
                 "transfer_s": round(end - t2, 3)}
