@@ -1,5 +1,5 @@
 """The cost of a chunk's integrity checks (issue 42, docs/method.md §16.3) on a 262,144-row chunk
-(an MJX sweep's chunk, ``sweep.CHUNK["mjx"]``): writing with page checksums and the digest of its
+(an MJX sweep's chunk, ``backends.MJX.sweep_chunk``): writing with page checksums and the digest of its
 rows (``files.atomic_write_parquet``) against the plain parquet write it replaced, and reading with
 both verified (``files.read_parquet``) against a plain ``pandas.read_parquet``; plus what a resume's
 check of a chunk costs now (read through, ``runner.check_chunks(verify=True)``) against the footer

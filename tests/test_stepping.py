@@ -122,7 +122,7 @@ def test_a_sweep_takes_stepping_and_refuses_it_where_mjx_cannot(tmp_path):
 def test_an_adaptive_mjx_sweep_chunk_spreads_its_contact_pool_over_more_slots(monkeypatch):
     """A 262,144-row MJX chunk runs 65,536 slots adaptive (its contact pool is latency-bound) and
     32,768 uniform: 4 and 8 rows per slot."""
-    from skinjax.sweeps import runner, sweep
+    from skinjax.sweeps import runner
 
     seen = []
 
@@ -134,8 +134,8 @@ def test_an_adaptive_mjx_sweep_chunk_spreads_its_contact_pool_over_more_slots(mo
         raise Stop
 
     monkeypatch.setattr(backends, "run", capture)
-    monkeypatch.setattr(runner, "jax_device_count", lambda: 1)
-    df = pd.DataFrame({"seed": np.arange(sweep.CHUNK["mjx"])})
+    monkeypatch.setattr(backends, "jax_device_count", lambda: 1)
+    df = pd.DataFrame({"seed": np.arange(backends.get("mjx").sweep_chunk)})
     for stepping in ("adaptive", "uniform", None):
         with pytest.raises(Stop):
             runner.run_frame(df, backend="mjx", options={"stepping": stepping} if stepping else None,

@@ -289,15 +289,16 @@ def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, c
     from skinjax import params as P, rollout
 
     df, cfg = P.grid(policy="uniform", scenario="-x:hand"), rollout.SimConfig()
-    runner.prepare(df, tmp_path / "a", cfg, 8, {"workers": 4, "slots": 2})  # the run of no physics options
-    runner.prepare(df, tmp_path / "a", cfg, 8)
+    # MJX's physics options (``Backend.physics``)
+    runner.prepare(df, tmp_path / "a", cfg, 8, {"workers": 4, "slots": 2}, "mjx")  # the run of no physics options
+    runner.prepare(df, tmp_path / "a", cfg, 8, backend="mjx")
     for physics in ({"impl": "warp"}, {"solver_iterations": 1}, {"ls_iterations": 4}):
         with pytest.raises(InputError, match="holds a different run"):
-            runner.prepare(df, tmp_path / "a", cfg, 8, physics)
+            runner.prepare(df, tmp_path / "a", cfg, 8, physics, "mjx")
     # the defaults given explicitly (MJX-JAX, the model's 4 / 8 caps) are the run of none
-    runner.prepare(df, tmp_path / "a", cfg, 8, {"impl": "jax", "solver_iterations": 4, "ls_iterations": 8})
-    runner.prepare(df, tmp_path / "b", cfg, 8, {"solver_iterations": 1, "ls_iterations": 4})
-    runner.prepare(df, tmp_path / "b", cfg, 8, {"ls_iterations": 4, "solver_iterations": 1, "workers": 3})
+    runner.prepare(df, tmp_path / "a", cfg, 8, {"impl": "jax", "solver_iterations": 4, "ls_iterations": 8}, "mjx")
+    runner.prepare(df, tmp_path / "b", cfg, 8, {"solver_iterations": 1, "ls_iterations": 4}, "mjx")
+    runner.prepare(df, tmp_path / "b", cfg, 8, {"ls_iterations": 4, "solver_iterations": 1, "workers": 3}, "mjx")
     # a spec's own chunk size does not override the one a run started with
     spec3, three = write(tmp_path, TINY, "c.toml"), tmp_path / "three"
     monkeypatch.setattr(runner, "run_frame", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))

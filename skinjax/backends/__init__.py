@@ -6,15 +6,21 @@ policies) in JAX; ``common`` holds what they must do alike (sensor reduction, sp
 * ``mjx`` (``mjx.run``): everything in one jitted ``lax.scan`` over ticks with ``vmap`` over
   rollouts; swept model fields batched through an ``in_axes`` tree. The GPU default.
 
-Options are per backend, a frozen dataclass each (``OPTIONS``: ``mujoco_c.MujocoOptions``,
-``mjx.MjxOptions``), made and checked once in ``run``; one a backend does not take is an error.
-Both schedule their slots through one ``scheduler``.
+A backend is one ``Backend`` entry (``register``; ``get`` names an unknown one, the one place that
+does): its ``run``, its options class (a frozen dataclass: ``mujoco_c.MujocoOptions``,
+``mjx.MjxOptions``, made and checked once in ``run``; one a backend does not take is an error), its
+chunk and slot defaults, the options that change its physics (a run's hash holds them) and its rate
+for ``sweep --dry-run``. Sweeps, paper and the CLI ask the entry, never a backend's name. Both
+schedule their slots through one ``scheduler``.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
+import pathlib
+from collections.abc import Callable
 
 import jax
 
@@ -25,9 +31,140 @@ from skinjax.backends.result import Result
 from skinjax.errors import InputError
 from skinjax.rollout import RolloutParams, SimConfig
 
-REGISTRY = {"mujoco": mujoco_c.run, "mjx": mjx.run}
-OPTIONS = {"mujoco": MujocoOptions, "mjx": MjxOptions}
-CHECKS = OPTIONS  # CHECKS[backend](**given) checks a run's options before it runs (an InputError)
+
+@dataclasses.dataclass(frozen=True)
+class Backend:
+    """One backend: what a run, a sweep, ``reproduce`` and the CLI need to know of it.
+
+    Attributes:
+        name: what ``--backend`` and a run's grid call it.
+        run: ``run(params, cfg, options) -> Result``, ``options`` an ``Options`` made and checked.
+        Options: its options, a frozen dataclass checked when made (``InputError``).
+        sweep_chunk: rows per resumable sweep chunk (``sweep.run``'s default).
+        whole_grid: ``reproduce`` and ``study`` run their grid as one chunk (else their CPU chunk).
+        frame_options: ``frame_options(n_rows, options, shape_rows) -> dict``: the options a frame
+            of ``n_rows`` runs with unless given (``runner.run_frame``: its slots, its devices);
+            ``shape_rows`` (None: ``n_rows``): the rows its compiled shapes are sized for (a sweep's
+            full chunk), which a backend may pad a shorter frame to.
+        physics: ``physics(options, cfg) -> dict``: the given options that change the rollouts'
+            numbers, its defaults dropped (giving a default is the same run); a run's hash holds them.
+        rate: ``rate() -> float``: physics steps per second on this machine, for ``sweep --dry-run``.
+    """
+
+    name: str
+    run: Callable[[RolloutParams, SimConfig, object], Result]
+    Options: type
+    sweep_chunk: int
+    whole_grid: bool
+    frame_options: Callable[[int, dict, int | None], dict]
+    physics: Callable[[dict, SimConfig], dict]
+    rate: Callable[[], float]
+
+
+_REGISTRY: dict[str, Backend] = {}
+
+
+def register(backend: Backend) -> Backend:
+    """Add ``backend`` (or replace the one of its name); returns it."""
+    _REGISTRY[backend.name] = backend
+    return backend
+
+
+def unregister(name: str) -> None:
+    del _REGISTRY[name]
+
+
+def names() -> tuple[str, ...]:
+    return tuple(_REGISTRY)
+
+
+def get(name: str | None, field: str = "--backend") -> Backend:
+    """The entry of ``name`` (None: this machine's default); an unknown one is an ``InputError``."""
+    name = name or default_backend()
+    if name not in _REGISTRY:
+        raise InputError(field, f"unknown {name!r}; choose one of {', '.join(_REGISTRY)}")
+    return _REGISTRY[name]
+
+
+def _physics(names: tuple[str, ...], defaults: Callable[[SimConfig, tuple[str, ...]], dict]):
+    """A ``Backend.physics``: the options in ``names`` given, less those equal to ``defaults(cfg)``
+    (called only when one of its keys is given: the solver caps compile the model)."""
+    def physics(options: dict | None, cfg: SimConfig) -> dict:
+        phys = {k: v for k, v in sorted((options or {}).items()) if k in names and v is not None}
+        if phys:
+            for k, v in defaults(cfg, tuple(phys)).items():
+                if phys.get(k) == v:
+                    del phys[k]
+        return phys
+    return physics
+
+
+def _bench_rate(platform: str, key: str, fallback: float, per_core: bool) -> float:
+    """physics steps/s measured by bench/sweep.py (results/bench/sweep.json, scaled to this machine's
+    cores where ``per_core``), else ``fallback``."""
+    bench = pathlib.Path(__file__).resolve().parents[2] / "results" / "bench" / "sweep.json"
+    cores = os.cpu_count() or 1
+    try:
+        row = json.loads(bench.read_text())[platform][key]
+        return float(row["useful_env_steps_per_s"]) * (cores / row.get("nthread", cores) if per_core else 1)
+    except (OSError, KeyError, ValueError, TypeError):
+        return fallback
+
+
+MJX_SWEEP_SLOTS = 32_768  # per device; bench/sweep.py measures this size
+# phase-adaptive stepping: its contact pool costs about the same per tick whatever its size (latency-
+# bound, docs/method.md §12.1), so it pays to spread it over more slots; a 262,144-row MJX chunk
+# (its sweep_chunk) still gives each slot 4 rollouts. Memory is no limit: 16,384 slots peaked at 0.44 GB
+ADAPTIVE_SWEEP_SLOTS = 65_536
+
+
+def jax_device_count() -> int:
+    return len(jax.local_devices())
+
+
+def _mjx_frame_options(n_rows: int, options: dict, shape_rows: int | None = None) -> dict:
+    # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
+    # (its slowest rollouts draining) is a small share of its time. A short chunk runs padded to the
+    # full chunk's rows (``MjxOptions.table_rows``) on its slots: a run's last chunk compiles nothing new
+    pad = (shape_rows or 0) > n_rows
+    sized = shape_rows if pad else n_rows
+    cap = ADAPTIVE_SWEEP_SLOTS if options.get("stepping") == "adaptive" else MJX_SWEEP_SLOTS
+    opts = {"slots": max(1, min(cap, -(-sized // (4 * max(1, jax_device_count())))))}
+    if pad:
+        opts["table_rows"] = shape_rows
+    if options.get("impl") == "warp":
+        opts["devices"] = 1  # MJX-Warp runs on one device
+    return opts
+
+
+def _c_frame_options(n_rows: int, options: dict, shape_rows: int | None = None) -> dict:
+    # the same quarter: with a slot per row the chunk's few slowest rollouts run alone for most of
+    # its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
+    return {"slots": max(1, -(-n_rows // 4))}
+
+
+def _mjx_defaults(cfg: SimConfig, given: tuple[str, ...]) -> dict:
+    """MJX's default physics: MJX-JAX, uniform stepping, the model's solver caps."""
+    out = {"impl": "jax", "stepping": "uniform"}
+    if "solver_iterations" in given or "ls_iterations" in given:
+        from skinjax import system
+
+        opt = system.build(cfg).model.opt  # the run's model, compiled once (``prepare``, the backend)
+        out |= {"solver_iterations": opt.iterations, "ls_iterations": opt.ls_iterations}
+    return out
+
+
+# rows per resumable sweep chunk; a chunk is one backend call whose slots are a quarter of its rows, and
+# MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores, back
+# to back: 211 s in chunks of 256 rows, 160 s in chunks of 1,024; docs/method.md §11)
+MUJOCO = register(Backend(
+    "mujoco", mujoco_c.run, MujocoOptions, sweep_chunk=1024, whole_grid=False, frame_options=_c_frame_options,
+    physics=_physics(("stepping",), lambda cfg, given: {"stepping": "uniform"}),
+    rate=lambda: _bench_rate("cpu", "mujoco_c_backend", 7e4 * (os.cpu_count() or 1), per_core=True)))
+MJX = register(Backend(
+    "mjx", mjx.run, MjxOptions, sweep_chunk=262_144, whole_grid=True, frame_options=_mjx_frame_options,
+    physics=_physics(("impl", "solver_iterations", "ls_iterations", "stepping"), _mjx_defaults),
+    rate=lambda: _bench_rate("gpu", "refill_mjx", 2e6, per_core=False)))
 
 
 def enable_compile_cache() -> str | None:
@@ -65,7 +202,6 @@ def enable_compile_cache() -> str | None:
 
 
 enable_compile_cache()
-BACKENDS = tuple(REGISTRY)
 
 
 def default_backend() -> str:
@@ -78,7 +214,7 @@ def default_stepping(backend: str, given: dict | None = None) -> str:
     ``given`` take it, else ``"uniform"`` (MJX-Warp, a solver cap, lock-step). ``reproduce`` keeps
     uniform: its tables are compared bit for bit with the committed ones."""
     try:
-        OPTIONS[backend](**{**(given or {}), "stepping": "adaptive"})
+        get(backend).Options(**{**(given or {}), "stepping": "adaptive"})
     except InputError as e:
         if e.field == "stepping":
             return "uniform"
@@ -88,7 +224,7 @@ def default_stepping(backend: str, given: dict | None = None) -> str:
 
 def options(backend: str) -> tuple[str, ...]:
     """The options ``backend`` takes (its options dataclass's fields)."""
-    return tuple(f.name for f in dataclasses.fields(OPTIONS[backend]))
+    return tuple(f.name for f in dataclasses.fields(get(backend).Options))
 
 
 def make_options(backend: str, opts: dict) -> MujocoOptions | MjxOptions:
@@ -97,19 +233,17 @@ def make_options(backend: str, opts: dict) -> MujocoOptions | MjxOptions:
     if unknown:
         takes = ", ".join(options(backend))
         raise InputError("backend", f"{backend} takes no option {unknown[0]!r} (it takes {takes})")
-    return OPTIONS[backend](**opts)
+    return get(backend).Options(**opts)
 
 
 def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None = None, **opts) -> Result:
     """Run a batch of rollouts on ``backend`` (default: MJX with a GPU, else MuJoCo C)."""
-    backend = backend or default_backend()
-    if backend not in REGISTRY:
-        raise InputError("backend", f"unknown {backend!r}; choose one of {', '.join(BACKENDS)}")
-    return REGISTRY[backend](params, cfg, make_options(backend, opts))
+    entry = get(backend, "backend")
+    return entry.run(params, cfg, make_options(entry.name, opts))
 
 
 run_mujoco = functools.partial(run, backend="mujoco")
 run_mjx = functools.partial(run, backend="mjx")
 
-__all__ = ["BACKENDS", "OPTIONS", "REGISTRY", "MjxOptions", "MujocoOptions", "Result", "default_backend",
-           "make_options", "options", "run", "run_mjx", "run_mujoco"]
+__all__ = ["Backend", "MjxOptions", "MujocoOptions", "Result", "default_backend", "get", "make_options", "names",
+           "options", "register", "run", "run_mjx", "run_mujoco", "unregister"]

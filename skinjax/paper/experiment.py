@@ -38,10 +38,7 @@ def resolve_backend(backend: str | None) -> str:
     """``backend`` or the machine's default; an unknown one is an ``InputError``."""
     from skinjax import backends
 
-    used = backend or backends.default_backend()
-    if used not in backends.BACKENDS:
-        raise InputError("--backend", f"unknown {used!r}; choose one of {', '.join(backends.BACKENDS)}")
-    return used
+    return backends.get(backend).name
 
 
 def add_wall_clock(clock: pathlib.Path, seconds: float) -> float:
@@ -71,9 +68,10 @@ def experiment_grid(reps: int, scenarios=P.SCENARIOS, policies=tuple(POLICIES),
 def run_experiment(grid: pd.DataFrame, out: pathlib.Path, cfg: SimConfig, backend: str,
                    chunk_size: int = 0) -> pd.DataFrame:
     """Run ``grid`` resumably under ``out/rollouts`` and write every row to ``out/rollouts.parquet``."""
+    from skinjax import backends
     from skinjax.sweeps import runner
 
-    chunk = chunk_size or (len(grid) if backend == "mjx" else MUJOCO_CHUNK)
+    chunk = chunk_size or (len(grid) if backends.get(backend).whole_grid else MUJOCO_CHUNK)
     res = runner.run_resumable(grid, out / "rollouts", cfg, backend, chunk_size=chunk, desc="reproduce")
     runner.atomic_write_parquet(res, out / "rollouts.parquet")
     return res

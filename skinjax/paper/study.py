@@ -168,6 +168,7 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
         robots: Sequence[str] | None = None, chunk_size: int = 0) -> dict[str, pd.DataFrame]:
     """Run (or resume) the study and write rollouts (per robot), ``modes.csv``, ``contacts.csv``
     and ``report.md``. Bad input raises ``InputError`` before anything is simulated."""
+    from skinjax import backends
     from skinjax.paper.experiment import add_wall_clock, check_chunk_size, check_reps, resolve_backend
     from skinjax.sweeps import runner
 
@@ -190,7 +191,7 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
     parts = []
     for robot in chosen:
         grid = study_grid(reps, robot=robot)
-        chunk = chunk_size or (len(grid) if backend_used == "mjx" else MUJOCO_CHUNK)
+        chunk = chunk_size or (len(grid) if backends.get(backend_used).whole_grid else MUJOCO_CHUNK)
         res = runner.run_resumable(grid, out_dir / robot / "rollouts", sim_config(robot), backend_used,
                                    chunk_size=chunk, desc=f"study {robot}")
         runner.atomic_write_parquet(res, out_dir / robot / "rollouts.parquet")

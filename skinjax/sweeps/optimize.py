@@ -333,9 +333,7 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
         raise InputError("--verify-contacts", f"must be an integer in [1, 1000000] (got {vc!r})")
     from skinjax.sweeps import runner
 
-    b = backend or backends.default_backend()
-    if b not in backends.BACKENDS:  # before the directory is made
-        raise InputError("--backend", f"unknown {b!r}; choose one of {', '.join(backends.BACKENDS)}")
+    b = backends.get(backend).name  # before the directory is made
     options = dict(options or {})
     if "stepping" not in options:  # the default; a run begun before it resumes with its own
         options["stepping"] = backends.default_stepping(b, options)
@@ -346,7 +344,7 @@ def run(path: str, out: str | None = None, backend: str | None = None, options: 
         if isinstance(was, dict) and was.get("backend") == b and was.get("stepping", "uniform") != options["stepping"]:
                 options["stepping"] = was.get("stepping", "uniform")
                 print(f"{out_dir}: resuming with --stepping {options['stepping']}, the stepping this run began with")
-    physics = {"backend": b, **runner._physics_options(options, sp.cfg)}
+    physics = {"backend": b, **runner._physics_options(options, sp.cfg, b)}
     st = _load_state(out_dir, sp, physics)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(sp.text, out_dir / "spec.toml")

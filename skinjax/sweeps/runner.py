@@ -108,24 +108,6 @@ def grid_hash(df: pd.DataFrame) -> str:
     return hashlib.sha256(pd.util.hash_pandas_object(df.astype(str), index=True).values.tobytes()).hexdigest()[:16]
 
 
-MJX_SWEEP_SLOTS = 32_768  # per device; bench/sweep.py measures this size
-# phase-adaptive stepping: its contact pool costs about the same per tick whatever its size (latency-
-# bound, docs/method.md §12.1), so it pays to spread it over more slots; a 262,144-row MJX chunk
-# (sweep.CHUNK) still gives each slot 4 rollouts. Memory is no limit: 16,384 slots peaked at 0.44 GB
-ADAPTIVE_SWEEP_SLOTS = 65_536
-
-
-def jax_device_count() -> int:
-    import jax
-
-    return len(jax.local_devices())
-
-
-# backend options that change a rollout's numbers (another physics), so a run's grid hash holds them;
-# the others (workers, slots, threads) give the same rows and may differ between resumes
-RESULT_OPTIONS = ("impl", "solver_iterations", "ls_iterations", "stepping")
-
-
 def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
               backend: str | None = None, progress=None, options: dict | None = None,
               params: rollout.RolloutParams | None = None, shape_rows: int | None = None,
@@ -143,23 +125,10 @@ def run_frame(df: pd.DataFrame, cfg: rollout.SimConfig = rollout.SimConfig(),
         v = P.validate(df, cfg)
         df, params = v.frame, v.params
     opts = {"progress": progress} if progress is not None else {}
-    # (MJX, a short chunk: those of the full chunk it is padded to, one compiled shape a run)
-    pad = (backend or backends.default_backend()) == "mjx" and (shape_rows or 0) > len(df)
-    sized = shape_rows if pad else len(df)
-    if (backend or backends.default_backend()) == "mjx":
-        # a quarter of the chunk's rows per slot set: each slot runs ~4 rollouts, so the chunk's end
-        # (its slowest rollouts draining) is a small share of its time
-        cap = ADAPTIVE_SWEEP_SLOTS if (options or {}).get("stepping") == "adaptive" else MJX_SWEEP_SLOTS
-        opts["slots"] = max(1, min(cap, -(-sized // (4 * max(1, jax_device_count())))))
-        if pad:
-            opts["table_rows"] = shape_rows
-    else:
-        # MuJoCo C, the same quarter: with a slot per row the chunk's few slowest rollouts run alone
-        # for most of its ticks (bench/sweep.py's workload: mean task 6 s, slowest 20 s)
-        opts["slots"] = max(1, -(-len(df) // 4))
+    # the backend's defaults for a frame of these rows (``Backend.frame_options``: its slots; MJX, a
+    # short chunk: those of the full chunk it is padded to, one compiled shape a run)
+    opts |= backends.get(backend).frame_options(len(df), options or {}, shape_rows)
     opts.update(options or {})
-    if opts.get("impl") == "warp":
-        opts.setdefault("devices", 1)  # MJX-Warp runs on one device
     res = backends.run(params, cfg, backend=backend, **opts)
     t1 = time.perf_counter()
     out = pd.concat([df.reset_index(drop=True), pd.DataFrame(rollout.results(res.state, params))], axis=1)
@@ -204,29 +173,20 @@ def model_digest(sys: system.System) -> str:
     return sys.digest
 
 
-def _physics_options(options: dict | None, cfg: rollout.SimConfig) -> dict:
-    """The options in ``RESULT_OPTIONS`` that differ from the default physics (MJX-JAX, the model's
-    solver caps): giving a default explicitly is the same run."""
-    phys = {k: v for k, v in sorted((options or {}).items()) if k in RESULT_OPTIONS and v is not None}
-    if phys.get("impl") == "jax":
-        del phys["impl"]
-    if phys.get("stepping") == "uniform":
-        del phys["stepping"]
-    if "solver_iterations" in phys or "ls_iterations" in phys:
-        opt = system.build(cfg).model.opt  # the run's model, compiled once (``prepare``, the backend)
-        for k, model_v in (("solver_iterations", opt.iterations), ("ls_iterations", opt.ls_iterations)):
-            if phys.get(k) == model_v:
-                del phys[k]
-    return phys
+def _physics_options(options: dict | None, cfg: rollout.SimConfig, backend: str | None = None) -> dict:
+    """The backend options that change a rollout's numbers (another physics), so a run's grid hash
+    holds them, less the backend's defaults (``Backend.physics``): giving a default explicitly is the
+    same run. The others (workers, slots, threads) give the same rows and may differ between resumes."""
+    return backends.get(backend).physics(options, cfg)
 
 
 def run_hash(df: pd.DataFrame, cfg: rollout.SimConfig, chunk_size: int, options: dict | None,
-             sys: system.System | None = None) -> str:
+             sys: system.System | None = None, backend: str | None = None) -> str:
     """A run's hash (its grid's): the validated rows, the config, the chunk size, the model and the
     options that change the physics. Uniform stepping and the other defaults add nothing, so runs
     started before adaptive stepping became the default keep their hash (``sweep.resume_options``)."""
     sys = sys or system.build(cfg)
-    physics = _physics_options(options, cfg)
+    physics = _physics_options(options, cfg, backend)
     return grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=model_digest(sys),
                                **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
 
@@ -236,10 +196,10 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
     """Validate ``df`` (a ``params.Validated`` one, a spec's, is taken as it is), check ``out_dir``
     holds this run or none, write its grid; returns the frame as it will run with its params
     (``params.Validated``: its chunks run them, nothing is validated again) and the chunk paths.
-    Nothing is simulated. ``options``: the backend options, of which
-    those in ``RESULT_OPTIONS`` are part of the run (a resume with others is refused); ``backend``
+    Nothing is simulated. ``options``: the backend options, of which those that change its physics
+    (``Backend.physics``) are part of the run (a resume with others is refused); ``backend``
     (default: this host's) is recorded, and a resume on the other one is refused."""
-    backend = backend or backends.default_backend()
+    backend = backends.get(backend).name
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
@@ -248,7 +208,7 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
     v = df if isinstance(df, P.Validated) else P.validate(df, sys)
     df = v.frame
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
-    h = run_hash(df, cfg, chunk_size, options, sys)
+    h = run_hash(df, cfg, chunk_size, options, sys, backend)
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
         try:

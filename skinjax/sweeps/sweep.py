@@ -22,10 +22,6 @@ from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
 
 DEFAULT_ROOT = pathlib.Path("runs")
-# rows per resumable chunk; a chunk is one backend call whose slots are a quarter of its rows, and
-# MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores, back
-# to back: 211 s in chunks of 256 rows, 160 s in chunks of 1,024; docs/method.md §11)
-CHUNK = {"mujoco": 1024, "mjx": 262_144}
 TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
 
@@ -33,10 +29,14 @@ OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
 def _backend(name: str | None) -> str:
     from skinjax import backends
 
-    b = name or backends.default_backend()
-    if b not in backends.BACKENDS:
-        raise InputError("--backend", f"unknown {b!r}; choose one of {', '.join(backends.BACKENDS)}")
-    return b
+    return backends.get(name).name
+
+
+def default_chunk(backend: str) -> int:
+    """Rows per resumable chunk unless the run, the spec or ``--chunk-size`` says (``Backend.sweep_chunk``)."""
+    from skinjax import backends
+
+    return backends.get(backend).sweep_chunk
 
 
 def slow_rows_note(plan: S.Plan) -> str | None:
@@ -54,24 +54,16 @@ def slow_rows_note(plan: S.Plan) -> str | None:
 
 
 def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
-    """Rough wall time: simulated physics steps / a measured rate (results/bench/sweep.json for the
-    platform when present, else ~70 k env-steps/s per CPU core or 2 M on a GPU). The steps come
-    from the plan's axes (``Plan.mean`` of the task time over the speeds), not from its rows."""
+    """Rough wall time: simulated physics steps / the backend's rate (``Backend.rate``: measured by
+    bench/sweep.py where results/bench/sweep.json has it). The steps come from the plan's axes
+    (``Plan.mean`` of the task time over the speeds), not from its rows."""
+    from skinjax import backends
+
     plan = plan.plan if isinstance(plan, Spec) else plan
     cfg = plan.cfg
     task_s = plan.mean("v_max_m_s", lambda v: np.minimum(TASK_LENGTH_M / v + OVERHEAD_S, cfg.max_time_s))
     steps = task_s * plan.n_rows * cfg.control_hz * cfg.substeps
-    rate = 7e4 * (os.cpu_count() or 1) if backend == "mujoco" else 2e6
-    bench = pathlib.Path(__file__).resolve().parents[2] / "results" / "bench" / "sweep.json"
-    key = "mujoco_c_backend" if backend == "mujoco" else "refill_mjx"
-    try:
-        doc = json.loads(bench.read_text())
-        plat = "cpu" if backend == "mujoco" else "gpu"
-        rate = float(doc[plat][key]["useful_env_steps_per_s"]) * (
-            (os.cpu_count() or 1) / doc[plat][key].get("nthread", os.cpu_count() or 1) if backend == "mujoco" else 1)
-    except (OSError, KeyError, ValueError, TypeError):
-        pass
-    return steps / rate
+    return steps / backends.get(backend).rate()
 
 
 def usable_cores() -> int:
@@ -125,11 +117,11 @@ def _options(backend: str, options: dict | None) -> dict:
     given = {k: v for k, v in (options or {}).items() if v is not None}
     for k in given:
         if k not in backends.options(backend):
-            takes = [b for b in backends.BACKENDS if k in backends.options(b)]
+            takes = [b for b in backends.names() if k in backends.options(b)]
             raise InputError(_flag(k), f"the {backend} backend does not take it "
                              f"({' and '.join(takes) or 'no backend'} does)")
     try:
-        backends.CHECKS[backend](**given)
+        backends.get(backend).Options(**given)
     except InputError as e:  # named by the flag the user typed
         raise InputError(_flag(e.field) if e.field in given else e.field, e.reason) from None
     cores = usable_cores()
@@ -149,9 +141,10 @@ def resume_options(out_dir: pathlib.Path, sp: Spec, backend: str, chunk: int, op
         return opts
     default = backends.default_stepping(backend, opts)
     was = runner._grid_value(out_dir, "grid_hash") if (out_dir / "grid.parquet").exists() else None
-    if was is not None and runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": default}) != was:
+    if was is not None and runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": default},
+                                           backend=backend) != was:
         other = "uniform" if default == "adaptive" else "adaptive"
-        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}) == was:
+        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}, backend=backend) == was:
             print(f"{out_dir}: resuming with --stepping {other}, the stepping this run began with")
             return {**opts, "stepping": other}
     return {**opts, "stepping": default}
@@ -204,7 +197,7 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     n_rows = plan.n_rows
     # asked for, else the run's being resumed (its spec is this one: _check_dir), else the spec's,
     # else the backend's
-    chunk = chunk_size or runner.run_chunk_size(out_dir) or plan.chunk_size or min(CHUNK[b], n_rows)
+    chunk = chunk_size or runner.run_chunk_size(out_dir) or plan.chunk_size or min(default_chunk(b), n_rows)
     n_chunks = -(-n_rows // chunk)
     if dry_run:
         checked = S.check(plan)
