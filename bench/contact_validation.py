@@ -32,7 +32,7 @@ from _common import RESULTS, device_info, write_section
 
 from skinjax import backends, contacts, defaults as D, iso, params as P, rollout
 from skinjax.backends import mujoco_c
-from skinjax.model import load_model, series_stiffness, set_human
+from skinjax.model import load_model, series_stiffness
 
 OUT = RESULTS / "contact_validation.json"
 MASSES_KG = (0.6, 5.6, 40.0)
@@ -76,7 +76,8 @@ def run_with_geometry(df: pd.DataFrame, cfg: rollout.SimConfig) -> pd.DataFrame:
         if i not in spawned or r.contact_pad < 0:
             cosines.append(np.nan)
             continue
-        set_human(m, meta, r.human_mass_kg, r.stiffness_n_m, r.pad_stiffness_n_m, contacts.get(r.contact_type).id)
+        contacts.set_human(m, meta, r.human_mass_kg, r.stiffness_n_m, r.pad_stiffness_n_m,
+                           contacts.get(r.contact_type).id)
         d = mujoco.MjData(m)
         d.qpos[:], d.qvel[:] = spawned[i]
         cos = np.nan

@@ -13,7 +13,7 @@ import enum
 
 import numpy as np
 
-from skinjax import defaults as D
+from skinjax import defaults as D, model
 from skinjax.errors import InputError
 from skinjax.model.build import HUMAN_INERTIA_KG_M2
 
@@ -83,3 +83,13 @@ def body_fields(mass_kg, contact_type, xp=np):
     own = xp.asarray([c.body_mass_kg is None for c in entries])[ct]
     fixed = xp.asarray([0.0 if c.body_mass_kg is None else c.body_mass_kg for c in entries])[ct]
     return xp.where(own, mass_kg, fixed), xp.asarray([c.body_inertia_kg_m2 for c in entries])[ct]
+
+
+def set_human(m, meta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m,
+              contact_type=0) -> None:
+    """Write the body part's mass and inertia as its contact type gives them (``contacts.body_fields``,
+    int ``ContactType``: its own, or a support's) and the series tissue + pad spring into ``m`` (in place)."""
+    mass, inertia = body_fields(human_mass_kg, int(contact_type))
+    m.body_mass[meta.human_body_id] = mass
+    m.body_inertia[meta.human_body_id] = inertia
+    m.jnt_stiffness[meta.spring_joint_id] = model.series_stiffness(stiffness_n_m, pad_stiffness_n_m)

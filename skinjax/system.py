@@ -17,10 +17,10 @@ import mujoco
 import numpy as np
 
 from skinjax import defaults as D
+from skinjax.config import SimConfig
 from skinjax.errors import InputError
 from skinjax.model import ModelMeta, load_model, robots, tasks
 from skinjax.model.robots import RobotDescription
-from skinjax.rollout.types import SimConfig
 
 # how a scenario names a body part: the short names of the policies' three parts (docs/method.md §3)
 PART_ALIASES = {"upper": "upper_arm", "upper_arm": "upper_arm", "lower": "lower_arm", "lower_arm": "lower_arm",
@@ -58,7 +58,7 @@ class System:
 
     @property
     def variant(self):
-        """The ``rollout.types.Variant`` (ours or the authors') the stages follow."""
+        """The ``config.Variant`` (ours or the authors') the stages follow."""
         return self.cfg.variant
 
     @property
@@ -154,7 +154,7 @@ def _build(cfg: SimConfig, robot_stamp: tuple, task_stamp: tuple) -> System:
     m, meta = load_model(cfg.mass_set, robot)  # compiled once per process (model.load_model)
     _, xml = _model_xml(cfg.mass_set, robot)
     sys = System(cfg=cfg, robot=robot, task=task, model=m, meta=meta, digest=_digest(xml, robot, task))
-    from skinjax.rollout.task import PHASE_END_M
+    from skinjax.model.tasks import PHASE_END_M
 
     short = np.flatnonzero(sys.nominal_lengths_m() < 2 * PHASE_END_M)  # it would end on its first tick
     if short.size:

@@ -45,7 +45,7 @@ def test_each_type_gives_the_body_the_registry_says_in_both_backends(model):
 
     from skinjax._mjx import mjx
     from skinjax.backends.mjx import batched_model
-    from skinjax.model import set_human
+    from skinjax.contacts import set_human
 
     m, meta = model
     prm = _params()

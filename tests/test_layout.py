@@ -1,4 +1,5 @@
-"""The package's import structure: no cycles, and each rollout stage imports only lower layers."""
+"""The package's import structure (every import: module level, ``TYPE_CHECKING``, inside functions):
+no cycles, and each rollout stage imports only lower layers."""
 import ast
 import pathlib
 
@@ -15,10 +16,17 @@ def _module_name(path: pathlib.Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+# imports that may go up a floor or close a cycle, each deliberate (module, imported): the C
+# backend's worker process sits on floor 0 (it arms its signal before importing anything heavy) and
+# its main runs the backend that spawns it
+LAZY_UP = {("skinjax._c_worker", "skinjax.backends"), ("skinjax._c_worker", "skinjax.backends.mujoco_c")}
+
+
 def _imports(path: pathlib.Path) -> set[str]:
-    """skinjax modules imported at module level (function-level imports are lazy by intent)."""
+    """skinjax modules imported anywhere in the file: at module level, under ``TYPE_CHECKING`` and
+    inside functions (less ``LAZY_UP``)."""
     out = set()
-    for node in ast.parse(path.read_text()).body:
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("skinjax"):
             out.add(node.module)
             for a in node.names:  # "from skinjax import iso" imports the module skinjax.iso
@@ -28,7 +36,7 @@ def _imports(path: pathlib.Path) -> set[str]:
                     out.add(cand)
         elif isinstance(node, ast.Import):
             out |= {a.name for a in node.names if a.name.startswith("skinjax")}
-    return out
+    return {d for d in out if (_module_name(path), d) not in LAZY_UP}
 
 
 GRAPH = {_module_name(p): _imports(p) for p in ROOT.rglob("*.py")}

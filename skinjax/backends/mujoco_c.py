@@ -30,7 +30,7 @@ from skinjax.backends.common import (
 )
 from skinjax.backends.result import Result
 from skinjax.backends.scheduler import longest_first  # a module global: tests shorten the queue through it
-from skinjax.model import set_human
+from skinjax.contacts import set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 
 

@@ -211,18 +211,6 @@ def _compile_model(mass_set: str, xml: str, r: RobotDescription) -> tuple[mujoco
 _cached_model = functools.lru_cache(maxsize=8)(_compile_model)  # keyed on the MJCF text itself
 
 
-def set_human(m: mujoco.MjModel, meta: ModelMeta, human_mass_kg, stiffness_n_m, pad_stiffness_n_m,
-              contact_type=0) -> None:
-    """Write the body part's mass and inertia as its contact type gives them (``contacts.body_fields``,
-    int ``ContactType``: its own, or a support's) and the series tissue + pad spring into ``m`` (in place)."""
-    from skinjax import contacts  # not at the top: the registry imports this package
-
-    mass, inertia = contacts.body_fields(human_mass_kg, int(contact_type))
-    m.body_mass[meta.human_body_id] = mass
-    m.body_inertia[meta.human_body_id] = inertia
-    m.jnt_stiffness[meta.spring_joint_id] = series_stiffness(stiffness_n_m, pad_stiffness_n_m)
-
-
 def series_stiffness(stiffness_n_m, pad_stiffness_n_m):
     """Stiffness (N/m) of the body part's tissue spring and the pad's compliance in series."""
     return 1.0 / (1.0 / stiffness_n_m + 1.0 / pad_stiffness_n_m)

@@ -14,7 +14,7 @@ A task is a TOML file (or a ``[task]`` table of a robot description)::
     contacts = false       # no contact scenario in this segment (default true)
 
 The segments run in order from the robot's start pose. A relative move starts where the previous
-one ended (within ``task.PHASE_END_M``), as the paper's task does; ``to_m`` is absolute. The
+one ended (within ``PHASE_END_M``), as the paper's task does; ``to_m`` is absolute. The
 controller tracks the TCP's position and holds its orientation (``RobotDescription.tcp_orientation``);
 a waypoint's orientation is not supported and is refused by name.
 """
@@ -28,6 +28,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from skinjax.errors import InputError
+
+PHASE_END_M = 0.0075  # a phase ends this close to its target (``rollout.task``)
 
 TASKS_DIR = pathlib.Path(__file__).with_name("tasks")
 SEGMENT_KEYS = {"name", "move_m", "to_m", "speed", "dwell_s", "contacts"}

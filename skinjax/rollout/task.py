@@ -7,12 +7,12 @@ from typing import TYPE_CHECKING, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from skinjax.model.tasks import PHASE_END_M
 from skinjax.rollout.types import Mode, TaskParams, TaskState
 
 if TYPE_CHECKING:
     from skinjax.system import System
 
-PHASE_END_M = 0.0075  # a phase ends this close to its target
 MIN_COMMAND_SPEED_M_S = 0.05  # slowest commanded speed: end of a phase, and AVOID
 DECEL_GAIN_1_M = 12.5
 # Stall guard: the task has stalled when, doing the task, it has not come 1 cm closer to the
