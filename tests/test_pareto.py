@@ -281,3 +281,17 @@ def test_pareto_of_an_unfinished_run_only_when_asked_and_says_how_partial(tmp_pa
     assert rc == 0 and "partial: 2/3 chunks, 5/8 rows done" in o, (o, e)
     assert pd.read_csv(out / "pareto" / "summary.csv")["n"].sum() == 5
     assert "**Partial run**: 2/3 chunks, 5/8 rows done" in (out / "pareto" / "answer.md").read_text()
+
+
+def test_the_grids_varying_columns_are_the_frames(tmp_path):
+    """Read from the grid a column at a time (arrow), the same columns as from the rows (pandas),
+    with a NaN-default column (a part's own limit) held and a region varying."""
+    from skinjax.sweeps import spec as S
+
+    frame = S.parse('[axes]\npolicy = ["uniform", "effective_mass"]\nregion = ["hand_fingers", "chest"]\n'
+                    'v_max_m_s = [0.5, 1.0]\n[fixed]\nscenario = "+y:hand"\n').frame
+    frame["upper_arm_force_limit_n"] = np.nan  # held at NaN: one value, not varying
+    frame.loc[::2, "lower_arm_force_limit_n"] = 140.0  # NaN and a number: two values
+    frame.to_parquet(tmp_path / "grid.parquet")
+    got = pareto.grid_setting_columns(tmp_path / "grid.parquet")
+    assert got == pareto.setting_columns(frame) == ["policy", "v_max_m_s", "lower_arm_force_limit_n", "region"]

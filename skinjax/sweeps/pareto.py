@@ -352,9 +352,7 @@ def analyse(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: 
         raise InputError("DIR", f"{str(out_dir)!r} is unfinished ({run.progress()} done; missing chunks {first}); "
                                 "finish it (`skinjax sweep FILE.toml --out DIR` resumes it) or pass --partial "
                                 "to summarize what is done")
-    # which columns vary, from the grid's design columns alone (one pass, nothing per row kept)
-    grid = _grid_frames(out_dir / "grid.parquet", [c for c in DESIGN + CONDITIONS])
-    by = by or setting_columns(grid)
+    by = by or grid_setting_columns(out_dir / "grid.parquet")
     have = set(_schema(out_dir / "grid.parquet"))
     missing = [c for c in by if c not in have]
     if missing:
@@ -416,14 +414,29 @@ def _schema(path) -> list[str]:
     return pq.read_schema(path).names
 
 
-def _grid_frames(path, columns: list[str]):
-    """The grid's ``columns`` (those it has), one row group at a time."""
+def grid_setting_columns(path) -> list[str]:
+    """``setting_columns`` of a run from its grid, a column at a time in arrow (its memory one
+    column's, no Python object per row); NaN counts as one value, as a null does."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
-    f = pq.ParquetFile(path)
-    cols = [c for c in columns if c in f.schema_arrow.names]
-    for i in range(f.num_row_groups):
-        yield f.read_row_group(i, columns=cols).to_pandas()
+    f = pq.ParquetFile(path, page_checksum_verification=True)
+    vary = set()
+    for c in DESIGN + CONDITIONS:
+        if c not in f.schema_arrow.names:
+            continue
+        col = f.read(columns=[c]).column(0)
+        n = 1 if col.null_count else 0
+        if pa.types.is_floating(col.type):
+            nan = pc.is_nan(col)
+            n += 1 if pc.any(nan).as_py() else 0
+            col = pc.filter(col, pc.invert(nan))
+        n += len(pc.unique(col.drop_null()))
+        if n > 1:
+            vary.add(c)
+    skip = REGION_SET if "region" in vary else ()
+    return [c for c in DESIGN + CONDITIONS if c in vary and c not in skip]
 
 
 def safe_settings(summary: pd.DataFrame, max_bound: float | None = None) -> pd.DataFrame:
