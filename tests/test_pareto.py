@@ -231,6 +231,18 @@ def test_pareto_of_a_run_where_no_setting_is_safe_says_so(tmp_path, capsys):
     assert "No setting kept every contact under its limit" in (out / "pareto" / "answer.md").read_text()
 
 
+def test_an_export_refused_after_the_analysis_writes_nothing(tmp_path, capsys):
+    """No safe setting to export is only known once the run is analysed: still refused before any
+    file is written (pareto.analyse, then setting.export's checks, then pareto.write)."""
+    def all_over(rows):
+        rows["exceeded_limit"] = True
+
+    out, _ = fake_run(tmp_path, edit=all_over)
+    rc, o, e = pareto_cli(capsys, out, "--export", tmp_path / "s.toml")
+    assert rc == 2 and e.startswith("skinjax: error: --export: no setting is safe") and e.count("\n") == 1, e
+    assert not (out / "pareto").exists() and not (tmp_path / "s.toml").exists()
+
+
 def test_pareto_refuses_a_garbage_grid(tmp_path, capsys):
     out, _ = fake_run(tmp_path)
     (out / "grid.parquet").write_bytes(b"garbage, not parquet")
