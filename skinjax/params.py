@@ -27,7 +27,9 @@ from skinjax.rollout.types import (
 )
 
 DEFAULTS = dict(
-    policy="uniform", reaction="stop", scenario="+y:hand", v_max_m_s=D.V_MAX_M_S, human_mass_kg=D.HUMAN_MASS_KG,
+    # scenario: the default System's (``default_scenario``: a row's System gives its own)
+    policy="uniform", reaction="stop", scenario=system.of().default_scenario, v_max_m_s=D.V_MAX_M_S,
+    human_mass_kg=D.HUMAN_MASS_KG,
     stiffness_n_m=D.STIFFNESS_N_M, pad_stiffness_n_m=D.PAD_STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
     region_force_limit_n=D.FORCE_LIMIT_N, level0=D.LEVEL_FRACTIONS[0], level1=D.LEVEL_FRACTIONS[1],
     level2=D.LEVEL_FRACTIONS[2], upper_arm_level=D.BODY_PART_LEVELS[0], lower_arm_level=D.BODY_PART_LEVELS[1],
@@ -186,11 +188,16 @@ def grid(**columns) -> pd.DataFrame:
     return with_defaults(df)
 
 
-def with_defaults(df: pd.DataFrame) -> pd.DataFrame:
+def default_scenario(sys: system.System | SimConfig | None = None) -> str:
+    """The scenario of a row that names none: ``sys``'s (``System.default_scenario``)."""
+    return DEFAULTS["scenario"] if sys is None else system.of(sys).default_scenario
+
+
+def with_defaults(df: pd.DataFrame, sys: system.System | SimConfig | None = None) -> pd.DataFrame:
     df = df.copy()
     for k, v in DEFAULTS.items():
         if k not in df:
-            df[k] = v
+            df[k] = default_scenario(sys) if k == "scenario" else v
     if "rep" not in df:
         df["rep"] = 0
     return df
@@ -236,7 +243,7 @@ def to_params(df: pd.DataFrame, sys: system.System | None = None) -> RolloutPara
     """Validate a parameter frame and turn it into batched ``RolloutParams`` (numpy arrays) for the
     rollouts of ``sys`` (a ``System`` or a ``SimConfig``; None: the default), whose task and robot
     name the scenarios."""
-    return _params_of(table(df), sys)
+    return _params_of(table(df, sys), sys)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,7 +267,7 @@ def validate(df: pd.DataFrame, sys: system.System | None = None) -> Validated:
     ``AT_DEFAULT_OMITTED`` that hold their default in every row: a run that does not use them has the
     frame, hash and rows it had before they existed (their values reach the rollouts through the
     params, made before)."""
-    frame = table(df).reset_index(drop=True)
+    frame = table(df, sys).reset_index(drop=True)
     params = _params_of(frame, sys)
     def at_default(c):
         v, d = pd.to_numeric(frame[c], errors="coerce").to_numpy(np.float64), DEFAULTS[c]
@@ -379,6 +386,6 @@ def columns(sys: system.System | SimConfig | None = None) -> dict[str, Column]:
     return COLUMNS if sys.scenarios == SCENARIOS else _columns(sys.scenarios)
 
 
-def table(df: pd.DataFrame) -> pd.DataFrame:
-    """The validated parameter frame as it will run (defaults and regions applied)."""
-    return apply_regions(with_defaults(df))
+def table(df: pd.DataFrame, sys: system.System | SimConfig | None = None) -> pd.DataFrame:
+    """The validated parameter frame as it will run (defaults, ``sys``'s, and regions applied)."""
+    return apply_regions(with_defaults(df, sys))

@@ -93,6 +93,17 @@ class System:
         parts = [PART_SHORT.get(p, p) for p in self.robot.body_parts]
         return tuple(f"{ph}:{pt}" for ph in self.task.scenario_phases for pt in parts)
 
+    @property
+    def default_scenario(self) -> str:
+        """The scenario a row takes where none is given: the task's first contact segment on the
+        robot's last body part, the one nearest the tool (the UR10e's: ``+y:hand``)."""
+        return self.scenarios[len(self.robot.body_parts) - 1]
+
+    @property
+    def task_length_m(self) -> float:
+        """The task's length from the start pose's TCP, every segment (the UR10e's: 2.05 m)."""
+        return float(self.nominal_lengths_m().sum())
+
     def parse_scenario(self, text: str) -> tuple[int, int]:
         """'+y:hand' -> (task phase, index into the robot's body parts); 'none' -> (-1, -1)."""
         if str(text).strip().lower() == "none":

@@ -85,6 +85,22 @@ def test_a_scenario_names_a_segment_of_the_task():
         P.to_params(P.grid(scenario="down:hand"))  # not a phase of the UR10e's task
 
 
+def test_a_rows_default_scenario_and_the_task_length_are_its_systems(tmp_path):
+    """Where a row names no scenario it takes its System's (the first contact segment on the part
+    nearest the tool); the dry run's estimate reads the task's own length."""
+    assert P.DEFAULTS["scenario"] == system.of().default_scenario == "+y:hand"  # the UR10e's, as before
+    assert system.of().task_length_m == pytest.approx(2.05)
+    text = (ROOT / "examples" / "robots" / "arm3" / "task.toml").read_text().replace('name = "+y"', 'name = "side"')
+    (tmp_path / "task.toml").write_text(text)
+    cfg = SimConfig(robot=str(ARM3), task=str(tmp_path / "task.toml"), max_time_s=8.0)
+    sys_ = system.build(cfg)
+    assert sys_.default_scenario == "side:hand" and "+y:hand" not in sys_.scenarios
+    import pandas as pd
+
+    assert P.validate(pd.DataFrame({"policy": ["uniform"]}), sys_).frame["scenario"].tolist() == ["side:hand"]
+    assert sys_.task_length_m == pytest.approx(float(sys_.nominal_lengths_m().sum()))
+
+
 def test_stages_and_backends_name_no_robot():
     """No robot-name string test outside ``skinjax/model/``: the UR10e, the iiwa and a user's robot
     run through the same code (the descriptions say what differs)."""

@@ -176,7 +176,7 @@ def parse(text: str, source: str = "spec", base_dir: pathlib.Path | None = None)
     for f in cov:  # the rest of [coverage] is checked as a sweep's is (spec.parse_plan): one spelling
         if f in doc["search"]:
             raise InputError(f"coverage.{f}", "given in [coverage] and in [search]")
-    scen = cov.get("scenario", fixed.get("scenario", P.DEFAULTS["scenario"]))
+    scen = cov.get("scenario", fixed.get("scenario"))  # the default is never 'none'
     if scen == "none" or (isinstance(scen, list) and "none" in scen):
         raise InputError("coverage.scenario", "'none' has no contact to judge a candidate on")
     plan = S.parse_plan(text, source, base_dir, doc={"name": name, "coverage": cov, "fixed": fixed,

@@ -261,7 +261,7 @@ class Plan:
     @property
     def scenarios(self) -> list[str]:
         """The scenarios the rows take, in axis order: the axis's, else the fixed or default one."""
-        return list(self.axes.get("scenario") or [self.fixed.get("scenario", P.DEFAULTS["scenario"])])
+        return list(self.axes.get("scenario") or [self.fixed.get("scenario", P.default_scenario(self.cfg))])
 
     def pads_per_scenario(self) -> dict[str, int]:
         """With ``each_pad``: each scenario of the plan -> the pads of its robot part (``System``)."""
@@ -386,7 +386,7 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
     cov_axes = _coverage_axes(cov, columns)
     lists = {**lists, **cov_axes}  # the contact set last: the fastest axes, one block per setting
     pad_field = "coverage.spawn_pad" if "coverage" in doc else "axes.spawn_pad"
-    if each_pad and "none" in (lists.get("scenario") or [fixed.get("scenario", P.DEFAULTS["scenario"])]):
+    if each_pad and "none" in (lists.get("scenario") or [fixed.get("scenario")]):
         raise InputError(pad_field, '"each" needs scenarios with a body part (got \'none\')')
     fixed_values = {}
     for f, v in fixed.items():
@@ -469,7 +469,7 @@ def _frame(plan: Plan) -> pd.DataFrame:
 def _each_pad(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
     """Every row once per pad of its scenario's robot part (``spawn_pad`` 0..k-1, fastest)."""
     pads = plan.pads_per_scenario()
-    scen = df["scenario"] if "scenario" in df else pd.Series([P.DEFAULTS["scenario"]] * len(df))
+    scen = df["scenario"] if "scenario" in df else pd.Series([P.default_scenario(plan.cfg)] * len(df))
     counts = scen.map(pads).to_numpy(np.int64)
     start = np.cumsum(counts) - counts
     out = df.take(np.repeat(np.arange(len(df)), counts)).reset_index(drop=True)

@@ -22,7 +22,6 @@ from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
 
 DEFAULT_ROOT = pathlib.Path("runs")
-TASK_LENGTH_M = 2.05  # the four task lines (docs/method.md §2)
 OVERHEAD_S = 1.5  # decelerations at the phase ends and one reaction, typical
 
 
@@ -40,15 +39,17 @@ def default_chunk(backend: str) -> int:
 
 
 def slow_rows_note(plan: S.Plan) -> str | None:
-    """A note when some rows' task, undisturbed, outlasts the time limit (``TASK_LENGTH_M / v +
+    """A note when some rows' task, undisturbed, outlasts the time limit (``System.task_length_m / v +
     OVERHEAD_S`` > ``max_time_s``): those rows end timed out, counted at the limit, which understates
     their task time. bench/stalls.py found every time-out of bench/sweep.py's first 768 C rows to be
     one (v_max 0.10-0.11 m/s, still on the task's last line at 20 s)."""
-    limit = plan.cfg.max_time_s
-    share = plan.mean("v_max_m_s", lambda v: (TASK_LENGTH_M / v + OVERHEAD_S > limit).astype(float))
+    from skinjax import system
+
+    limit, length_m = plan.cfg.max_time_s, system.build(plan.cfg).task_length_m
+    share = plan.mean("v_max_m_s", lambda v: (length_m / v + OVERHEAD_S > limit).astype(float))
     if share <= 0:
         return None
-    which = (f"v_max below {TASK_LENGTH_M / (limit - OVERHEAD_S):.3g} m/s" if limit > OVERHEAD_S else "every speed")
+    which = (f"v_max below {length_m / (limit - OVERHEAD_S):.3g} m/s" if limit > OVERHEAD_S else "every speed")
     return (f"note: about {100 * share:.3g} % of the rows ({which}) need longer than the {limit:g} s limit "
             "undisturbed; they end timed out, counted at the limit; raise [sim] max_time_s to time them")
 
@@ -60,8 +61,11 @@ def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
     from skinjax import backends
 
     plan = plan.plan if isinstance(plan, Spec) else plan
+    from skinjax import system
+
     cfg = plan.cfg
-    task_s = plan.mean("v_max_m_s", lambda v: np.minimum(TASK_LENGTH_M / v + OVERHEAD_S, cfg.max_time_s))
+    length_m = system.build(cfg).task_length_m  # the task's own (``System.task_length_m``)
+    task_s = plan.mean("v_max_m_s", lambda v: np.minimum(length_m / v + OVERHEAD_S, cfg.max_time_s))
     steps = task_s * plan.n_rows * cfg.control_hz * cfg.substeps
     return steps / backends.get(backend).rate()
 
