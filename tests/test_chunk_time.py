@@ -128,14 +128,19 @@ MJX_CFG = rollout.SimConfig(max_time_s=0.5)
 def test_mjx_a_short_last_chunk_compiles_again_unless_padded_and_no_row_changes(tmp_path):
     """MJX on the CPU, 10 rows in chunks of 8 (uniform refill): as before, the 2-row chunk has other
     shapes (1 slot against 2, a table of 2 rows) and compiles again in the same process; padded, it
-    runs the 8-row chunk's executables (no compile) and every row is bit for bit the unpadded one."""
+    runs the 8-row chunk's executables (no compile). MJX's float32 numbers depend on the vmap width
+    at the last ulp (measured: row 9's force_est_at_impact_n 222.79292 on 1 slot, 222.7929 on 2), so
+    padded rows are those of the unpadded run within float32 rounding, and bit for bit those the
+    same rollout gets in a full chunk (rows 8, 9 are rows 0, 1 of the frame again)."""
     before, b = _chunks(False, tmp_path / "before", MJX_DF, MJX_CFG)
     after, a = _chunks(True, tmp_path / "after", MJX_DF, MJX_CFG)
     assert [c["rows"] for c in b] == [8, 2] == [c["rows"] for c in a]
     assert b[1]["compiles"] > 0 and b[1]["compile_s"] > 0  # the hypothesis: the last chunk compiles again
     assert a[0]["compiles"] == 0 and a[1]["compiles"] == 0  # the first chunk's shapes, compiled above
     assert all(c["device_s"] is not None and c["host_s"] is not None for c in a + b)
-    pd.testing.assert_frame_equal(after, before, check_exact=True)
+    pd.testing.assert_frame_equal(after, before, check_exact=False, rtol=1e-5)
+    pd.testing.assert_frame_equal(after.iloc[8:].reset_index(drop=True), after.iloc[:2].reset_index(drop=True),
+                                  check_exact=True)
 
 
 @pytest.mark.slow
