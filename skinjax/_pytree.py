@@ -18,6 +18,3 @@ def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
 
     return wrap(cls) if cls is not None else wrap
 
-
-def replace(obj, **changes):
-    return dataclasses.replace(obj, **changes)

@@ -211,7 +211,6 @@ class ArmChain:
             else:
                 arm[b] = mask
                 self.bodies.append((b, p, np.asarray(m.body_pos[b], float), mat(m.body_quat[b]), joints))
-        self.arm_mask = arm
         mass_bodies = [b for b, *_ in self.bodies if m.body_mass[b] > 0]
         self.mass_bodies = np.array(mass_bodies, int)
         self.body_mass = np.asarray(m.body_mass[mass_bodies], float)

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from skinjax import params as P, rollout
-from skinjax.backends import mjx, mujoco_c
+from skinjax.backends import mjx, mujoco_c, scheduler
 from skinjax.backends.common import EngineStalled, ProgressGuard
 from skinjax.errors import InputError
 
@@ -191,7 +191,7 @@ def test_device_queues_hand_every_row_to_one_device_longest_first(B, n_dev):
         real = q[k, :n_rows[k]]
         assert (real < B).all() and (q[k, n_rows[k]:] >= B).all()
         assert np.all(np.diff(v[real]) >= 0)  # slowest (longest) first
-    np.testing.assert_array_equal(order[mjx.row_positions(order, B)], np.arange(B))
+    np.testing.assert_array_equal(order[scheduler.row_positions(order, B)], np.arange(B))
 
 
 SHARDED = """

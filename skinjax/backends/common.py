@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from skinjax.backends.scheduler import EngineStalled, ProgressGuard, longest_first  # noqa: F401 (re-exported)
+from skinjax.backends.scheduler import EngineStalled, ProgressGuard  # noqa: F401 (re-exported)
 from skinjax.model import ModelMeta
 from skinjax.model.build import HUMAN_PARK_POS
 from skinjax.rollout import HumanCmd, TickSensors, joint_torque

@@ -26,7 +26,6 @@ from skinjax.backends.common import (
     sensing_torques,
 )
 from skinjax.backends.result import Clock, Result
-from skinjax.backends.scheduler import row_positions  # noqa: F401 (mjx.row_positions, as before)
 from skinjax.model import ModelMeta, series_stiffness
 from skinjax.rollout import RolloutParams, SimConfig
 

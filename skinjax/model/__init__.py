@@ -47,7 +47,6 @@ class ModelMeta:
     chain_com_local_m: np.ndarray
     base_mass_kg: float
     human_body_id: int
-    human_plate_body_id: int
     human_qpos_adr: int  # free joint: 7 qpos
     human_dof_adr: int  # free joint: 6 dofs
     spring_qpos_adr: int
@@ -141,7 +140,6 @@ def make_meta(m: mujoco.MjModel, mass_set: str = "paper", robot: str | RobotDesc
                            else m.body_ipos[chain_ids].copy()),
         base_mass_kg=float(m.body_mass[bid(r.base_body)]),
         human_body_id=bid("human"),
-        human_plate_body_id=bid("human_plate"),
         human_qpos_adr=int(m.jnt_qposadr[free]),
         human_dof_adr=int(m.jnt_dofadr[free]),
         spring_qpos_adr=int(m.jnt_qposadr[spring]),

@@ -44,14 +44,13 @@ def resolve_backend(backend: str | None) -> str:
 def add_wall_clock(clock: pathlib.Path, seconds: float) -> float:
     """Add ``seconds`` to the simulation wall time kept in ``clock`` (summed over invocations; a
     damaged file restarts at 0) and return the sum."""
-    from skinjax.sweeps import runner
 
     try:
         before = float(json.loads(clock.read_text())) if clock.exists() else 0.0
     except (ValueError, TypeError, OSError):
         print(f"skinjax: note: {clock} is damaged; the wall time restarts at 0", file=sys.stderr)
         before = 0.0
-    runner.atomic_write_text(json.dumps(before + seconds), clock)
+    files.atomic_write_text(json.dumps(before + seconds), clock)
     return before + seconds
 
 
@@ -73,7 +72,7 @@ def run_experiment(grid: pd.DataFrame, out: pathlib.Path, cfg: SimConfig, backen
 
     chunk = chunk_size or (len(grid) if backends.get(backend).whole_grid else MUJOCO_CHUNK)
     res = runner.run_resumable(grid, out / "rollouts", cfg, backend, chunk_size=chunk, desc="reproduce")
-    runner.atomic_write_parquet(res, out / "rollouts.parquet")
+    files.atomic_write_parquet(res, out / "rollouts.parquet")
     return res
 
 
@@ -209,10 +208,10 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
         tabs = tables.beside(tabs, beside_tabs[0])
         default_run = {"dir": str(beside_dir), "n_rollouts": beside_tabs[1]}
     for name, t in tabs.items():
-        runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
+        files.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
     for typ, tt in others.items():
         for name, t in tt.items():
-            runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}_{typ}.csv")
+            files.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}_{typ}.csv")
     meta = {"default_run": default_run,
             "command": _command(reps, paper_compat, backend, scenarios, policies, out_dir if out else None, beside),
             "backend": backend_used, "paper_compat": paper_compat, "reps": reps, "contact_types": types,

@@ -12,8 +12,8 @@ import pandas as pd
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
+from skinjax.files import atomic_write_bytes
 from skinjax.paper.reference import POLICY_LABELS
-from skinjax.sweeps.runner import atomic_write_bytes
 
 LEVEL_COLOURS = ListedColormap(["#d62728", "#ff9f1c", "#ffe66d"])  # red / orange / yellow as in the paper
 _BAR_W = 0.36

@@ -10,8 +10,8 @@ import pathlib
 import numpy as np
 import pandas as pd
 
+from skinjax.files import atomic_write_text
 from skinjax.paper import reference as ref
-from skinjax.sweeps.runner import atomic_write_text
 
 CONTACT_TYPE_TEXT = {
     "transient": "a free body part that recoils",

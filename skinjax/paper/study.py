@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from skinjax import defaults as D, params as P
+from skinjax import defaults as D, files, params as P
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 
@@ -127,7 +127,6 @@ def _timeouts(modes: pd.DataFrame) -> str:
 def write_report(out_dir: pathlib.Path, modes: pd.DataFrame, contacts: pd.DataFrame, meta: dict) -> None:
     from skinjax.paper import reference_study as ref
     from skinjax.paper.report import markdown_table
-    from skinjax.sweeps import runner
 
     skipped = meta["robots_skipped"]
     text = [
@@ -153,7 +152,7 @@ def write_report(out_dir: pathlib.Path, modes: pd.DataFrame, contacts: pd.DataFr
         markdown_table(contacts),
         ref.COMPARISON,
     ]
-    runner.atomic_write_text("\n".join(t for t in text if t), out_dir / "report.md")
+    files.atomic_write_text("\n".join(t for t in text if t), out_dir / "report.md")
 
 
 def _command(reps, backend, robots, out) -> str:
@@ -194,14 +193,14 @@ def run(*, reps: int = DEFAULT_REPS, backend: str | None = None, out: str | path
         chunk = chunk_size or (len(grid) if backends.get(backend_used).whole_grid else MUJOCO_CHUNK)
         res = runner.run_resumable(grid, out_dir / robot / "rollouts", sim_config(robot), backend_used,
                                    chunk_size=chunk, desc=f"study {robot}")
-        runner.atomic_write_parquet(res, out_dir / robot / "rollouts.parquet")
+        files.atomic_write_parquet(res, out_dir / robot / "rollouts.parquet")
         parts.append(res.assign(robot=robot))
     sim_s = add_wall_clock(out_dir / "wall_s.json", time.time() - t0)
     all_rows = pd.concat(parts, ignore_index=True)
     good = runner.finite_rows(all_rows)
     tabs = {"modes": mode_table(good), "contacts": contact_table(good)}
     for name, t in tabs.items():
-        runner.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
+        files.atomic_write_text(t.to_csv(index=False), out_dir / f"{name}.csv")
     meta = {"command": _command(reps, backend, robots, out_dir if out else None), "backend": backend_used,
             "reps": reps, "speeds": SPEEDS_M_S, "n_rollouts": len(all_rows),
             "n_nonfinite": int(all_rows["nonfinite"].sum()), "wall_s": sim_s,
