@@ -188,6 +188,7 @@ def test_paper_compat_report_puts_the_default_run_beside(small_run, tmp_path, ca
     rc = main(["reproduce", "--paper-compat", "--reps", "1", "--scenarios", "+y:lower", "--out", str(out),
                "--beside", str(small_run), "--no-figures"])
     assert rc == 0
+    capsys.readouterr()  # its progress lines (stderr is no terminal here)
     rows = pd.read_parquet(small_run / "rollouts.parquet")
     # the default run's rows of the same contacts: quasi-static, the compatible run's scenario
     want = tables.all_tables(rows[(rows.contact_type == "quasi_static") & (rows.scenario == "+y:lower")])
