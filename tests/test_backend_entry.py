@@ -35,7 +35,7 @@ SMALL = backends.Backend(
     "small_c", _run, SmallOptions, sweep_chunk=4, whole_grid=False,
     frame_options=lambda n_rows, options, shape_rows: {"slots": n_rows},
     physics=lambda options, cfg: {k: v for k, v in (options or {}).items() if k == "stepping" and v != "uniform"},
-    rate=lambda: 1e5)
+    rate=lambda options: 1e5)
 
 
 @pytest.fixture

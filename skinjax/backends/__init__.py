@@ -58,7 +58,7 @@ class Backend:
     whole_grid: bool
     frame_options: Callable[[int, dict, int | None], dict]
     physics: Callable[[dict, SimConfig], dict]
-    rate: Callable[[], float]
+    rate: Callable[[dict], float]  # physics steps/s for --dry-run with these options (stepping among them)
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -99,16 +99,29 @@ def _physics(names: tuple[str, ...], defaults: Callable[[SimConfig, tuple[str, .
     return physics
 
 
-def _bench_rate(platform: str, key: str, fallback: float, per_core: bool) -> float:
+def _bench_rate(platform: str, key: str, fallback: float, per_core: bool, gain: tuple[str, str] | None = None,
+                options: dict | None = None) -> float:
     """physics steps/s measured by bench/sweep.py (results/bench/sweep.json, scaled to this machine's
-    cores where ``per_core``), else ``fallback``."""
+    cores where ``per_core``), else ``fallback``; with adaptive stepping in ``options``, times the
+    gain over uniform that ``gain`` = (section, key) of the same file measured (1 where it has none)."""
     bench = pathlib.Path(__file__).resolve().parents[2] / "results" / "bench" / "sweep.json"
     cores = os.cpu_count() or 1
     try:
-        row = json.loads(bench.read_text())[platform][key]
-        return float(row["useful_env_steps_per_s"]) * (cores / row.get("nthread", cores) if per_core else 1)
-    except (OSError, KeyError, ValueError, TypeError):
+        doc = json.loads(bench.read_text())
+    except (OSError, ValueError):
         return fallback
+    try:
+        row = doc[platform][key]
+        rate = float(row["useful_env_steps_per_s"]) * (cores / row.get("nthread", cores) if per_core else 1)
+    except (KeyError, ValueError, TypeError):
+        rate = fallback
+    if gain and (options or {}).get("stepping") == "adaptive":
+        try:
+            g = doc[gain[0]][gain[1]]
+            rate *= max(1.0, float(sorted(g)[len(g) // 2] if isinstance(g, list) else g))  # a list: its runs
+        except (KeyError, ValueError, TypeError):
+            pass
+    return rate
 
 
 MJX_SWEEP_SLOTS = 32_768  # per device; bench/sweep.py measures this size
@@ -160,11 +173,14 @@ def _mjx_defaults(cfg: SimConfig, given: tuple[str, ...]) -> dict:
 MUJOCO = register(Backend(
     "mujoco", mujoco_c.run, MujocoOptions, sweep_chunk=1024, whole_grid=False, frame_options=_c_frame_options,
     physics=_physics(("stepping",), lambda cfg, given: {"stepping": "uniform"}),
-    rate=lambda: _bench_rate("cpu", "mujoco_c_backend", 7e4 * (os.cpu_count() or 1), per_core=True)))
+    rate=lambda options: _bench_rate("cpu", "mujoco_c_backend", 7e4 * (os.cpu_count() or 1), per_core=True,
+                                     gain=("cpu_stepping", "adaptive_over_uniform_rollouts_per_s"), options=options)))
 MJX = register(Backend(
     "mjx", mjx.run, MjxOptions, sweep_chunk=262_144, whole_grid=True, frame_options=_mjx_frame_options,
     physics=_physics(("impl", "solver_iterations", "ls_iterations", "stepping"), _mjx_defaults),
-    rate=lambda: _bench_rate("gpu", "refill_mjx", 2e6, per_core=False)))
+    rate=lambda options: _bench_rate("gpu", "refill_mjx", 2e6, per_core=False,
+                                     gain=("gpu_mjx_stepping", "adaptive_over_uniform_sim_s_per_wall_s"),
+                                     options=options)))
 
 
 def enable_compile_cache() -> str | None:

@@ -54,7 +54,7 @@ def slow_rows_note(plan: S.Plan) -> str | None:
             "undisturbed; they end timed out, counted at the limit; raise [sim] max_time_s to time them")
 
 
-def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
+def estimate_s(plan: S.Plan | Spec, backend: str, options: dict | None = None) -> float:
     """Rough wall time: simulated physics steps / the backend's rate (``Backend.rate``: measured by
     bench/sweep.py where results/bench/sweep.json has it). The steps come from the plan's axes
     (``Plan.mean`` of the task time over the speeds), not from its rows."""
@@ -67,7 +67,7 @@ def estimate_s(plan: S.Plan | Spec, backend: str) -> float:
     length_m = system.build(cfg).task_length_m  # the task's own (``System.task_length_m``)
     task_s = plan.mean("v_max_m_s", lambda v: np.minimum(length_m / v + OVERHEAD_S, cfg.max_time_s))
     steps = task_s * plan.n_rows * cfg.control_hz * cfg.substeps
-    return steps / backends.get(backend).rate()
+    return steps / backends.get(backend).rate(options or {})
 
 
 def usable_cores() -> int:
@@ -206,10 +206,14 @@ def run(spec_path: str, out: str | None = None, backend: str | None = None, shar
     if dry_run:
         checked = S.check(plan)
         mine = len(range(i, n_chunks, n))
-        est = estimate_s(plan, b) * mine / n_chunks
+        from skinjax import backends
+
+        stepping = opts.get("stepping") or backends.default_stepping(b, opts)
+        est = estimate_s(plan, b, {**opts, "stepping": stepping}) * mine / n_chunks
         print(S.describe(plan))
         print(f"{n_rows} rollouts in {n_chunks} chunks of {chunk}; shard {i}/{n} runs {mine} chunks;"
-              f" estimated {est / 60:.1f} min on {b} here (rough: a measured rate, a typical task time);"
+              f" estimated {est / 60:.1f} min on {b} with {stepping} stepping here (rough: a measured rate,"
+              " a typical task time);"
               f" {_memory_note(n_rows)}; results would go to {out_dir}")
         print(f"values: {checked}")
         for line in S.coverage_lines(plan):
