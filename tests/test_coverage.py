@@ -136,8 +136,8 @@ def test_a_parts_own_force_limit_moves_only_its_pads_levels_on_both_paths(tmp_pa
     # through a setting file, as serve --config reads it
     path = tmp_path / "s.toml"
     St.write(path, {"policy": "effective_mass", "hand_force_limit_n": 60.0}, {"scenarios": ["+y:hand"]}, {}, {})
-    args = argparse.Namespace(config=str(path), policy="effective_mass", human_mass=5.6, stiffness=75000.0,
-                              force_limit=280.0, robot="nominal")
+    args = argparse.Namespace(config=str(path), policy=None, human_mass=None, stiffness=None,  # none given:
+                              force_limit=None, robot=None)  # the file's, over the defaults
     _, levels, parts = serve.apply_setting(args)
     est = realtime.ThresholdEstimator(args.policy, args.human_mass, args.stiffness, args.force_limit,
                                       body_part_levels=levels, part_force_limits_n=parts)

@@ -118,7 +118,7 @@ def test_a_killed_run_resumes_to_the_same_answer(tmp_path, monkeypatch):
     # the same spec on other physics is another run too, and a folder holding something else is refused
     path.write_text(TINY)
     with pytest.raises(InputError) as e:
-        optimize.run(str(path), out=str(tmp_path / "cut"), options={"stepping": "adaptive"})
+        optimize.run(str(path), out=str(tmp_path / "cut"), options={"stepping": "uniform"})  # it ran adaptive
     assert e.value.field == "--backend"
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "rollouts.parquet").write_text("a sweep's")

@@ -640,7 +640,7 @@ def test_unknown_backend_option_is_an_error():
                                           "stepping", "coarse_substeps")
     assert backends.options("mjx") == ("impl", "chunk_ticks", "refill", "slots", "devices", "progress", "trace",
                                        "solver_iterations", "ls_iterations", "stepping", "coarse_substeps",
-                                       "contact_slots")
+                                       "contact_slots", "table_rows")
 
 
 # ----------------------------------------------------------------------------- the authors' skin (distance model)
