@@ -193,8 +193,8 @@ class Reducer:
         keys = pd.concat(self.keys, ignore_index=True)
         parts = pd.concat(self.parts, ignore_index=True)
         # each chunk's settings -> one global id (sorted by the by-values), vectorised
-        ids = keys.groupby(by, sort=True, dropna=False).ngroup().to_numpy(np.int64)
-        uniq = keys.groupby(by, sort=True, dropna=False).size().index.to_frame(index=False)
+        g = keys.groupby(by, sort=True, dropna=False)
+        ids, uniq = g.ngroup().to_numpy(np.int64), g.size().index.to_frame(index=False)
         m = len(uniq)
         add = lambda col: np.bincount(ids, weights=parts[col].to_numpy(float), minlength=m)
         n = add("n")
@@ -353,7 +353,7 @@ def analyse(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: 
                                 "finish it (`skinjax sweep FILE.toml --out DIR` resumes it) or pass --partial "
                                 "to summarize what is done")
     by = by or grid_setting_columns(out_dir / "grid.parquet")
-    have = set(_schema(out_dir / "grid.parquet"))
+    have = set(runner._schema(out_dir / "grid.parquet"))
     missing = [c for c in by if c not in have]
     if missing:
         raise InputError("--by", f"no column {missing[0]!r} in the results")
@@ -406,12 +406,6 @@ def setting_rows(r: dict, key: dict) -> pd.DataFrame:
             sel &= (rows[c] == v).to_numpy()
         parts.append(rows[sel])
     return pd.concat(parts, ignore_index=True)
-
-
-def _schema(path) -> list[str]:
-    import pyarrow.parquet as pq
-
-    return pq.read_schema(path).names
 
 
 def grid_setting_columns(path) -> list[str]:

@@ -576,7 +576,9 @@ def coverage_lines(plan: Plan | Spec) -> list[str]:
     n, k = plan.n_settings, plan.contacts_per_setting
     if k == 0:
         return [f"contacts: none ({n} settings, every scenario 'none'): a productivity sweep, no safety verdict"]
-    best = 100.0 * (1.0 - 0.05 ** (1.0 / k))
+    from skinjax.sweeps.pareto import best_bound
+
+    best = 100.0 * float(best_bound(k))
     where = "[coverage]" if plan.coverage is not None else "the disturbance axes"
     out = [f"contacts: {n} settings x {k} contacts each ({where}, the same set in every setting); the best "
            f"95 % bound on P(over the limit) they allow: {best:.3g} % (0 of {k} over)"]
