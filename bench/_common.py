@@ -49,7 +49,7 @@ def write_section(path: pathlib.Path, section: str, payload: dict) -> pathlib.Pa
     path.parent.mkdir(parents=True, exist_ok=True)
     data = json.loads(path.read_text()) if path.exists() else {}
     data[section] = payload
-    from skinjax.sweeps.runner import atomic_write_text
+    from skinjax.files import atomic_write_text
 
     atomic_write_text(json.dumps(data, indent=1, default=float), path)
     return path

@@ -100,14 +100,15 @@ def fake_outcomes(df: pd.DataFrame, seed: int) -> pd.DataFrame:
 
 def make_run(name: str, root: pathlib.Path) -> tuple[pathlib.Path, int, int]:
     """The run directory of ``SPECS[name]`` under ``root`` (rows, settings)."""
+    from skinjax import files
     from skinjax.sweeps import runner, spec as S
 
     out = root / name
     sp = S.parse(SPECS[name], source=f"{name}.toml")
     frame = sp.frame
     (out / "chunks").mkdir(parents=True)
-    runner.atomic_write_text(sp.text, out / "spec.toml")
-    runner.atomic_write_parquet(frame.assign(grid_hash="bench", chunk_size=CHUNK, backend="mujoco"),
+    files.atomic_write_text(sp.text, out / "spec.toml")
+    files.atomic_write_parquet(frame.assign(grid_hash="bench", chunk_size=CHUNK, backend="mujoco"),
                                 out / "grid.parquet")
     for c in range(-(-len(frame) // CHUNK)):
         runner.write_chunk(fake_outcomes(frame.iloc[c * CHUNK:(c + 1) * CHUNK], c), out / "chunks" / f"{c:05d}.parquet")

@@ -33,7 +33,7 @@ from thresholds import reference_loop
 
 from skinjax.model import load_model
 from skinjax.model.build import START_POSE_RAD
-from skinjax.realtime import ThresholdEstimator
+from skinjax.realtime import PolicySetting, ThresholdEstimator
 
 ROOT = RESULTS.parents[1]
 
@@ -48,12 +48,12 @@ def _times(fn, n) -> np.ndarray:
 
 
 def update_section(n: int, rounds: int = 5) -> dict:
-    est = ThresholdEstimator("effective_mass")
+    est = ThresholdEstimator(PolicySetting("effective_mass"))
     m, meta = load_model()
     d = mujoco.MjData(m)
     q, qd = np.asarray(START_POSE_RAD, float), np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
 
-    jit_est = ThresholdEstimator("effective_mass", use_twin=False)
+    jit_est = ThresholdEstimator(PolicySetting("effective_mass"), use_twin=False)
 
     def jitted():  # the path of a policy without a numpy twin: MuJoCo C kinematics + the jitted batch function
         return jax.block_until_ready(jit_est.update(q, qd).levels)

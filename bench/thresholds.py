@@ -59,9 +59,9 @@ def reference_loop(m, d, meta, q, qd, k=75_000.0, m_h=5.6, f_lim=280.0):
 
 
 def cpu_section(n: int) -> dict:
-    from skinjax.realtime import ThresholdEstimator
+    from skinjax.realtime import PolicySetting, ThresholdEstimator
 
-    est = ThresholdEstimator("effective_mass")
+    est = ThresholdEstimator(PolicySetting("effective_mass"))
     q, qd = START_POSE_RAD, np.array([0.3, 0.2, -0.3, 0.2, 0.1, 0.1])
     m, meta = est.m, est.meta
     kin = est.kinematics(q, qd)

@@ -92,7 +92,7 @@ def split(n: int, ticks: int, reps: int, coarse: int, warm_ticks: int) -> dict:
 
     def policy_body(ts):
         def one(t, k, p):
-            pads = policies.make_inputs(k, meta, sys_.variant.policy_quirks)
+            pads = policies.make_inputs(k, meta, sys_.estimation)
             return thresholds.update(t, thresholds.Inputs(pads=pads, due=jnp.asarray(True)), p, sys_)[0]
         return jax.vmap(one)(ts, kin, prm)
 

@@ -10,10 +10,9 @@ workers at once). Anything else a library prints goes to stderr. A worker whose 
 by SIGKILL, which no ``finally`` sees) is killed with it: on Linux by the kernel
 (``PR_SET_PDEATHSIG``), elsewhere by a thread that polls the parent pid, which may wait while a
 compile holds the GIL. The call's scratch directory, which a killed caller cannot remove, is
-removed by its reaper (``start_reaper``): a bare ``python -S`` beside the workers that polls its
-parent, the caller, and removes the directory once the caller is gone (it ends as soon as the
-caller removes the directory itself). The module lives outside ``skinjax.backends`` so that ``-m``
-imports nothing heavy before the signal is armed.
+removed by its reaper (``_reaper.start_reaper``, started by the caller). The module lives outside
+``skinjax.backends`` so that ``-m`` imports nothing heavy before the signal is armed; it is never
+imported, only run, so it sits on the top floor beside the CLI (docs/architecture.md).
 """
 from __future__ import annotations
 
@@ -25,27 +24,6 @@ import threading
 import time
 
 PARENT_ENV = "SKINJAX_WORKER_PARENT"  # the caller's pid, set by mujoco_c._run_workers
-
-
-# the reaper, run as ``python -S -c REAPER DIR``: nothing imported but the standard library's basics
-REAPER = """
-import os, shutil, sys, time
-d, parent = sys.argv[1], os.getppid()
-while os.path.isdir(d) and os.getppid() == parent:
-    time.sleep(0.1)
-if os.path.isdir(d) and os.path.basename(d).startswith("skinjax-workers-"):
-    shutil.rmtree(d, ignore_errors=True)
-"""
-
-
-def start_reaper(scratch: str):
-    """A process that removes ``scratch`` once this process is gone, however it ends (a SIGKILL
-    included); it ends by itself once ``scratch`` is removed. The caller kills and waits for it after
-    removing ``scratch`` (``mujoco_c._run_workers``), so it leaves no zombie."""
-    import subprocess
-
-    return subprocess.Popen([sys.executable, "-S", "-c", REAPER, scratch], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
 
 def _die_with_parent() -> None:

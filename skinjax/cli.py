@@ -116,8 +116,9 @@ def cmd_thresholds(args) -> int:
     _positive("--stiffness", args.stiffness)
     _positive("--force-limit", args.force_limit)
     est = realtime.ThresholdEstimator(
-        policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
-        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set, robot=args.robot)
+        realtime.PolicySetting(policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
+                               force_limit_n=args.force_limit),
+        system=realtime.served_system(args.robot, args.mass_set, args.paper_compat))
     q = _floats("--q", args.q, est.n_joints)  # one per joint of the robot
     qd = _floats("--qd", args.qd, est.n_joints)
     # a typed state the arm cannot be in is a typo to refuse; the live loop answers one with level 0
@@ -148,9 +149,9 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from skinjax import live
+    from skinjax import run
 
-    return live.main(args)
+    return run.main(args)
 
 
 def cmd_serve(args) -> int:
@@ -205,13 +206,27 @@ def cmd_params(args) -> int:
     return 0
 
 
+def _backend_flags(sp: argparse.ArgumentParser, command: str) -> None:
+    """The flags of the registered backends' options that ``command`` takes (``backends.Flag``):
+    a backend's entry brings its own; each defaults to None, the backend's own."""
+    from skinjax import backends
+
+    for f in backends.flags(command):
+        sp.add_argument(f.flag, default=None, help=f.help(command), **({"type": f.type} if f.type else {}))
+
+
+def _backend_options(args, command: str) -> dict:
+    """The backend options given on ``command``'s flags (``_backend_flags``), those not given left out."""
+    from skinjax import backends
+
+    return {f.option: getattr(args, f.option) for f in backends.flags(command) if getattr(args, f.option) is not None}
+
+
 def cmd_sweep(args) -> int:
     from skinjax.sweeps import sweep
 
     sweep.run(args.spec, out=args.out, backend=args.backend, shard=args.shard, dry_run=args.dry_run,
-              ray=args.ray, chunk_size=args.chunk_size,
-              options={"workers": args.workers, "impl": args.impl, "solver_iterations": args.solver_iterations,
-                       "ls_iterations": args.ls_iterations, "stepping": args.stepping})
+              ray=args.ray, chunk_size=args.chunk_size, options=_backend_options(args, "sweep"))
     return 0
 
 
@@ -273,7 +288,7 @@ def cmd_verify(args) -> int:
         rc, r = setting.verify(args.setting, contacts=args.contacts, backend=args.backend,
                                seed=setting.VERIFY_SEED if args.seed is None else args.seed, out=args.out,
                                progress=lambda k: bar.update(k - bar.n),
-                               options={"stepping": args.stepping} if args.stepping else None)
+                               options=_backend_options(args, "verify") or None)
         bar.chunk_done()
     print(f"{r['setting']}: {r['over']} of {r['contacts']} contacts over the limit (worst peak / limit "
           f"{r['peak_over_limit_max']:.3f}); 95 % upper bound on P(over) {100 * r['over_limit_bound']:.2f} % "
@@ -286,7 +301,7 @@ def cmd_verify(args) -> int:
 def cmd_optimize(args) -> int:
     from skinjax.sweeps import optimize
 
-    opts = {k: v for k, v in (("workers", args.workers), ("stepping", args.stepping)) if v is not None}
+    opts = _backend_options(args, "optimize")
     r = optimize.run(args.spec, out=args.out, backend=args.backend, options=opts or None,
                      verify_contacts=args.verify_contacts, command="skinjax " + " ".join(sys.argv[1:]))
     for key, label in (("found", "found"), ("best_anchor", "best anchor")):
@@ -473,17 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--ray", default=None, help="run the chunks as Ray tasks: local | auto | ADDRESS")
     sw.add_argument("--dry-run", action="store_true",
                     help="print the row count, an estimated time and memory (counted from the axes; no frame built)")
-    sw.add_argument("--workers", type=int, default=None,
-                    help="MuJoCo C: worker processes, each with its share of the cores, at most the cores "
-                    "(same rows; docs/method.md §11)")
-    sw.add_argument("--stepping", default=None,
-                    help="adaptive (default: a contact-free 2 ms step while no body part is present; on MJX two "
-                    "slot pools; docs/method.md §12.1) | uniform (every tick at 0.5 ms; the default where the "
-                    "backend's options exclude adaptive, e.g. --impl warp). A resume keeps the run's own")
-    sw.add_argument("--impl", default=None, help="MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)")
-    sw.add_argument("--solver-iterations", type=int, default=None,
-                    help="MJX: Newton iteration cap (default the model's; docs/method.md §12)")
-    sw.add_argument("--ls-iterations", type=int, default=None, help="MJX: line-search iteration cap")
+    _backend_flags(sw, "sweep")  # --workers, --stepping, --impl, ...: the backends' (``backends.Flag``)
     sw.set_defaults(fn=cmd_sweep)
 
     pr = sub.add_parser("pareto", help="productivity-safety summaries and fronts of a sweep directory")
@@ -509,17 +514,14 @@ def build_parser() -> argparse.ArgumentParser:
     vf.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
     vf.add_argument("--seed", type=int, default=None, help="first seed (default: one no sweep uses)")
     vf.add_argument("--out", default=None, help="also write the report to FILE.json")
-    vf.add_argument("--stepping", default=None,
-                    help="adaptive (default) | uniform (docs/method.md §12.1)")
+    _backend_flags(vf, "verify")
     vf.set_defaults(fn=cmd_verify)
     op = sub.add_parser("optimize", help="search a policy's parameters for the most tasks/h whose bound holds "
                         "(CMA-ES over the sweep engine; resumable)")
     op.add_argument("spec", help="the optimize spec (TOML); see examples/optimize_hand.toml")
     op.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
     op.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
-    op.add_argument("--workers", type=int, default=None, help="MuJoCo C: worker processes")
-    op.add_argument("--stepping", default=None,
-                    help="adaptive (default) | uniform (docs/method.md §12.1); a resume keeps the run's own")
+    _backend_flags(op, "optimize")
     op.add_argument("--verify-contacts", type=int, default=None,
                     help="fresh contacts each of the found and the best anchor setting is verified on "
                     "(default twice the coverage set)")

@@ -16,7 +16,7 @@ class Variant:
     from ``SimConfig.paper_compat`` (as MJX's ``Impl``); the stages read these fields, not the flag.
 
     Attributes:
-      name: "ours" or "paper".
+      name: "ours" or "paper_compat" (paper-compat mode).
       cross_track_gain_1_s: the task pulls the TCP back onto its phase's line (§2): ours 5 /s, theirs none.
       targets_from_previous: a phase's target is the previous target plus its offset (theirs), not
         where the TCP ended the previous phase (ours, §2).
@@ -26,7 +26,8 @@ class Variant:
       avoid_from_detection: AVOID takes its direction from the detected pad's frame and its speed from
         the task at the detection, moves the pad's chain, and returns on the joint tolerance only
         (theirs, §6); ours: the hit pad's motion at impact.
-      policy_quirks: the policies' estimation quirks (a)-(e) (§5.6).
+      policy_quirks: the policies' estimation quirks (a)-(e) (§5.6); the System holds the rules it
+        picks (``System.estimation``, a ``policies.Estimation``), the policies read those.
     """
 
     name: str
@@ -40,7 +41,7 @@ class Variant:
 
 OURS = Variant("ours", cross_track_gain_1_s=5.0, targets_from_previous=False, trigger_by_delay=False,
                stop_hold_s=0.0, avoid_from_detection=False, policy_quirks=False)
-PAPER = Variant("paper", cross_track_gain_1_s=0.0, targets_from_previous=True, trigger_by_delay=True,
+PAPER = Variant("paper_compat", cross_track_gain_1_s=0.0, targets_from_previous=True, trigger_by_delay=True,
                 stop_hold_s=D.PAPER_STOP_HOLD_S, avoid_from_detection=True, policy_quirks=True)
 
 

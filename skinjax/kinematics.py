@@ -29,7 +29,7 @@ class Kinematics:
     pad_jacp: jax.Array  # (P, 3, n)
     pad_normal: jax.Array  # (P, 3) outward unit normals
     pad_axis: jax.Array  # (P, 3) long axis of the pad's capsule
-    pad_frame_pos: jax.Array  # (P, 3) URDF pad-frame origins (paper quirk e)
+    pad_frame_pos: jax.Array  # (P, 3) URDF pad-frame origins (paper-compat mode's quirk e)
     pad_frame_jacp: jax.Array  # (P, 3, n)
     mass_matrix: jax.Array  # (n, n) kg m^2
     body_jacp: jax.Array  # (B, 3, n) Jacobians of the chain bodies' ``meta.chain_com_local_m`` points
@@ -76,7 +76,8 @@ def fill_from_mujoco(m: mujoco.MjModel, d: mujoco.MjData, meta: ModelMeta, out: 
     """Write row ``i`` of a batched numpy ``Kinematics`` from MuJoCo C (float64).
 
     ``compute`` runs ``mujoco_inertia`` first. ``chains`` also fills the URDF pad frames
-    and the per-body Jacobians and inertias that only the paper-compatible policies read; without
+    and the per-body Jacobians and inertias that only paper-compat mode's estimation reads
+    (``policies.Estimation.chains``); without
     it those rows are left as they are, which saves 18 of 30 Jacobians on the hot path.
     """
     if compute:

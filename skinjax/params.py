@@ -10,7 +10,8 @@ import jax
 import numpy as np
 import pandas as pd
 
-from skinjax import contacts, defaults as D, iso, policies, system
+import skinjax.system
+from skinjax import contacts, defaults as D, iso, policies
 from skinjax.errors import InputError
 from skinjax.rollout.types import (
     CONTACT_TYPES,
@@ -25,10 +26,12 @@ from skinjax.rollout.types import (
     SkinParams,
     TaskParams,
 )
+from skinjax.system import System
 
+_DEFAULT_SYSTEM = skinjax.system.of()  # the default System (the UR10e's task): its scenarios are the columns' own
 DEFAULTS = dict(
     # scenario: the default System's (``default_scenario``: a row's System gives its own)
-    policy="uniform", reaction="stop", scenario=system.of().default_scenario, v_max_m_s=D.V_MAX_M_S,
+    policy="uniform", reaction="stop", scenario=_DEFAULT_SYSTEM.default_scenario, v_max_m_s=D.V_MAX_M_S,
     human_mass_kg=D.HUMAN_MASS_KG,
     stiffness_n_m=D.STIFFNESS_N_M, pad_stiffness_n_m=D.PAD_STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
     region_force_limit_n=D.FORCE_LIMIT_N, level0=D.LEVEL_FRACTIONS[0], level1=D.LEVEL_FRACTIONS[1],
@@ -45,12 +48,12 @@ PART_FORCE_LIMITS = ("upper_arm_force_limit_n", "lower_arm_force_limit_n", "hand
 # rows) where every row has the default, so a run made before them resumes as it was (runner.prepare)
 AT_DEFAULT_OMITTED = ("spawn_pad", "approach_deg", *PART_FORCE_LIMITS)
 APPROACH_LIMIT_DEG = 60.0  # beyond it the pad can pass the body part by (its gap at the spawn, §3)
-SCENARIOS = system.of().scenarios  # the default System's (the UR10e's task); ``System.scenarios`` in general
+SCENARIOS = _DEFAULT_SYSTEM.scenarios  # the default System's (the UR10e's task); ``System.scenarios`` in general
 
 
-def parse_scenario(text: str, sys: system.System | None = None) -> tuple[int, int]:
-    """'+y:hand' -> (task phase, body part index) of ``sys`` (None: the default); 'none' -> (-1, -1)."""
-    return system.of(sys).parse_scenario(text)
+def parse_scenario(text: str, system: System | None = None) -> tuple[int, int]:
+    """'+y:hand' -> (task phase, body part index) of ``system`` (None: the default); 'none' -> (-1, -1)."""
+    return skinjax.system.of(system).parse_scenario(text)
 
 
 def _skin_model_id(name: str) -> int:
@@ -188,16 +191,16 @@ def grid(**columns) -> pd.DataFrame:
     return with_defaults(df)
 
 
-def default_scenario(sys: system.System | SimConfig | None = None) -> str:
-    """The scenario of a row that names none: ``sys``'s (``System.default_scenario``)."""
-    return DEFAULTS["scenario"] if sys is None else system.of(sys).default_scenario
+def default_scenario(system: System | SimConfig | None = None) -> str:
+    """The scenario of a row that names none: ``system``'s (``System.default_scenario``)."""
+    return skinjax.system.of(system).default_scenario
 
 
-def with_defaults(df: pd.DataFrame, sys: system.System | SimConfig | None = None) -> pd.DataFrame:
+def with_defaults(df: pd.DataFrame, system: System | SimConfig | None = None) -> pd.DataFrame:
     df = df.copy()
     for k, v in DEFAULTS.items():
         if k not in df:
-            df[k] = default_scenario(sys) if k == "scenario" else v
+            df[k] = default_scenario(system) if k == "scenario" else v
     if "rep" not in df:
         df["rep"] = 0
     return df
@@ -239,11 +242,11 @@ def _per_value(col: pd.Series, fn) -> np.ndarray:
     return np.asarray([fn(u) for u in uniq])[codes]
 
 
-def to_params(df: pd.DataFrame, sys: system.System | None = None) -> RolloutParams:
+def to_params(df: pd.DataFrame, system: System | None = None) -> RolloutParams:
     """Validate a parameter frame and turn it into batched ``RolloutParams`` (numpy arrays) for the
-    rollouts of ``sys`` (a ``System`` or a ``SimConfig``; None: the default), whose task and robot
+    rollouts of ``system`` (a ``System`` or a ``SimConfig``; None: the default), whose task and robot
     name the scenarios."""
-    return _params_of(table(df, sys), sys)
+    return _params_of(table(df, system), system)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,13 +265,13 @@ class Validated:
         return Validated(self.frame.iloc[start:stop], jax.tree_util.tree_map(lambda x: x[start:stop], self.params))
 
 
-def validate(df: pd.DataFrame, sys: system.System | None = None) -> Validated:
+def validate(df: pd.DataFrame, system: System | None = None) -> Validated:
     """``table`` and ``to_params`` of a frame at once. The frame leaves out the columns of
     ``AT_DEFAULT_OMITTED`` that hold their default in every row: a run that does not use them has the
     frame, hash and rows it had before they existed (their values reach the rollouts through the
     params, made before)."""
-    frame = table(df, sys).reset_index(drop=True)
-    params = _params_of(frame, sys)
+    frame = table(df, system).reset_index(drop=True)
+    params = _params_of(frame, system)
     def at_default(c):
         v, d = pd.to_numeric(frame[c], errors="coerce").to_numpy(np.float64), DEFAULTS[c]
         return bool(np.all(np.isnan(v)) if np.isnan(d) else np.all(v == d))
@@ -277,16 +280,16 @@ def validate(df: pd.DataFrame, sys: system.System | None = None) -> Validated:
     return Validated(frame.drop(columns=drop), params)
 
 
-def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
+def _params_of(df: pd.DataFrame, system: System | None) -> RolloutParams:
     """``to_params`` of a ``table`` (defaults and regions applied)."""
-    sys = system.of(sys)
+    system = skinjax.system.of(system)
     n = len(df)
     if n == 0:
         raise InputError("rollouts", "no rollouts to run")
     pol = _per_value(df["policy"], policies.policy_id).astype(np.int32)
     rea = _per_value(df["reaction"], _reaction_id).astype(np.int32)
     skin_model = _per_value(df["skin_model"], _skin_model_id).astype(np.int32)
-    sc = _per_value(df["scenario"], sys.parse_scenario).astype(np.int32).reshape(n, 2)
+    sc = _per_value(df["scenario"], system.parse_scenario).astype(np.int32).reshape(n, 2)
     ct = _per_value(df["contact_type"], _contact_type_id).astype(np.int32)
     if np.any((ct == ContactType.QUASI_STATIC) & (sc[:, 0] < 0)):
         raise InputError("contact_type", "quasi_static needs a scenario with a body part to clamp (got 'none')")
@@ -308,11 +311,11 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
         if not np.all(np.isin(num[c], (0, 1, 2))):
             raise InputError(c, "must be 0, 1 or 2")
     force_limit = pad_force_limits(num["force_limit_n"], np.stack([num[c] for c in PART_FORCE_LIMITS], axis=1),
-                                   sys.meta.pad_body_part)
+                                   system.meta.pad_body_part)
     spawn = num["spawn_pad"]
     if np.any(spawn != np.round(spawn)):
         raise InputError("spawn_pad", f"must be an integer (got {spawn[spawn != np.round(spawn)][0]:g})")
-    spawn_pad = spawn_pads(spawn.astype(np.int64), sc[:, 1], sys)
+    spawn_pad = spawn_pads(spawn.astype(np.int64), sc[:, 1], system)
     seed = num["seed"]
     life = num["obstacle_lifetime_s"]
     life = np.where(np.isnan(life), np.where(rea != Reaction.AVOID, D.STOP_OBSTACLE_LIFETIME_S, np.inf), life)
@@ -324,8 +327,8 @@ def _params_of(df: pd.DataFrame, sys: system.System | None) -> RolloutParams:
     trig = np.clip(num["trigger_progress"] + num["trigger_jitter"] * jitter, 0.02, 0.95)
     # the authors' delays (their data/configs) are unpublished: by default the time the phase's
     # trigger_progress point is reached at the task speed, unjittered (docs/method.md §3)
-    k = np.clip(sc[:, 0], 0, sys.task.n_phases - 1)
-    seg_m, seg_speed = sys.nominal_lengths_m()[k], sys.task_arrays["speed"].astype(np.float64)[k]
+    k = np.clip(sc[:, 0], 0, system.task.n_phases - 1)
+    seg_m, seg_speed = system.nominal_lengths_m()[k], system.task_arrays["speed"].astype(np.float64)[k]
     delay = np.where(np.isnan(delay), num["trigger_progress"] * seg_m / (num["v_max_m_s"] * seg_speed), delay)
     f = lambda x: np.asarray(x, np.float32)
     seed = (seed.astype(np.uint64) * 1_000_003 + num["rep"].astype(np.uint64)).astype(np.uint32)
@@ -356,7 +359,7 @@ def pad_force_limits(force_limit_n, parts_n, pad_body_part) -> np.ndarray:
     return np.where(np.isnan(parts), fl[..., None], parts)[..., np.asarray(pad_body_part)]
 
 
-def spawn_pads(index: np.ndarray, part: np.ndarray, sys: system.System) -> np.ndarray:
+def spawn_pads(index: np.ndarray, part: np.ndarray, system: System) -> np.ndarray:
     """Each row's ``spawn_pad`` (an index among its scenario's part's pads, -1 the rule) as a model pad
     index (-1 the rule); an index the part has no pad for is refused, naming the part's count."""
     out = np.full(index.shape, -1, np.int64)
@@ -366,7 +369,7 @@ def spawn_pads(index: np.ndarray, part: np.ndarray, sys: system.System) -> np.nd
     if np.any(forced & (part < 0)):
         raise InputError("spawn_pad", "a scenario 'none' has no pad to appear in front of; leave spawn_pad at -1")
     for b in np.unique(part[forced]):
-        pads = sys.pads_of_part(int(b))
+        pads = system.pads_of_part(int(b))
         sel = forced & (part == b)
         bad = index[sel] >= len(pads)
         if bad.any():
@@ -380,12 +383,12 @@ def spawn_pads(index: np.ndarray, part: np.ndarray, sys: system.System) -> np.nd
 COLUMNS = _columns()
 
 
-def columns(sys: system.System | SimConfig | None = None) -> dict[str, Column]:
-    """Every parameter column of ``sys``'s rollouts: ``COLUMNS``, the scenarios its task's and robot's."""
-    sys = system.of(sys)
-    return COLUMNS if sys.scenarios == SCENARIOS else _columns(sys.scenarios)
+def columns(system: System | SimConfig | None = None) -> dict[str, Column]:
+    """Every parameter column of ``system``'s rollouts: ``COLUMNS``, the scenarios its task's and robot's."""
+    system = skinjax.system.of(system)
+    return COLUMNS if system.scenarios == SCENARIOS else _columns(system.scenarios)
 
 
-def table(df: pd.DataFrame, sys: system.System | SimConfig | None = None) -> pd.DataFrame:
-    """The validated parameter frame as it will run (defaults, ``sys``'s, and regions applied)."""
-    return apply_regions(with_defaults(df, sys))
+def table(df: pd.DataFrame, system: System | SimConfig | None = None) -> pd.DataFrame:
+    """The validated parameter frame as it will run (defaults, ``system``'s, and regions applied)."""
+    return apply_regions(with_defaults(df, system))

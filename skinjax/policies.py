@@ -7,8 +7,9 @@ None, and the real-time path calls the jitted ``thresholds`` instead. ``register
 then selectable by name and integer id (registry order) in sweeps, ``skinjax simulate`` and
 ``skinjax serve`` (``evaluate`` dispatches with ``lax.switch``, so the policy can be a batched
 parameter). ``POLICIES`` is the registry, read-only: its names in order. Fail safe: stale or
-non-finite input gives level 0 in every mode; unless ``paper_compat`` (the authors' quirks), an
-undefined or non-finite estimate gives level 0 too. docs/method.md §5, §13.
+non-finite input gives level 0 in every mode; in the default mode (not paper-compat mode's quirks, the
+``Estimation`` a ``PolicyParams`` carries) an undefined or non-finite estimate gives level 0 too.
+docs/method.md §5, §13.
 """
 from __future__ import annotations
 
@@ -27,24 +28,6 @@ from skinjax.effective_mass import chain_mass_matrix, effective_mass_kg
 from skinjax.errors import InputError
 from skinjax.kinematics import Kinematics
 from skinjax.model import ModelMeta
-
-
-@pytree_dataclass(static=("paper_compat",))
-class PolicyParams:
-    """Parameters of the threshold logic (scalars or per-pad arrays; batch with vmap)."""
-
-    human_mass_kg: jax.Array
-    stiffness_n_m: jax.Array
-    force_limit_n: jax.Array  # scalar or (P,)
-    body_part_levels: jax.Array  # (3,) int levels for upper arm, lower arm, hand (BODY_PARTS)
-    paper_compat: bool = False
-
-
-def policy_params(human_mass_kg=D.HUMAN_MASS_KG, stiffness_n_m=D.STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
-                  body_part_levels=D.BODY_PART_LEVELS, paper_compat=False) -> PolicyParams:
-    return PolicyParams(jnp.asarray(human_mass_kg, jnp.float32), jnp.asarray(stiffness_n_m, jnp.float32),
-                        jnp.asarray(force_limit_n, jnp.float32), jnp.asarray(body_part_levels, jnp.int32),
-                        paper_compat)
 
 
 @pytree_dataclass
@@ -67,19 +50,119 @@ class PolicyOutput:
     speed_m_s: jax.Array  # (P,)
 
 
-def make_inputs(kin: Kinematics, meta: ModelMeta, paper_compat: bool = False, stale=False) -> PolicyInputs:
-    """Pad velocities, Jacobians and inertia; ``paper_compat`` applies quirks (a), (d), (e)."""
+# ----------------------------------------------------------------------------- estimation rules
+def _chain_masses(kin: Kinematics, meta: ModelMeta):
+    """(chain body masses, each pad's chain length, the mass of the chain up to each pad)."""
     chain_len = jnp.asarray(meta.pad_chain_len)
     body_mass = jnp.asarray(meta.chain_body_mass_kg, jnp.result_type(kin.q))
-    cum_mass = jnp.cumsum(body_mass)[chain_len - 1]
-    if paper_compat:
-        jacp = kin.pad_frame_jacp  # (e) the pad frame's origin
-        mmat = chain_mass_matrix(kin.body_jacp, kin.body_jacr, kin.body_inertia, body_mass, chain_len)  # (a)
-        moving = cum_mass + meta.base_mass_kg  # (d) KDL's chain includes the fixed base
-    else:
-        jacp = kin.pad_jacp
-        mmat = kin.mass_matrix
-        moving = cum_mass
+    return body_mass, chain_len, jnp.cumsum(body_mass)[chain_len - 1]
+
+
+def full_arm_inputs(kin: Kinematics, meta: ModelMeta):
+    """The default mode's (pad Jacobians, M, moving mass): the pad contact points' Jacobians, the
+    whole arm's M (shared by all pads) and the chain's mass from the first moving link."""
+    _, _, cum_mass = _chain_masses(kin, meta)
+    return kin.pad_jacp, kin.mass_matrix, cum_mass
+
+
+def chain_inputs(kin: Kinematics, meta: ModelMeta):
+    """Paper-compat mode's (pad Jacobians, M, moving mass), quirks (a), (d), (e) of docs/method.md §5.6."""
+    body_mass, chain_len, cum_mass = _chain_masses(kin, meta)
+    jacp = kin.pad_frame_jacp  # (e) the pad frame's origin
+    mmat = chain_mass_matrix(kin.body_jacp, kin.body_jacr, kin.body_inertia, body_mass, chain_len)  # (a)
+    return jacp, mmat, cum_mass + meta.base_mass_kg  # (d) KDL's chain includes the fixed base
+
+
+def khatib_mass(m_u, inp: PolicyInputs):
+    """The default mode's robot mass for the ISO estimate: the Khatib mass as computed."""
+    return m_u
+
+
+def plausible_khatib_mass(m_u, inp: PolicyInputs):
+    """Paper-compat mode's quirk (b): a Khatib mass above the moving mass is implausible -> 0 -> F = 0."""
+    return jnp.where(m_u > inp.moving_mass_kg, 0.0, m_u)
+
+
+def fail_safe_levels(speed, force, robot_mass, inp: PolicyInputs, params: PolicyParams):
+    """The default mode's ISO-level rule: (force, levels) with an undefined estimate (a pad at rest,
+    a non-finite F or m_R, stale input) at level 0 (docs/method.md §5.5)."""
+    levels = iso.force_to_level(force, params.force_limit_n)
+    undefined = (speed < D.UNDEFINED_SPEED_M_S) | ~jnp.isfinite(force) | ~jnp.isfinite(robot_mass) | inp.stale
+    return force, jnp.where(undefined, iso.LEVEL_MOST_SENSITIVE, levels)
+
+
+def at_rest_zero_levels(speed, force, robot_mass, inp: PolicyInputs, params: PolicyParams):
+    """Paper-compat mode's ISO-level rule, quirk (c): at rest F = 0, so level 2."""
+    force = jnp.where(speed < D.UNDEFINED_SPEED_M_S, 0.0, force)
+    return force, iso.force_to_level(force, params.force_limit_n)
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimation:
+    """How the policies estimate, chosen once by the mode (``estimation_for``; docs/method.md §5.6):
+    the default mode's (``DEFAULT_ESTIMATION``) or paper-compat mode's quirks (a)-(e)
+    (``PAPER_COMPAT_ESTIMATION``). Hashable (a name, a flag, module-level functions): static under jit.
+
+    name: "default" or "paper_compat".
+    chains: the inputs read the pads' chains (``Kinematics``' pad frames and every chain body's
+      Jacobian and inertia); a backend fills those fields only where this is True.
+    inputs: (kin, meta) -> (pad Jacobians (P, 3, n), M (n, n) or (P, n, n), moving mass (P,)).
+    robot_mass: (Khatib mass (P,), PolicyInputs) -> the mass EFFECTIVE_MASS's estimate uses.
+    levels: (speed, force, robot mass, PolicyInputs, PolicyParams) -> (force, levels), the ISO-level rule.
+    """
+
+    name: str
+    chains: bool
+    inputs: Callable
+    robot_mass: Callable
+    levels: Callable
+
+
+DEFAULT_ESTIMATION = Estimation("default", False, full_arm_inputs, khatib_mass, fail_safe_levels)
+PAPER_COMPAT_ESTIMATION = Estimation("paper_compat", True, chain_inputs, plausible_khatib_mass, at_rest_zero_levels)
+
+
+def estimation_for(policy_quirks: bool) -> Estimation:
+    """The ``Estimation`` of a mode: paper-compat mode's quirks if ``policy_quirks``
+    (``config.Variant.policy_quirks``) is true, the default mode's if not. The one place the mode
+    picks the policies' rules (``system.System.estimation``)."""
+    return PAPER_COMPAT_ESTIMATION if policy_quirks else DEFAULT_ESTIMATION
+
+
+def _checked(estimation) -> Estimation:
+    if not isinstance(estimation, Estimation):
+        raise TypeError(f"expected a policies.Estimation (DEFAULT_ESTIMATION, PAPER_COMPAT_ESTIMATION or a "
+                        f"System's .estimation), got {estimation!r}"[:200])
+    return estimation
+
+
+@pytree_dataclass(static=("estimation",))
+class PolicyParams:
+    """Parameters of the threshold logic (scalars or per-pad arrays; batch with vmap). ``estimation``
+    (static): the mode's rules (``Estimation``), set from the System (``rollout.thresholds.policy_for``)."""
+
+    human_mass_kg: jax.Array
+    stiffness_n_m: jax.Array
+    force_limit_n: jax.Array  # scalar or (P,)
+    body_part_levels: jax.Array  # (3,) int levels for upper arm, lower arm, hand (BODY_PARTS)
+    estimation: Estimation = DEFAULT_ESTIMATION
+
+
+def policy_params(human_mass_kg=D.HUMAN_MASS_KG, stiffness_n_m=D.STIFFNESS_N_M, force_limit_n=D.FORCE_LIMIT_N,
+                  body_part_levels=D.BODY_PART_LEVELS, estimation: Estimation = DEFAULT_ESTIMATION) -> PolicyParams:
+    """``PolicyParams`` as float32 / int32 arrays. ``estimation``: the mode's ``Estimation`` (a System's
+    ``.estimation``; ``PAPER_COMPAT_ESTIMATION``: paper-compat mode's quirks)."""
+    est = _checked(estimation)
+    return PolicyParams(jnp.asarray(human_mass_kg, jnp.float32), jnp.asarray(stiffness_n_m, jnp.float32),
+                        jnp.asarray(force_limit_n, jnp.float32), jnp.asarray(body_part_levels, jnp.int32), est)
+
+
+def make_inputs(kin: Kinematics, meta: ModelMeta, estimation: Estimation = DEFAULT_ESTIMATION,
+                stale=False) -> PolicyInputs:
+    """Pad velocities, Jacobians and inertia by the ``Estimation``'s ``inputs`` (``PAPER_COMPAT_ESTIMATION``:
+    quirks (a), (d), (e))."""
+    est = _checked(estimation)
+    jacp, mmat, moving = est.inputs(kin, meta)
     vel = jnp.sum(jnp.asarray(jacp) * jnp.asarray(kin.qd), axis=-1)  # elementwise: XLA CPU runs this matvec faster
     return PolicyInputs(vel, jacp, mmat, moving, jnp.asarray(meta.pad_body_part), jnp.asarray(stale))
 
@@ -102,13 +185,7 @@ def body_parts(inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
 
 def _iso_levels(speed, robot_mass, inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
     force = iso.transient_force_n(speed, robot_mass, params.human_mass_kg, params.stiffness_n_m)
-    levels = iso.force_to_level(force, params.force_limit_n)
-    if params.paper_compat:
-        force = jnp.where(speed < D.UNDEFINED_SPEED_M_S, 0.0, force)  # (c) at rest: F = 0, level 2
-        levels = iso.force_to_level(force, params.force_limit_n)
-    else:
-        undefined = (speed < D.UNDEFINED_SPEED_M_S) | ~jnp.isfinite(force) | ~jnp.isfinite(robot_mass) | inp.stale
-        levels = jnp.where(undefined, iso.LEVEL_MOST_SENSITIVE, levels)
+    force, levels = params.estimation.levels(speed, force, robot_mass, inp, params)
     return PolicyOutput(levels.astype(jnp.int32), force, robot_mass, speed)
 
 
@@ -119,12 +196,11 @@ def link_velocity(inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
 
 
 def effective_mass(inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
-    """ISO/TS 15066 estimate with m_R the Khatib effective mass along the pad's velocity."""
+    """ISO/TS 15066 estimate with m_R the Khatib effective mass along the pad's velocity (by the
+    ``Estimation``'s ``robot_mass`` rule)."""
     speed = jnp.linalg.norm(inp.pad_vel_m_s, axis=-1)
     safe_dir = jnp.where(speed[:, None] > 0, inp.pad_vel_m_s, 1.0)
-    m_u = effective_mass_kg(inp.pad_mass_matrix, inp.pad_jacp, safe_dir)
-    if params.paper_compat:
-        m_u = jnp.where(m_u > inp.moving_mass_kg, 0.0, m_u)  # (b) implausible mass -> 0 -> F = 0
+    m_u = params.estimation.robot_mass(effective_mass_kg(inp.pad_mass_matrix, inp.pad_jacp, safe_dir), inp)
     return _iso_levels(speed, m_u, inp, params)
 
 
@@ -294,7 +370,7 @@ def evaluate(pid, inp: PolicyInputs, params: PolicyParams) -> PolicyOutput:
 def thresholds(pid, kin: Kinematics, meta: ModelMeta, params: PolicyParams, stale=False) -> PolicyOutput:
     """One threshold update for one robot: kinematics -> per-pad levels and estimates. ``pid``: a
     policy id (int, or traced), or a ``Policy`` entry (the live path's jitted fallback)."""
-    return evaluate(pid, make_inputs(kin, meta, params.paper_compat, stale), params)
+    return evaluate(pid, make_inputs(kin, meta, params.estimation, stale), params)
 
 
 def pad_inputs(qd, pad_jacp, mass_matrix, meta: ModelMeta, stale=False) -> PolicyInputs:

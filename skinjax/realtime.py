@@ -1,21 +1,23 @@
 """Single-robot, real-time threshold logic for deployment (same policy math as the batch path).
 
-``ThresholdEstimator(policy, ..., robot=...)`` serves any robot description (a built-in key or a
-FILE.toml; docs/method.md §15.1). ``update(q, qd, stamp_s)`` takes one joint-state message and
-returns per-pad levels, force estimates and robot masses. It runs the policy's registry entry
-(``policies.Policy``): in the default mode a policy with a numpy twin (the four built-ins) takes
-MuJoCo C's kinematics, composite inertia and factorised M, then a few whole-array numpy float64
-operations for all pads at once (``PadKinematics`` and the twin; docs/method.md §13): no per-pad
-Python and no jitted dispatch, 4x faster than a plain per-pad MuJoCo C + numpy loop in the same run
-(``bench/serve_latency.py``). A policy without a twin, and ``paper_compat`` (chain-truncated
-inertias, docs/method.md §5.6), take the jitted batch function ``policies.thresholds`` on MuJoCo C
-kinematics. It fails safe: a malformed (wrong joint count), non-finite, impossible (outside the
-robot's joint range or speed limits, ``state_fault``) or stale message gives every pad level 0
-(docs/method.md §5.5, §13). Its parameters are checked against the parameter table's ranges
-(``params.COLUMNS``), as ``skinjax simulate`` and sweeps check them.
+``ThresholdEstimator(PolicySetting(policy, ...), system=served_system(robot))`` serves any robot
+description (a built-in key or a FILE.toml; docs/method.md §15.1). ``update(q, qd, stamp_s)`` takes
+one joint-state message and returns per-pad levels, force estimates and robot masses. It runs the
+policy's registry entry (``policies.Policy``): in the default mode a policy with a numpy twin (the
+four built-ins) takes MuJoCo C's kinematics, composite inertia and factorised M, then a few
+whole-array numpy float64 operations for all pads at once (``PadKinematics`` and the twin;
+docs/method.md §13): no per-pad Python and no jitted dispatch, 4x faster than a plain per-pad MuJoCo
+C + numpy loop in the same run (``bench/serve_latency.py``). A policy without a twin, and
+paper-compat mode (its ``Estimation``'s chain-truncated inertias, docs/method.md §5.6), take the
+jitted batch function ``policies.thresholds`` on MuJoCo C kinematics. It fails safe: a malformed
+(wrong joint count), non-finite, impossible (outside the robot's joint range or speed limits,
+``state_fault``) or stale message gives every pad level 0 (docs/method.md §5.5, §13). Its
+parameters are checked against the parameter table's ranges (``params.COLUMNS``,
+``PolicySetting``), as ``skinjax simulate`` and sweeps check them.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import operator
@@ -26,10 +28,12 @@ import jax
 import mujoco
 import numpy as np
 
-from skinjax import defaults as D, kinematics, params as P, policies, system
+import skinjax.system
+from skinjax import defaults as D, kinematics, params as P, policies
 from skinjax.errors import InputError
 from skinjax.model import DEFAULT_ROBOT, ModelMeta
 from skinjax.rollout.types import SimConfig
+from skinjax.system import System
 
 # A measured joint state beyond the robot's joint range or its speed limits by more than these
 # margins is no state the arm can be in (a unit mix-up, a corrupted or forged message, a driver
@@ -62,20 +66,20 @@ def check_param(column: str, flag: str, value) -> float:
     return v
 
 
-def _system(robot, mass_set: str | None, paper_compat: bool) -> system.System:
-    """The System served: a robot key or FILE.toml, its first mass set by default (``SimConfig``
-    checks the pairing with paper-compat; an edited file is compiled again)."""
+def served_system(robot=DEFAULT_ROBOT, mass_set: str | None = None, paper_compat: bool = False) -> System:
+    """The System served: a robot key or FILE.toml, its first mass set by default, in paper-compat
+    mode or not (``SimConfig`` checks the pairing; an edited file is compiled again)."""
     if not isinstance(robot, (str, pathlib.Path)):
         raise InputError("robot", f"must be a robot's name or a FILE.toml (got {type(robot).__name__})")
-    return system.build(SimConfig(robot=str(robot), paper_compat=paper_compat,
+    return skinjax.system.build(SimConfig(robot=str(robot), paper_compat=paper_compat,
                                   **({} if mass_set is None else {"mass_set": mass_set})))
 
 
 @functools.lru_cache(maxsize=32)
-def _jitted(sys: system.System, policy: policies.Policy):
+def _jitted(system: System, policy: policies.Policy):
     """One policy's batch function on one System's model, jitted. Keyed by the entry, not its id: an
     id that a test frees and another policy takes must not reuse the old compiled function."""
-    meta = sys.meta
+    meta = system.meta
 
     @jax.jit
     def step(kin, pp, stale):
@@ -141,57 +145,86 @@ class PadKinematics:
         return self._mass
 
 
-class ThresholdEstimator:
-    """Live threshold updates for one robot (the 25 Hz loop of the paper, or faster).
+@dataclasses.dataclass(frozen=True)
+class PolicySetting:
+    """The policy a live estimator runs and its parameters, checked when made against the parameter
+    table's ranges (``params.COLUMNS``; ``InputError`` naming the flag or field): ``policy`` a
+    registered name, ``body_part_levels`` 3 levels in 0..2 (upper arm, lower arm, hand),
+    ``part_force_limits_n`` the ISO policies' F_lim per robot part (NaN: ``force_limit_n``), as the
+    batch path's ``params.PART_FORCE_LIMITS``. Numbers are stored as floats, levels as ints."""
 
-    ``robot``: a ``robots.ROBOTS`` key or a robot description FILE.toml; ``mass_set`` None: the
-    robot's first (the UR10e's ``paper``). ``use_twin`` False runs the jitted batch function even
-    for a policy with a numpy twin (to compare or time the two)."""
+    policy: str = "effective_mass"
+    human_mass_kg: float = D.HUMAN_MASS_KG
+    stiffness_n_m: float = D.STIFFNESS_N_M
+    force_limit_n: float = D.FORCE_LIMIT_N
+    body_part_levels: tuple[int, ...] = tuple(D.BODY_PART_LEVELS)
+    part_force_limits_n: tuple[float, ...] = (float("nan"),) * 3
 
-    def __init__(self, policy: str = "effective_mass", human_mass_kg: float = D.HUMAN_MASS_KG,
-                 stiffness_n_m: float = D.STIFFNESS_N_M, force_limit_n: float = D.FORCE_LIMIT_N,
-                 paper_compat: bool = False, mass_set: str | None = None, max_age_s: float = 0.1,
-                 robot: str = DEFAULT_ROBOT, use_twin: bool = True, body_part_levels=D.BODY_PART_LEVELS,
-                 part_force_limits_n=(float("nan"),) * 3):
-        self.entry = policies.get(policy)
-        self.policy = self.entry.name
-        self.policy_id = policies.policy_id(self.policy)
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)
+        policies.get(self.policy)  # an unregistered policy: InputError("policy", ...)
         # before anything casts them to float32 (1e300 kg would overflow there)
-        human_mass_kg, stiffness_n_m, force_limit_n = (
-            check_param(col, flag, v) for (col, flag), v in zip(PARAM_COLUMNS, (human_mass_kg, stiffness_n_m,
-                                                                                 force_limit_n)))
-        bpl = list(body_part_levels) if isinstance(body_part_levels, (list, tuple, np.ndarray)) else None
+        for (col, flag) in PARAM_COLUMNS:
+            set_(col, check_param(col, flag, getattr(self, col)))
+        levels = self.body_part_levels
+        bpl = list(levels) if isinstance(levels, (list, tuple, np.ndarray)) else None
         if bpl is None or len(bpl) != 3 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
                                                    and 0 <= v <= 2 for v in bpl):
             raise InputError("body_part_levels", f"expected 3 levels in 0..2 (upper arm, lower arm, hand), "
-                                                 f"got {body_part_levels!r}"[:200])
-        self.body_part_levels = tuple(int(v) for v in bpl)
-        self.sys = _system(robot, mass_set, paper_compat)
-        self.m, self.meta = self.sys.model, self.sys.meta  # read only: the System's model is shared
+                                                 f"got {levels!r}"[:200])
+        set_("body_part_levels", tuple(int(v) for v in bpl))
+        limits = self.part_force_limits_n
+        parts = list(limits) if isinstance(limits, (list, tuple, np.ndarray)) else None
+        if parts is None or len(parts) != 3:
+            raise InputError("part_force_limits_n", f"expected 3 limits (upper arm, lower arm, hand; NaN: "
+                                                    f"force_limit_n), got {limits!r}"[:200])
+        set_("part_force_limits_n", tuple(
+            v if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isnan(v)
+            else check_param("force_limit_n", col, v) for v, col in zip(parts, P.PART_FORCE_LIMITS)))
+
+
+class ThresholdEstimator:
+    """Live threshold updates for one robot (the 25 Hz loop of the paper, or faster).
+
+    ``ThresholdEstimator(setting, system=..., max_age_s=0.1, use_twin=True)``: the ``PolicySetting``
+    (None: the defaults, EFFECTIVE_MASS) served on the ``System`` ``system`` (a ``System`` or a
+    ``SimConfig``; None: the default, the UR10e; ``served_system`` builds one from a robot key or
+    FILE.toml, a mass set and paper-compat mode).
+    ``max_age_s``: a message older than this is stale (level 0). ``use_twin`` False runs the jitted
+    batch function even for a policy with a numpy twin (to compare or time the two)."""
+
+    def __init__(self, setting: PolicySetting | None = None, *, system=None, max_age_s: float = 0.1,
+                 use_twin: bool = True):
+        if setting is not None and not isinstance(setting, PolicySetting):
+            raise TypeError(f"ThresholdEstimator: expected a PolicySetting or None, got {type(setting).__name__} "
+                            f"(a policy's name: PolicySetting(name))")
+        setting = setting or PolicySetting()
+        self.setting, self.system = setting, skinjax.system.of(system)
+        self.entry = policies.get(setting.policy)
+        self.policy = self.entry.name
+        self.policy_id = policies.policy_id(self.policy)
+        self.body_part_levels = setting.body_part_levels
+        self.m, self.meta = self.system.model, self.system.meta  # read only: the System's model is shared
         meta = self.meta
         self.d = mujoco.MjData(self.m)
         self.n_joints = meta.n_joints
-        self.joint_names: tuple[str, ...] = self.sys.robot.joint_names
-        self.start_pose_rad = np.array(self.sys.robot.start_pose_rad, np.float64)
-        # the ISO policies' F_lim per robot part (NaN: force_limit_n), as the batch path's params.PART_FORCE_LIMITS
-        parts = list(part_force_limits_n) if isinstance(part_force_limits_n, (list, tuple, np.ndarray)) else None
-        if parts is None or len(parts) != 3:
-            raise InputError("part_force_limits_n", f"expected 3 limits (upper arm, lower arm, hand; NaN: "
-                                                    f"force_limit_n), got {part_force_limits_n!r}"[:200])
-        parts = [v if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isnan(v)
-                 else check_param("force_limit_n", col, v) for v, col in zip(parts, P.PART_FORCE_LIMITS)]
-        limit = P.pad_force_limits(force_limit_n, parts, meta.pad_body_part)  # per pad where a part has its own
+        self.joint_names: tuple[str, ...] = self.system.robot.joint_names
+        self.start_pose_rad = np.array(self.system.robot.start_pose_rad, np.float64)
+        # per pad where a part has its own F_lim (as the batch path's params)
+        limit = P.pad_force_limits(setting.force_limit_n, list(setting.part_force_limits_n), meta.pad_body_part)
         limit = float(limit) if limit.ndim == 0 else limit
-        self.params = policies.policy_params(human_mass_kg, stiffness_n_m, limit, self.body_part_levels,
-                                             paper_compat=paper_compat)
-        self.live_params = policies.LiveParams(float(human_mass_kg), float(stiffness_n_m), limit,
+        est = self.system.estimation  # the mode's rules (the default mode's, or paper-compat mode's quirks)
+        self.params = policies.policy_params(setting.human_mass_kg, setting.stiffness_n_m, limit,
+                                             self.body_part_levels, est)
+        self.live_params = policies.LiveParams(setting.human_mass_kg, setting.stiffness_n_m, limit,
                                                np.asarray(self.body_part_levels, np.int32))
         self.max_age_s = max_age_s
-        # the twins are of the default mode; paper_compat's truncated chains need every body's Jacobian
-        self._live = self.entry.live if use_twin and not paper_compat else None
+        # the twins compute the default mode's estimation; paper-compat mode's truncated chains need
+        # every chain body's Jacobian, which the jitted function reads
+        self._live = self.entry.live if use_twin and est == policies.DEFAULT_ESTIMATION else None
         self.pads = PadKinematics(self.m, meta) if self._live is not None else None
-        self._step = _jitted(self.sys, self.entry) if self._live is None else None
-        self._chains = paper_compat  # the fields only the paper-compat inputs read
+        self._step = _jitted(self.system, self.entry) if self._live is None else None
+        self._chains = est.chains  # the fields only the chains' inputs read
         self._scratch: dict = {}
         # float32 rows the jitted path fills in place: no host-side cast per call
         self._kin = jax.tree_util.tree_map(lambda x: x.astype(np.float32), kinematics.empty_batch(meta, 1))
@@ -204,7 +237,7 @@ class ThresholdEstimator:
         the description's symmetric range for a joint MuJoCo leaves unlimited) widened by
         ``JOINT_RANGE_MARGIN_RAD``, each speed up to ``velocity_limit_rad_s`` x (1 +
         ``VELOCITY_LIMIT_MARGIN``). Stacked as (q, qd), 2n values, for one comparison per message."""
-        m, r = self.m, self.sys.robot
+        m, r = self.m, self.system.robot
         lo, hi = [], []
         for name, rng in zip(self.joint_names, r.joint_range_rad):
             j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
@@ -237,7 +270,7 @@ class ThresholdEstimator:
             return "range", (f"q of {name} is {x[k]:.6g} rad, outside its range [{lo[k]:.4g}, {hi[k]:.4g}] rad "
                              f"(a {JOINT_RANGE_MARGIN_RAD:g} rad margin included)")
         return "range", (f"qd of {name} is {x[k]:.6g} rad/s, beyond its limit of "
-                         f"{self.sys.robot.velocity_limit_rad_s[k - n]:g} rad/s by more than the "
+                         f"{self.system.robot.velocity_limit_rad_s[k - n]:g} rad/s by more than the "
                          f"{VELOCITY_LIMIT_MARGIN:.0%} margin")
 
     def kinematics(self, q, qd) -> kinematics.Kinematics:

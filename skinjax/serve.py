@@ -833,9 +833,10 @@ def main(args) -> int:
         except OSError as e:
             raise InputError("--reply", f"cannot resolve {reply[0]!r}: {e.strerror or e}") from None
     est = realtime.ThresholdEstimator(
-        policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
-        force_limit_n=args.force_limit, paper_compat=args.paper_compat, mass_set=args.mass_set,
-        robot=getattr(args, "robot", "nominal"), body_part_levels=levels, part_force_limits_n=part_limits)
+        realtime.PolicySetting(policy=args.policy, human_mass_kg=args.human_mass, stiffness_n_m=args.stiffness,
+                               force_limit_n=args.force_limit, body_part_levels=levels,
+                               part_force_limits_n=part_limits),
+        system=realtime.served_system(getattr(args, "robot", "nominal"), args.mass_set, args.paper_compat))
     if args.rtde is not None and est.n_joints != 6:
         raise InputError("--rtde", f"reads a UR controller's 6 joints; robot {est.meta.robot!r} has {est.n_joints}")
     df = read_trace(args.replay, est.n_joints) if args.replay else None

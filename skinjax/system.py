@@ -31,8 +31,8 @@ PART_SHORT = {"upper_arm": "upper", "lower_arm": "lower", "hand": "hand"}
 @dataclasses.dataclass(frozen=True, eq=False)
 class System:
     """Attributes:
-    cfg: the ``SimConfig`` it was built from (rates, limits, paper-compat, mass set, robot, task).
-    robot: the simulated ``RobotDescription`` (the authors' UR10e in paper-compat, docs/method.md §14).
+    cfg: the ``SimConfig`` it was built from (rates, limits, paper-compat mode, mass set, robot, task).
+    robot: the simulated ``RobotDescription`` (the authors' UR10e in paper-compat mode, docs/method.md §14).
     task: the ``tasks.Task`` the rollouts do (``cfg.task``, else the robot's own).
     model: the compiled ``mujoco.MjModel`` (shared: copy it before writing into it).
     meta: its ``ModelMeta`` (ids and constants, numpy).
@@ -64,6 +64,21 @@ class System:
     @property
     def dt_s(self) -> float:
         return self.cfg.dt_s
+
+    @functools.cached_property
+    def estimation(self):
+        """The policies' estimation rules (a ``policies.Estimation``), chosen once from the variant:
+        the default mode's, or paper-compat mode's quirks (docs/method.md §5.6)."""
+        from skinjax import policies  # jax: only where a path estimates, not to build a System
+
+        return policies.estimation_for(self.variant.policy_quirks)
+
+    @property
+    def sensing(self) -> str:
+        """How contacts are detected, from the robot description: "skin" (the pads) or
+        "joint_torque" (no skin: the external joint torques, docs/method.md §15.3); the rollout's
+        detection stage runs ``rollout.detection.SENSINGS[sensing]``."""
+        return self.robot.sensing
 
     @property
     def torque_sensing(self) -> bool:
@@ -164,14 +179,14 @@ def _build(cfg: SimConfig, robot_stamp: tuple, task_stamp: tuple) -> System:
     task = tasks.get(cfg.task) if cfg.task else robot.task
     m, meta = load_model(cfg.mass_set, robot)  # compiled once per process (model.load_model)
     _, xml = _model_xml(cfg.mass_set, robot)
-    sys = System(cfg=cfg, robot=robot, task=task, model=m, meta=meta, digest=_digest(xml, robot, task))
+    system = System(cfg=cfg, robot=robot, task=task, model=m, meta=meta, digest=_digest(xml, robot, task))
     from skinjax.model.tasks import PHASE_END_M
 
-    short = np.flatnonzero(sys.nominal_lengths_m() < 2 * PHASE_END_M)  # it would end on its first tick
+    short = np.flatnonzero(system.nominal_lengths_m() < 2 * PHASE_END_M)  # it would end on its first tick
     if short.size:
         raise InputError(f"task.segment[{short[0]}]", f"shorter than {2e3 * PHASE_END_M:g} mm from where the "
                          "previous segment ends (a phase ends 7.5 mm before its target)")
-    return sys
+    return system
 
 
 def of(x: SimConfig | System | None = None) -> System:

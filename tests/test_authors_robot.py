@@ -150,7 +150,8 @@ def _policy_masses(m, meta, q, qd):
     d.qpos[meta.joint_qpos_adr] = q
     d.qvel[meta.joint_dof_adr] = qd
     kin = kinematics.from_mujoco(m, d, meta)
-    out = policies.effective_mass(policies.make_inputs(kin, meta, True), policies.policy_params(paper_compat=True))
+    paper = policies.PAPER_COMPAT_ESTIMATION
+    out = policies.effective_mass(policies.make_inputs(kin, meta, paper), policies.policy_params(estimation=paper))
     return np.asarray(out.speed_m_s), np.asarray(out.effective_mass_kg)
 
 

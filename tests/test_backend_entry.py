@@ -35,7 +35,9 @@ SMALL = backends.Backend(
     "small_c", _run, SmallOptions, sweep_chunk=4, whole_grid=False,
     frame_options=lambda n_rows, options, shape_rows: {"slots": n_rows},
     physics=lambda options, cfg: {k: v for k, v in (options or {}).items() if k == "stepping" and v != "uniform"},
-    rate=lambda options: 1e5)
+    rate=lambda options: 1e5,
+    # its flags: --stepping is every backend's (the first entry's flag); --slots its own, on sweep only
+    flags=(backends.STEPPING, backends.Flag("slots", (("sweep", "small_c: slots stepped together"),), int)))
 
 
 @pytest.fixture
@@ -92,3 +94,31 @@ def test_an_unregistered_backend_is_named_once(tmp_path):
     with pytest.raises(InputError, match="unknown 'small_c'") as e:
         sweep.run("examples/tiny.toml", out=str(tmp_path / "r"), backend="small_c")
     assert e.value.field == "--backend"
+
+
+def test_a_registered_backend_brings_its_flags(small, tmp_path, capsys):
+    """The CLI's backend flags are the registered entries' (``Backend.flags``): registering one adds its
+    own (``--slots``) to the commands it names, with no edit of the CLI; unregistered, it is gone."""
+    from skinjax import cli
+
+    def sweep_flags():
+        sub = next(a for a in cli.build_parser()._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+        return {a.option_strings[0]: a for a in sub.choices["sweep"]._actions if a.option_strings}, \
+            {s for a in sub.choices["verify"]._actions for s in a.option_strings}
+
+    flags, verify = sweep_flags()
+    assert flags["--slots"].help == "small_c: slots stepped together" and flags["--slots"].default is None
+    assert "--slots" not in verify and "--stepping" in verify
+    assert [f for f in flags if f in ("--workers", "--stepping", "--impl", "--slots")] == \
+        ["--workers", "--stepping", "--impl", "--slots"]  # registry order: MuJoCo C's, MJX's, then this one's
+    rc = cli.main(["sweep", "examples/tiny.toml", "--backend", "small_c", "--slots", "2", "--dry-run",
+                   "--out", str(tmp_path / "r")])
+    assert rc == 0 and "on small_c" in capsys.readouterr().out
+    # a flag this backend does not take is refused by its name
+    assert cli.main(["sweep", "examples/tiny.toml", "--backend", "small_c", "--workers", "2", "--dry-run"]) == 2
+    assert "--workers: the small_c backend does not take it (mujoco does)" in capsys.readouterr().err
+    backends.unregister("small_c")
+    try:
+        assert "--slots" not in sweep_flags()[0]
+    finally:
+        backends.register(SMALL)

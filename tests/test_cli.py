@@ -199,3 +199,45 @@ def test_reproduce_paper_compat_through_the_cli(capsys, tmp_path):
     default = runner.run_frame(df, rollout.SimConfig(), backend="mujoco")
     assert not np.allclose(default["mass_est_at_impact_kg"], got["mass_est_at_impact_kg"])
     assert "paper-compat" in (out / "report.md").read_text()
+
+
+def test_a_sweep_dry_run_reads_each_file_once_and_builds_one_system(tmp_path, monkeypatch, capsys):
+    """``skinjax sweep SPEC --dry-run`` of a user's robot (examples/robots/arm3, copied so no cache
+    of this process knows its files): the spec, the robot description, its MJCF and its task file
+    are each read once (``tasks.read_text``/``load_toml`` keep a file's text per version), and the
+    spec's ``System`` is built once and handed down (``spec.Plan.system``)."""
+    import collections
+    import pathlib
+    import shutil
+
+    from skinjax import system
+
+    src = pathlib.Path(__file__).resolve().parents[1] / "examples" / "robots" / "arm3"
+    for name in ("arm3.toml", "arm3.xml", "task.toml", "sweep.toml"):
+        shutil.copy(src / name, tmp_path / name)
+    reads, builds = collections.Counter(), []
+    real_read, real_build = pathlib.Path.read_text, system.build
+
+    def read_text(self, *a, **k):
+        reads[self.resolve().name if self.resolve().parent == tmp_path.resolve() else None] += 1
+        return real_read(self, *a, **k)
+
+    def build(cfg=system.SimConfig()):
+        if str(tmp_path) in cfg.robot_key:
+            builds.append(cfg)
+        return real_build(cfg)
+
+    monkeypatch.setattr(pathlib.Path, "read_text", read_text)
+    monkeypatch.setattr(system, "build", build)
+    rc, out, err = run_cli(capsys, "sweep", str(tmp_path / "sweep.toml"), "--dry-run", "--backend", "mujoco")
+    assert rc == 0, err
+    assert "432 rollouts" in out
+    del reads[None]
+    assert dict(reads) == {"sweep.toml": 1, "arm3.toml": 1, "arm3.xml": 1, "task.toml": 1}
+    assert len(builds) == 1, builds
+    # a changed file is read again (its version is another)
+    text = real_read(tmp_path / "task.toml")
+    (tmp_path / "task.toml").write_text(text + "\n# edited\n")
+    reads.clear()
+    assert run_cli(capsys, "sweep", str(tmp_path / "sweep.toml"), "--dry-run", "--backend", "mujoco")[0] == 0
+    assert reads["task.toml"] == 1 and reads["arm3.xml"] == 0

@@ -5,7 +5,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import params as P, system
+import skinjax.system
+from skinjax import params as P
 from skinjax.cli import main
 from skinjax.errors import InputError
 from skinjax.sweeps import runner, spec
@@ -19,10 +20,10 @@ trigger_progress = [0.3, 0.7]
 
 
 def test_each_pad_gives_every_pad_of_each_scenarios_part_once():
-    sys = system.of()
+    system = skinjax.system.of()
     plan = spec.parse_plan(EACH)
     s = spec.build(plan)
-    pads = {p: len(sys.pads_of_part(sys.parse_scenario(p)[1])) for p in ("+y:upper", "-x:hand", "-z:lower")}
+    pads = {p: len(system.pads_of_part(system.parse_scenario(p)[1])) for p in ("+y:upper", "-x:hand", "-z:lower")}
     assert pads == {"+y:upper": 4, "-x:hand": 1, "-z:lower": 6}  # the UR10e's 11 pads
     assert plan.n_rows == len(s.frame) == 2 * sum(pads.values())
     for (scen, _), g in s.frame.groupby(["scenario", "trigger_progress"]):
@@ -30,7 +31,7 @@ def test_each_pad_gives_every_pad_of_each_scenarios_part_once():
     # to the model's pads of that part, the rows in frame order
     model = s.params.human.spawn_pad
     part = s.params.human.body_part
-    assert all(int(m) in sys.pads_of_part(int(b)) for m, b in zip(model, part))
+    assert all(int(m) in system.pads_of_part(int(b)) for m, b in zip(model, part))
     assert len(set(zip(s.frame["scenario"], s.frame["trigger_progress"], model.tolist()))) == len(s.frame)
     assert "spawn_pad (each pad" in spec.describe(plan)
 
@@ -79,7 +80,7 @@ def test_the_contacts_land_on_the_pads_and_at_the_angles_they_name():
     res = runner.run_frame(df, backend="mujoco")
     assert res["contact"].all()
     up = res.iloc[:4]
-    model = system.of().pads_of_part(0)
+    model = skinjax.system.of().pads_of_part(0)
     np.testing.assert_array_equal(up["target_pad"], model)
     np.testing.assert_array_equal(up["contact_pad"], model)
     rule = runner.run_frame(pd.DataFrame([dict(scenario="+y:upper", v_max_m_s=0.5, trigger_jitter=0.0)]),
@@ -115,23 +116,23 @@ def test_a_parts_own_force_limit_moves_only_its_pads_levels_on_both_paths(tmp_pa
     from skinjax import realtime, serve
     from skinjax.sweeps import setting as St
 
-    sys = system.of()
-    hand = sys.pads_of_part(2)
+    system = skinjax.system.of()
+    hand = system.pads_of_part(2)
     v = P.validate(pd.DataFrame([dict(scenario="+y:hand", hand_force_limit_n=60.0)]))
     lim = np.asarray(v.params.policy.force_limit_n)[0]
-    assert lim.shape == (sys.n_pads,) and np.all(lim[hand] == 60.0) and np.all(np.delete(lim, hand) == 280.0)
+    assert lim.shape == (system.n_pads,) and np.all(lim[hand] == 60.0) and np.all(np.delete(lim, hand) == 280.0)
     assert "hand_force_limit_n" in v.frame and "upper_arm_force_limit_n" not in v.frame
-    q = list(sys.robot.start_pose_rad)
+    q = list(system.robot.start_pose_rad)
     qd = [0.4, 1.2, -1.6, 0.8, 0.6, 0.4]
-    base = realtime.ThresholdEstimator("effective_mass").update(q, qd)
-    own = realtime.ThresholdEstimator("effective_mass", part_force_limits_n=(np.nan, np.nan, 60.0)).update(q, qd)
+    own_limits = realtime.PolicySetting("effective_mass", part_force_limits_n=(np.nan, np.nan, 60.0))
+    base = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass")).update(q, qd)
+    own = realtime.ThresholdEstimator(own_limits).update(q, qd)
     np.testing.assert_array_equal(np.delete(own.levels, hand), np.delete(base.levels, hand))
     f = base.force_n[hand]
     want = np.where(f >= 60.0, 0, np.where(f >= 30.0, 1, 2))  # the boundaries F_lim and F_lim / 2
     np.testing.assert_array_equal(own.levels[hand], want)
     assert not np.array_equal(own.levels[hand], base.levels[hand])  # this state's hand pad moves
-    jitted = realtime.ThresholdEstimator("effective_mass", part_force_limits_n=(np.nan, np.nan, 60.0),
-                                         use_twin=False).update(q, qd)
+    jitted = realtime.ThresholdEstimator(own_limits, use_twin=False).update(q, qd)
     np.testing.assert_array_equal(jitted.levels, own.levels)
     # through a setting file, as serve --config reads it
     path = tmp_path / "s.toml"
@@ -139,9 +140,10 @@ def test_a_parts_own_force_limit_moves_only_its_pads_levels_on_both_paths(tmp_pa
     args = argparse.Namespace(config=str(path), policy=None, human_mass=None, stiffness=None,  # none given:
                               force_limit=None, robot=None)  # the file's, over the defaults
     _, levels, parts = serve.apply_setting(args)
-    est = realtime.ThresholdEstimator(args.policy, args.human_mass, args.stiffness, args.force_limit,
-                                      body_part_levels=levels, part_force_limits_n=parts)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting(args.policy, args.human_mass, args.stiffness,
+                                                             args.force_limit, body_part_levels=levels,
+                                                             part_force_limits_n=parts))
     np.testing.assert_array_equal(est.update(q, qd).levels, own.levels)
     with pytest.raises(InputError) as e:
-        realtime.ThresholdEstimator("effective_mass", part_force_limits_n=(np.nan, -1.0, np.nan))
+        realtime.PolicySetting("effective_mass", part_force_limits_n=(np.nan, -1.0, np.nan))
     assert e.value.field == "lower_arm_force_limit_n"

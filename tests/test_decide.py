@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from skinjax import defaults as D, iso, system
+import skinjax.system
+from skinjax import defaults as D, iso
 from skinjax.effective_mass import effective_mass_kg
 from skinjax.model import load_model
 from skinjax.params import grid, to_params
@@ -33,7 +34,7 @@ def test_decide_stop(force_n, speed_m_s, stop):
 
 
 def _run(decide_stop, fire):
-    upd = jax.jit(functools.partial(reaction.update, sys=system.build(SimConfig())))
+    upd = jax.jit(functools.partial(reaction.update, system=skinjax.system.build(SimConfig())))
     rs = reaction.init(np.zeros(6))
     modes = []
     for k, on in enumerate(fire):
@@ -72,7 +73,7 @@ def test_decide_puts_every_pad_at_level_0_and_returns_this_ticks_estimate(model)
     kin = kinematics.from_mujoco(m, d, meta)
     pads = policies.make_inputs(jax.tree_util.tree_map(f32, kin), meta)
     inp = thresholds.Inputs(pads, jnp.asarray(True))
-    cfg = system.build(SimConfig())
+    cfg = skinjax.system.build(SimConfig())
     for reaction_name, want_zero in (("stop", False), ("decide", True)):
         p = jax.tree_util.tree_map(lambda x: x[0], to_params(grid(policy="effective_mass", reaction=reaction_name)))
         ts, est = thresholds.update(thresholds.init(meta.n_pads), inp, p, cfg)

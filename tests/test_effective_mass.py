@@ -223,7 +223,7 @@ def test_truncated_chain_equals_massless_distal_bodies(model):
         for p, n in enumerate(meta.pad_chain_len):
             assert np.all(kc.pad_jacp[p][:, min(n, 6):] == 0) and np.all(kc.pad_frame_jacp[p][:, min(n, 6):] == 0), p
         # what the paper-compatible policy computes with it, against the massless-arm reference
-        trunc = policies.make_inputs(kc, meta, paper_compat=True)
+        trunc = policies.make_inputs(kc, meta, policies.PAPER_COMPAT_ESTIMATION)
         vel = np.einsum("pij,j->pi", kc.pad_jacp, qd)
         em = np.asarray(effective_mass_kg(trunc.pad_mass_matrix, jnp.asarray(kc.pad_jacp), jnp.asarray(vel)))
         em_full = np.asarray(effective_mass_kg(jnp.asarray(kc.mass_matrix), jnp.asarray(kc.pad_jacp), jnp.asarray(vel)))

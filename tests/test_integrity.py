@@ -503,7 +503,7 @@ def test_a_live_writers_temporary_file_is_kept(tmp_path):
 
 WORKER_PARENT = r"""
 import os, pickle, sys, time
-from skinjax import _c_worker, files
+from skinjax import _reaper, files
 from skinjax.backends import mujoco_c
 
 class Sleep:  # unpickled by the worker: it sleeps where it would load its rows
@@ -511,7 +511,7 @@ class Sleep:  # unpickled by the worker: it sleeps where it would load its rows
         return (time.sleep, (600,))
 
 tmp = files.scratch_dir("skinjax-workers")
-reaper = _c_worker.start_reaper(tmp)  # as mujoco_c._run_workers does
+reaper = _reaper.start_reaper(tmp)  # as mujoco_c._run_workers does
 with open(tmp + "/0.in.pkl", "wb") as f:
     pickle.dump(Sleep(), f)
 w = mujoco_c._start_worker(tmp + "/0.in.pkl", tmp + "/0.pkl", mujoco_c._worker_env())

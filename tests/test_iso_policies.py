@@ -120,14 +120,15 @@ def test_fail_safe_defaults(model, name):
 
 
 @pytest.mark.parametrize("name", list(policies.POLICIES))
-@pytest.mark.parametrize("paper_compat", [False, True])
-def test_fail_safe_guard_on_every_policy(model, name, paper_compat):
+@pytest.mark.parametrize("estimation", [policies.DEFAULT_ESTIMATION, policies.PAPER_COMPAT_ESTIMATION],
+                         ids=lambda e: e.name)
+def test_fail_safe_guard_on_every_policy(model, name, estimation):
     """The guard in ``policies.evaluate``, not each policy's own check: a non-finite pad velocity
     or a stale state gives that pad level 0 in every policy and mode. BODY_PARTS alone never
     looks at the velocity, so only the guard can put its upper-arm pads (level 1) at 0."""
     _, meta = model
-    pid, pp = policies.policy_id(name), policies.policy_params(paper_compat=paper_compat)
-    inp = policies.make_inputs(fake_kin([0.3, 0, 0, 0, 0, 0], meta), meta, paper_compat)
+    pid, pp = policies.policy_id(name), policies.policy_params(estimation=estimation)
+    inp = policies.make_inputs(fake_kin([0.3, 0, 0, 0, 0, 0], meta), meta, estimation)
     fine = np.asarray(policies.evaluate(pid, inp, pp).levels)
     for bad in (np.nan, np.inf, -np.inf):
         vel = np.asarray(inp.pad_vel_m_s).copy()
@@ -144,12 +145,12 @@ def test_fail_safe_guard_on_every_policy(model, name, paper_compat):
 def test_paper_quirks_only_under_paper_compat(model):
     _, meta = model
     pid = policies.policy_id("effective_mass")
-    paper = policies.policy_params(paper_compat=True)
+    paper = policies.policy_params(estimation=policies.PAPER_COMPAT_ESTIMATION)
     # (c) a pad at rest gets F = 0 -> level 2
     out = policies.thresholds(pid, fake_kin(np.zeros(6), meta), meta, paper)
     assert np.all(np.asarray(out.levels) == 2) and np.all(np.asarray(out.force_n) == 0)
     # (b) an effective mass above the chain's mass becomes 0 -> F = 0 -> level 2
-    inp = policies.make_inputs(fake_kin([0.5, 0, 0, 0, 0, 0], meta), meta, paper_compat=False)
+    inp = policies.make_inputs(fake_kin([0.5, 0, 0, 0, 0, 0], meta), meta, policies.DEFAULT_ESTIMATION)
     heavy = policies.PolicyInputs(inp.pad_vel_m_s, inp.pad_jacp, inp.pad_mass_matrix * 100.0, inp.moving_mass_kg,
                                   inp.pad_body_part, inp.stale)
     q_paper = policies.effective_mass(heavy, paper)
@@ -194,21 +195,21 @@ def test_link_velocity_uses_half_moving_mass(model):
     mu = np.array(HALF_MOVING_MASS_KG) * 5.6 / (np.array(HALF_MOVING_MASS_KG) + 5.6)
     np.testing.assert_allclose(np.asarray(out.force_n), 0.5 * np.sqrt(75_000.0 * mu), rtol=1e-5)
     assert np.asarray(out.levels).tolist() == [1] * 11
-    paper = policies.thresholds(pid, kin, meta, policies.policy_params(paper_compat=True))
+    paper = policies.thresholds(pid, kin, meta, policies.policy_params(estimation=policies.PAPER_COMPAT_ESTIMATION))
     np.testing.assert_allclose(np.asarray(paper.effective_mass_kg), HALF_MOVING_MASS_PAPER_KG, rtol=1e-6)
     # quirk (e): the speed is the URDF pad frame's, sqrt(0.5^2 + 0.25^2) = 0.559 m/s, not the pad's 0.5
     np.testing.assert_allclose(np.asarray(paper.speed_m_s), np.hypot(0.5, 0.25), rtol=1e-6)
 
 
 def test_paper_compat_speed_is_the_pad_frames(model):
-    """Quirk (e) on the generic fake: paper_compat reads pad_frame_jacp, the default pad_jacp."""
+    """Quirk (e) on the generic fake: paper-compat mode reads pad_frame_jacp, the default pad_jacp."""
     _, meta = model
     kin = general_kin(meta)
     pid = policies.policy_id("link_velocity")
     frame_speed = np.linalg.norm(np.einsum("pij,j->pi", kin.pad_frame_jacp, kin.qd), axis=-1)
     pad_speed = np.linalg.norm(np.einsum("pij,j->pi", kin.pad_jacp, kin.qd), axis=-1)
     assert np.abs(frame_speed / pad_speed - 1).min() > 0.03  # measured: ratios 0.44 .. 2.9, nearest 0.959
-    paper = policies.thresholds(pid, kin, meta, policies.policy_params(paper_compat=True))
+    paper = policies.thresholds(pid, kin, meta, policies.policy_params(estimation=policies.PAPER_COMPAT_ESTIMATION))
     default = policies.thresholds(pid, kin, meta, policies.policy_params())
     np.testing.assert_allclose(np.asarray(paper.speed_m_s), frame_speed, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(default.speed_m_s), pad_speed, rtol=1e-5)
@@ -224,7 +225,7 @@ def test_paper_compat_effective_mass_on_the_real_arm(model):
     d.qvel[meta.joint_dof_adr] = qd
     kin = kinematics.from_mujoco(m, d, meta)
     out = policies.thresholds(policies.policy_id("effective_mass"), kin, meta,
-                              policies.policy_params(paper_compat=True))
+                              policies.policy_params(estimation=policies.PAPER_COMPAT_ESTIMATION))
     v_frame = np.einsum("pij,j->pi", kin.pad_frame_jacp, qd)
     v_pad = np.einsum("pij,j->pi", kin.pad_jacp, qd)
     s_frame, s_pad = np.linalg.norm(v_frame, axis=-1), np.linalg.norm(v_pad, axis=-1)

@@ -16,17 +16,16 @@ def _module_name(path: pathlib.Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-# imports that may go up a floor or close a cycle, each deliberate (module, imported): the C
-# backend's worker process sits on floor 0 (it arms its signal before importing anything heavy) and
-# its main runs the backend that spawns it
-LAZY_UP = {("skinjax._c_worker", "skinjax.backends"), ("skinjax._c_worker", "skinjax.backends.mujoco_c")}
-
-
 def _imports(path: pathlib.Path) -> set[str]:
-    """skinjax modules imported anywhere in the file: at module level, under ``TYPE_CHECKING`` and
-    inside functions (less ``LAZY_UP``)."""
+    """skinjax modules imported anywhere in the file (``_imports_in``)."""
+    return _imports_in(path.read_text())
+
+
+def _imports_in(source: str) -> set[str]:
+    """skinjax modules imported anywhere in a module's source: at module level, under
+    ``TYPE_CHECKING`` and inside functions."""
     out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("skinjax"):
             out.add(node.module)
             for a in node.names:  # "from skinjax import iso" imports the module skinjax.iso
@@ -36,7 +35,7 @@ def _imports(path: pathlib.Path) -> set[str]:
                     out.add(cand)
         elif isinstance(node, ast.Import):
             out |= {a.name for a in node.names if a.name.startswith("skinjax")}
-    return {d for d in out if (_module_name(path), d) not in LAZY_UP}
+    return out
 
 
 GRAPH = {_module_name(p): _imports(p) for p in ROOT.rglob("*.py")}
@@ -105,12 +104,47 @@ def _floor_of(mod: str, floors: dict[str, int]) -> int | None:
     return None
 
 
+def _upward(graph: dict[str, set[str]], floors: dict[str, int]) -> list[str]:
+    """The imports of ``graph`` (module -> the skinjax modules it imports) that go up a floor."""
+    return sorted(f"{m} (floor {_floor_of(m, floors)}) -> {d} (floor {_floor_of(d, floors)})"
+                  for m, deps in graph.items() for d in deps
+                  if d in GRAPH and _floor_of(d, floors) > _floor_of(m, floors))
+
+
 def test_the_architecture_picture_matches_the_import_graph():
     floors = _floors()
     assert len(set(floors.values())) >= 8, floors
     unplaced = sorted(m for m in GRAPH if _floor_of(m, floors) is None)
     assert not unplaced, f"modules docs/architecture.md does not place: {unplaced}"
-    up = sorted(f"{m} (floor {_floor_of(m, floors)}) -> {d} (floor {_floor_of(d, floors)})"
-                for m, deps in GRAPH.items() for d in deps
-                if d in GRAPH and _floor_of(d, floors) > _floor_of(m, floors))
+    up = _upward(GRAPH, floors)
     assert not up, "imports that go up a floor:\n" + "\n".join(up)
+
+
+UPWARD_HIDDEN = """
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from skinjax import errors
+
+if TYPE_CHECKING:
+    from skinjax.sweeps.runner import Run
+
+
+def f():
+    from skinjax import cli
+
+    return cli
+"""
+
+
+def test_an_upward_import_under_type_checking_or_inside_a_function_is_found(tmp_path):
+    """A floor-1 module (``model``) with an upward import under ``TYPE_CHECKING`` and one inside a
+    function: both are read, and both fail the floors' check."""
+    path = tmp_path / "hidden.py"
+    path.write_text(UPWARD_HIDDEN)
+    deps = _imports(path)
+    assert {"skinjax.errors", "skinjax.sweeps.runner", "skinjax.cli"} <= deps
+    up = _upward({"skinjax.model.hidden": deps}, _floors())
+    assert len(up) == 2, up
+    assert any("-> skinjax.sweeps.runner " in u for u in up) and any("-> skinjax.cli " in u for u in up), up

@@ -84,7 +84,7 @@ def assert_same(got, ref, est, what):
 def test_every_registered_policy_live_equals_batch(robot, example):
     q, qd = None, None
     for name in policies.POLICIES:  # the example too: its live path is the jitted function
-        est = realtime.ThresholdEstimator(name, robot=robot)
+        est = realtime.ThresholdEstimator(realtime.PolicySetting(name), system=realtime.served_system(robot))
         assert (est.pads is None) == (policies.POLICIES[name].live is None)
         if q is None:
             q, qd = random_states(est)
@@ -97,7 +97,7 @@ def test_every_registered_policy_live_equals_batch(robot, example):
             assert set(np.unique(ref.levels)) == {0, 1, 2}, name  # the states exercise every level
             assert got.levels[0].tolist() == [0] * est.meta.n_pads  # at rest: no direction, level 0
         if policies.POLICIES[name].live is not None:  # the jitted fallback of a twin's policy: the same
-            jitted = realtime.ThresholdEstimator(name, robot=robot, use_twin=False)
+            jitted = realtime.ThresholdEstimator(realtime.PolicySetting(name), system=est.system, use_twin=False)
             assert jitted.pads is None
             assert_same(live(jitted, q[:40], qd[:40]), policies.PolicyOutput(
                 *(x[:40] for x in (ref.levels, ref.force_n, ref.effective_mass_kg, ref.speed_m_s))), jitted,
@@ -106,7 +106,8 @@ def test_every_registered_policy_live_equals_batch(robot, example):
 
 @pytest.mark.parametrize("use_twin", [True, False])
 def test_iiwa_wrong_joint_count_fails_safe(use_twin):
-    est = realtime.ThresholdEstimator("effective_mass", robot="iiwa14", use_twin=use_twin)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass"), system=realtime.served_system("iiwa14"),
+                                      use_twin=use_twin)
     assert est.n_joints == 7 and est.joint_names[0] == "iiwa_joint_1" and est.meta.n_pads == 5
     qd = np.full(7, 0.8)
     good = est.update(est.start_pose_rad, qd)
@@ -130,7 +131,7 @@ def test_a_policy_in_one_file_is_selectable_everywhere(example):
     prm = P.to_params(P.grid(policy=[name, "effective_mass"], reaction="stop", scenario="+y:hand"))
     assert np.asarray(prm.policy_id).tolist() == [pid, BUILTIN_IDS["effective_mass"]]
     # the live path: the jitted batch function, the same levels as the batch path on random states
-    est = realtime.ThresholdEstimator(name)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting(name))
     assert est.pads is None and est.policy_id == pid
     q, qd = random_states(est, n=40, seed=3)
     ref = batch(est, pid, q, qd)
@@ -159,7 +160,7 @@ def test_registry_refuses_duplicates_and_keeps_the_built_ins():
 
 def test_an_id_not_registered_here_fails_safe():
     """An id from a process with more policies: level 0 and no estimate, not the clamped last policy."""
-    est = realtime.ThresholdEstimator("effective_mass")
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass"))
     q, qd = random_states(est, n=8, seed=5)
     n = len(policies.POLICIES)
     out = batch(est, n, q, qd)
@@ -196,7 +197,7 @@ def test_serve_refuses_an_unregistered_policy(capsys):
 
 
 def test_serve_the_iiwa_and_a_registered_policy(monkeypatch, capsys, example):
-    est = realtime.ThresholdEstimator("half_limit", robot="iiwa14")
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("half_limit"), system=realtime.served_system("iiwa14"))
     q, qd = est.start_pose_rad.tolist(), [0.3, 0.6, -0.5, 0.7, 0.4, -0.6, 0.5]
     want = est.update(q, qd).levels.tolist()
     names = list(est.joint_names)

@@ -13,7 +13,8 @@ NOW_S = 1000.0
 
 @pytest.fixture(scope="session")
 def estimators():
-    return {(name, paper): realtime.ThresholdEstimator(name, paper_compat=paper)
+    return {(name, paper): realtime.ThresholdEstimator(realtime.PolicySetting(name),
+                                                       system=realtime.served_system(paper_compat=paper))
             for name in policies.POLICIES for paper in (False, True)}
 
 
@@ -55,7 +56,7 @@ def test_stale_stamp_gives_level_0(estimators, paper, stamp):
 
 
 def test_max_age_is_configurable():
-    est = realtime.ThresholdEstimator("effective_mass", max_age_s=0.5)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass"), max_age_s=0.5)
     assert not all_level_0(est.update(START_POSE_RAD, QD, stamp_s=NOW_S - 0.4, now_s=NOW_S))
     assert all_level_0(est.update(START_POSE_RAD, QD, stamp_s=NOW_S - 0.6, now_s=NOW_S))
 
@@ -92,7 +93,7 @@ def test_malformed_or_nonfinite_message_gives_level_0(estimators, what, policy, 
 
 @pytest.mark.parametrize("robot", ["nominal", "iiwa14"])
 def test_state_limits_are_the_robots_with_the_stated_margins(robot):
-    est = realtime.ThresholdEstimator("effective_mass", robot=robot)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass"), system=realtime.served_system(robot))
     r, n = est.meta.description, est.n_joints
     ids = [mujoco.mj_name2id(est.m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in est.joint_names]
     np.testing.assert_allclose(est.state_lo[:n], est.m.jnt_range[ids, 0] - realtime.JOINT_RANGE_MARGIN_RAD)
@@ -142,9 +143,29 @@ def test_parameters_take_the_parameter_tables_ranges(kw, field):
     from skinjax.errors import InputError
 
     with pytest.raises(InputError) as e:
-        realtime.ThresholdEstimator("effective_mass", **kw)
+        realtime.PolicySetting("effective_mass", **kw)
     assert e.value.field == field
     col = P.COLUMNS[next(iter(kw))]
     if isinstance(next(iter(kw.values())), float):
         assert col.valid_range() in e.value.reason  # the one table's range, named in the error
-    realtime.ThresholdEstimator("effective_mass", **{next(iter(kw)): col.hi})  # its upper end is allowed
+    realtime.PolicySetting("effective_mass", **{next(iter(kw)): col.hi})  # its upper end is allowed
+
+
+def test_a_setting_on_a_served_system():
+    """``ThresholdEstimator(PolicySetting(...), system=served_system(...))``: the System picks the
+    estimation (paper-compat mode's quirks) and the estimator follows it (the jitted function, the
+    chains' fields); a policy's name or a robot flag in place of the setting and the System is refused."""
+    kw = dict(human_mass_kg=10.0, stiffness_n_m=50e3, force_limit_n=200.0, body_part_levels=(2, 1, 0),
+              part_force_limits_n=(float("nan"), 150.0, float("nan")))
+    for paper in (False, True):
+        setting = realtime.PolicySetting("effective_mass", **kw)
+        new = realtime.ThresholdEstimator(setting, system=realtime.served_system(paper_compat=paper))
+        assert new.setting == setting and new.system == realtime.served_system(paper_compat=paper)
+        assert new.params.estimation == new.system.estimation == (
+            policies.PAPER_COMPAT_ESTIMATION if paper else policies.DEFAULT_ESTIMATION)
+        assert (new._live is None) == paper and new._chains == paper
+        assert new.update(START_POSE_RAD, QD).levels.tolist() != [0] * new.meta.n_pads
+    with pytest.raises(TypeError):
+        realtime.ThresholdEstimator(realtime.PolicySetting(), robot="iiwa14")  # a System, not a flag, with a setting
+    with pytest.raises(TypeError):
+        realtime.ThresholdEstimator("effective_mass", system=realtime.served_system())  # a PolicySetting, not a name

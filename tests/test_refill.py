@@ -159,7 +159,7 @@ def test_a_refill_that_stops_handing_out_rows_raises_naming_them(mjx_rows, mjx_r
         mjx.run(prm, cfg, slots=2, chunk_ticks=4)
     assert e.value.rows.tolist() == [int(order[-1])]  # the queue's last (shortest) row
     # the C backend's queue one row short: its slots run dry and the row is named, not left as zeros
-    monkeypatch.setattr(mujoco_c, "longest_first", lambda v, n: np.arange(n)[:-1])
+    monkeypatch.setattr(scheduler, "longest_first", lambda v, n: np.arange(n)[:-1])
     with pytest.raises(EngineStalled) as e:
         mujoco_c.run(prm, cfg, slots=2)
     assert e.value.rows.tolist() == [3]

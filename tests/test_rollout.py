@@ -3,7 +3,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import backends, iso, params as P, rollout, system
+import skinjax.system
+from skinjax import backends, iso, params as P, rollout
 from skinjax.errors import InputError
 from skinjax.rollout import task as controller
 from skinjax.sweeps import runner
@@ -24,7 +25,7 @@ def test_task_without_disturbance_traces_four_segments(free_run):
     assert abs(m["total_time_s"][0] - 4.90) <= 0.015  # within a tick and a half
     tcp, phase = res.traces["tcp_pos"][0], res.traces["phase"][0]
     start = tcp[0]
-    for k, s in enumerate(system.of().task.segments):
+    for k, s in enumerate(skinjax.system.of().task.segments):
         axis = int(np.flatnonzero(s.move_m)[0])  # the paper's lines are axis-aligned moves
         dist = s.move_m[axis]
         seg = tcp[phase == k]
@@ -148,14 +149,15 @@ def frozen_arm():
     import jax
     import mujoco
 
-    from skinjax import kinematics, system
+    import skinjax.system
+    from skinjax import kinematics
     from skinjax.rollout.types import TickSensors
 
     cfg = rollout.SimConfig()
-    sys = system.build(cfg)
-    m, meta = sys.model, sys.meta
+    system = skinjax.system.build(cfg)
+    m, meta = system.model, system.meta
     d = mujoco.MjData(m)
-    d.qpos[meta.joint_qpos_adr] = sys.robot.start_pose_rad
+    d.qpos[meta.joint_qpos_adr] = system.robot.start_pose_rad
     mujoco.mj_forward(m, d)
     kin = kinematics.from_mujoco(m, d, meta)
     prm = jax.tree_util.tree_map(lambda x: np.asarray(x)[0],
@@ -164,15 +166,15 @@ def frozen_arm():
     sens = TickSensors(pad_force_max_n=np.zeros(meta.n_pads, np.float32), contact_force_max_n=z,
                        contact_impulse_ns=z, spring_deflection_max_m=z, contact_onset_s=np.float32(cfg.dt_s),
                        human_pos_m=np.array([0.0, 0.0, -5.0], np.float32))
-    return sys, meta, kin, prm, sens, jax.jit(functools.partial(rollout.step, sys=sys))
+    return system, meta, kin, prm, sens, jax.jit(functools.partial(rollout.step, system=system))
 
 
 def test_a_stalled_task_ends_the_rollout_as_timed_out(frozen_arm):
     """The whole step with the arm frozen at its start pose (no physics): the task makes no
     progress, and the stall guard ends the rollout after 2 s, as a time-out (20 s)."""
-    sys, meta, kin, prm, sens, step = frozen_arm
-    cfg = sys.cfg
-    s = rollout.init(kin, sys)
+    system, meta, kin, prm, sens, step = frozen_arm
+    cfg = system.cfg
+    s = rollout.init(kin, system)
     for _ in range(250):
         s = step(s, kin, sens, prm)
     assert bool(s.done) and bool(s.timed_out) and not bool(s.nonfinite)
@@ -188,11 +190,11 @@ def test_the_step_reads_the_skin_at_30_hz_through_its_lag_and_the_policy_at_25_h
     once at the start (the joint speeds change every tick, so every update changes the estimate)."""
     import dataclasses
 
-    sys, meta, kin, prm, sens, step = frozen_arm
-    cfg = sys.cfg
+    system, meta, kin, prm, sens, step = frozen_arm
+    cfg = system.cfg
     assert (cfg.skin_hz, cfg.policy_hz, cfg.control_hz) == (30.0, 25.0, 100.0)
     sens = dataclasses.replace(sens, pad_force_max_n=np.full(meta.n_pads, 40.0, np.float32))
-    s = rollout.init(kin, sys)
+    s = rollout.init(kin, system)
     samples, forces, pressure = [np.asarray(s.detection.sample)], [np.asarray(s.thresholds.force_n)], []
     for k in range(100):
         moving = dataclasses.replace(kin, qd=np.asarray(kin.qd) + 0.05 * (k + 1))

@@ -41,13 +41,13 @@ def random_states(n, seed=0):
     return q, qd
 
 
-def batch_outputs(policy, q, qd, paper_compat=False):
+def batch_outputs(policy, q, qd, estimation=policies.DEFAULT_ESTIMATION):
     """``policies.thresholds`` (float32, vmapped: the batch path) on MuJoCo C kinematics."""
     from skinjax.model import load_model
 
     m, meta = load_model()
     stack = jax.tree_util.tree_map(lambda x: x.astype(np.float32), kinematics.from_mujoco_states(m, meta, q, qd))
-    pid, pp = policies.policy_id(policy), policies.policy_params(paper_compat=paper_compat)
+    pid, pp = policies.policy_id(policy), policies.policy_params(estimation=estimation)
     return jax.tree_util.tree_map(np.asarray, jax.vmap(lambda k: policies.thresholds(pid, k, meta, pp))(stack))
 
 
@@ -61,7 +61,7 @@ def assert_close_or_both_nan(a, b, what):
 def test_numpy_path_equals_batch_functions(policy):
     q, qd = random_states(24)
     ref = batch_outputs(policy, q, qd)
-    est = realtime.ThresholdEstimator(policy)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting(policy))
     outs = [est.update(qi, qdi) for qi, qdi in zip(q, qd)]
     assert np.array_equal(np.stack([o.levels for o in outs]), ref.levels)
     for field in ("force_n", "effective_mass_kg", "speed_m_s"):
@@ -478,7 +478,7 @@ def test_record_writes_a_playable_video(run_once):
 def test_pacer_holds_wall_clock_time():
     from types import SimpleNamespace
 
-    from skinjax.live import Pacer
+    from skinjax.run import Pacer
 
     p, t0 = Pacer(2.0), time.monotonic()
     for t in np.arange(1, 41) * 0.01:  # 0.4 s simulated at 2x

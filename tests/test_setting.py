@@ -143,15 +143,16 @@ def test_export_then_serve_config_answers_with_the_sweeps_parameters(tiny_run, t
     assert args.stiffness == row.stiffness_n_m and args.force_limit == row.force_limit_n
     assert levels == (row.upper_arm_level, row.lower_arm_level, row.hand_level)
     assert np.allclose(thr, np.array([row.level0, row.level1, row.level2]) * row.pressure_range_n)
-    est = realtime.ThresholdEstimator(args.policy, args.human_mass, args.stiffness, args.force_limit,
-                                      body_part_levels=levels)
+    est = realtime.ThresholdEstimator(realtime.PolicySetting(args.policy, args.human_mass, args.stiffness,
+                                                             args.force_limit, body_part_levels=levels))
     lines = []
     loop = serve.Loop(est, lines.append, per_message=True, log=lambda t: None, pad_thresholds_n=thr)
     q, qd = est.start_pose_rad.tolist(), [0.4, 1.2, -1.6, 0.8, 0.6, 0.4]
     loop.handle(json.dumps({"t": 1.0, "q": q, "qd": qd}).encode(), loop.clock())
     reply = json.loads(lines[-1])
-    want = realtime.ThresholdEstimator(row.policy, row.human_mass_kg, row.stiffness_n_m, row.force_limit_n,
-                                       body_part_levels=levels, use_twin=False).update(q, qd).levels
+    want = realtime.ThresholdEstimator(realtime.PolicySetting(row.policy, row.human_mass_kg, row.stiffness_n_m,
+                                                              row.force_limit_n, body_part_levels=levels),
+                                       use_twin=False).update(q, qd).levels
     assert reply["fresh"] and reply["levels"] == want.tolist()  # the jitted batch function's levels
     assert np.allclose(reply["threshold_n"], thr[want], rtol=1e-6)
 

@@ -34,7 +34,7 @@ f32 = lambda v: jnp.asarray(v, jnp.float32)
 @functools.cache
 def _jit(update, cfg=CFG):
     """One compiled stage update per (stage, config) for the file: a jit made per call compiles again."""
-    return jax.jit(functools.partial(update, sys=system.build(cfg)))
+    return jax.jit(functools.partial(update, system=system.build(cfg)))
 
 
 # ----------------------------------------------------------------------------- reaction
@@ -352,8 +352,8 @@ def _human_tick(hs, t, progress, hp=HP, mode=Mode.TASK, ended=False, end_t=np.na
     vel = f32([[0, 0, 0], [0, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
     inp = human.Inputs(f32(t), kin, vel, jnp.asarray(phase), f32(progress), f32([0, 1, 0]),
                        jnp.asarray(mode, jnp.int32), jnp.asarray(False), jnp.asarray(ended), f32(end_t), f32(phase_t))
-    sys = types.SimpleNamespace(cfg=cfg, meta=_Meta, variant=cfg.variant)  # the System fields it reads
-    return human.update(hs, inp, hp, sys)[0]
+    stub = types.SimpleNamespace(cfg=cfg, meta=_Meta, variant=cfg.variant)  # the System fields it reads
+    return human.update(hs, inp, hp, stub)[0]
 
 
 def test_paper_compat_spawns_a_fixed_time_after_the_phase_began():

@@ -244,15 +244,15 @@ def test_bad_sweep_options_fail_before_anything_runs(tmp_path, capsys, argv, fie
 
 
 def test_workers_are_bounded_by_the_cores_this_process_may_use(tmp_path, capsys, monkeypatch):
-    from skinjax.sweeps import sweep
+    from skinjax.backends import mujoco_c
 
-    monkeypatch.setattr(sweep, "usable_cores", lambda: 3)
+    monkeypatch.setattr(mujoco_c, "usable_cores", lambda: 3)  # the MuJoCo C entry's check_options reads it
     rc, _, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--dry-run", "--backend", "mujoco", "--workers", "4")
     assert rc == 2 and e == "skinjax: error: --workers: must be at most 3, the cores this process may use (got 4)\n"
     rc, o, e = run_cli(capsys, "sweep", write(tmp_path, TINY), "--dry-run", "--backend", "mujoco", "--workers", "3")
     assert rc == 0 and "8 rollouts" in o, e
     monkeypatch.undo()  # the real one: the affinity mask's cores
-    assert 1 <= sweep.usable_cores() <= (__import__("os").cpu_count() or 1)
+    assert 1 <= mujoco_c.usable_cores() <= (__import__("os").cpu_count() or 1)
 
 
 def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, capsys, monkeypatch):
@@ -280,7 +280,7 @@ def test_worker_processes_give_the_same_rows_and_resume_the_same_run(tmp_path, c
     # the same spec whose grid is now another run (here: another robot model) is refused before
     # its provenance or anything else in the directory is rewritten
     before = {q: q.read_bytes() for q in two.rglob("*") if q.is_file()}
-    monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
+    _another_model(monkeypatch)
     rc, _, e = run_cli(capsys, "sweep", spec, "--out", two, "--backend", "mujoco")
     assert rc == 2 and e.startswith("skinjax: error: --out:") and "different run" in e, e
     assert {q: q.read_bytes() for q in two.rglob("*") if q.is_file()} == before
@@ -478,7 +478,7 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
     runner.prepare(df, tmp_path / "i", rollout.SimConfig(servo_kp_1_s=10, max_time_s=30, control_hz=100), 8)
     # a default given explicitly is the same run, and the hash is that of the resolved gain
     runner.prepare(df, tmp_path / "a", rollout.SimConfig(servo_kp_1_s=20.0), 8)
-    monkeypatch.setattr(runner, "model_digest", lambda *a, **k: "another-model")
+    _another_model(monkeypatch)
     with pytest.raises(InputError, match="holds a different run"):
         runner.prepare(df, tmp_path / "a", cfg, 8)
     monkeypatch.undo()
@@ -486,6 +486,17 @@ def test_a_changed_model_or_a_damaged_grid_is_another_run(tmp_path, monkeypatch)
     (tmp_path / "b" / "grid.parquet").write_bytes(b"not parquet")
     with pytest.raises(InputError, match="cannot read"):
         runner.prepare(df, tmp_path / "b", cfg, 8)
+
+
+def _another_model(monkeypatch) -> None:
+    """Every ``System`` built from now on has another model's digest (``System.digest``: a changed robot
+    model is another run)."""
+    import dataclasses
+
+    from skinjax import system
+
+    real = system.build
+    monkeypatch.setattr(system, "build", lambda *a, **k: dataclasses.replace(real(*a, **k), digest="another-model"))
 
 
 # ----------------------------------------------------------------------------- damaged runs, huge specs

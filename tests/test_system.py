@@ -168,7 +168,7 @@ def test_a_users_robot_detects_and_stops_on_contact():
 def test_a_users_robot_is_served_over_stdin(monkeypatch, capsys):
     from skinjax import realtime
 
-    est = realtime.ThresholdEstimator("effective_mass", robot=str(ARM3))
+    est = realtime.ThresholdEstimator(realtime.PolicySetting("effective_mass"), system=realtime.served_system(ARM3))
     q, qd = list(est.start_pose_rad), [0.4, -0.5, 0.8]
     want = est.update(q, qd).levels.tolist()
     lines = [json.dumps({"t": 1.0, "q": q, "qd": qd}), json.dumps({"t": 2.0, "q": q + [0.0] * 3, "qd": qd * 2})]

@@ -9,8 +9,9 @@ policies) in JAX; ``common`` holds what they must do alike (sensor reduction, sp
 A backend is one ``Backend`` entry (``register``; ``get`` names an unknown one, the one place that
 does): its ``run``, its options class (a frozen dataclass: ``mujoco_c.MujocoOptions``,
 ``mjx.MjxOptions``, made and checked once in ``run``; one a backend does not take is an error), its
-chunk and slot defaults, the options that change its physics (a run's hash holds them) and its rate
-for ``sweep --dry-run``. Sweeps, paper and the CLI ask the entry, never a backend's name. Both
+chunk and slot defaults, the options that change its physics (a run's hash holds them), its rate
+for ``sweep --dry-run`` and the command-line flags of its options (``Flag``: the CLI adds every
+registered entry's). Sweeps, paper and the CLI ask the entry, never a backend's name. Both
 schedule their slots through one ``scheduler``.
 """
 from __future__ import annotations
@@ -33,6 +34,30 @@ from skinjax.rollout import RolloutParams, SimConfig
 
 
 @dataclasses.dataclass(frozen=True)
+class Flag:
+    """The command-line flag of one backend option: ``--OPTION`` (its underscores as dashes), default
+    None (not given: the backend's own), on each command of ``helps`` with its help there.
+
+    Attributes:
+        option: the field of the backend's ``Options`` it sets.
+        helps: (command, help) pairs: the commands that take it (``sweep``, ``verify``, ``optimize``).
+        type: argparse's ``type`` (None: the text itself).
+    """
+
+    option: str
+    helps: tuple[tuple[str, str], ...]
+    type: Callable[[str], object] | None = None
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.option.replace("_", "-")
+
+    def help(self, command: str) -> str | None:
+        """Its help on ``command``; None: ``command`` does not take it."""
+        return dict(self.helps).get(command)
+
+
+@dataclasses.dataclass(frozen=True)
 class Backend:
     """One backend: what a run, a sweep, ``reproduce`` and the CLI need to know of it.
 
@@ -49,6 +74,12 @@ class Backend:
         physics: ``physics(options, cfg) -> dict``: the given options that change the rollouts'
             numbers, its defaults dropped (giving a default is the same run); a run's hash holds them.
         rate: ``rate() -> float``: physics steps per second on this machine, for ``sweep --dry-run``.
+        flags: the command-line flags of its options (``Flag``); one that another entry has too
+            (``--stepping``) is the same flag, the first registered entry's.
+        check_options: ``check_options(given)``: the options a sweep was given (None values dropped),
+            checked against this machine before anything is written (``InputError`` naming the
+            option; MuJoCo C: ``workers`` at most the cores this process may use); ``Options``
+            checks the values themselves.
     """
 
     name: str
@@ -59,6 +90,8 @@ class Backend:
     frame_options: Callable[[int, dict, int | None], dict]
     physics: Callable[[dict, SimConfig], dict]
     rate: Callable[[dict], float]  # physics steps/s for --dry-run with these options (stepping among them)
+    flags: tuple[Flag, ...] = ()
+    check_options: Callable[[dict], None] = lambda given: None
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -84,6 +117,17 @@ def get(name: str | None, field: str = "--backend") -> Backend:
     if name not in _REGISTRY:
         raise InputError(field, f"unknown {name!r}; choose one of {', '.join(_REGISTRY)}")
     return _REGISTRY[name]
+
+
+def flags(command: str) -> tuple[Flag, ...]:
+    """The flags ``command`` takes, of every registered entry, in registry order, each option once
+    (the first entry's flag)."""
+    out: dict[str, Flag] = {}
+    for b in _REGISTRY.values():
+        for f in b.flags:
+            if f.help(command) is not None:
+                out.setdefault(f.option, f)
+    return tuple(out.values())
 
 
 def _physics(names: tuple[str, ...], defaults: Callable[[SimConfig, tuple[str, ...]], dict]):
@@ -167,6 +211,23 @@ def _mjx_defaults(cfg: SimConfig, given: tuple[str, ...]) -> dict:
     return out
 
 
+STEPPING = Flag("stepping", (
+    ("sweep", "adaptive (default: a contact-free 2 ms step while no body part is present; on MJX two slot pools; "
+              "docs/method.md §12.1) | uniform (every tick at 0.5 ms; the default where the backend's options "
+              "exclude adaptive, e.g. --impl warp). A resume keeps the run's own"),
+    ("verify", "adaptive (default) | uniform (docs/method.md §12.1)"),
+    ("optimize", "adaptive (default) | uniform (docs/method.md §12.1); a resume keeps the run's own")))
+MUJOCO_FLAGS = (
+    Flag("workers", (("sweep", "MuJoCo C: worker processes, each with its share of the cores, at most the cores "
+                               "(same rows; docs/method.md §11)"),
+                     ("optimize", "MuJoCo C: worker processes")), int),
+    STEPPING)
+MJX_FLAGS = (
+    Flag("impl", (("sweep", "MJX: jax (default) | warp (MJX-Warp physics, docs/method.md §11)"),)),
+    Flag("solver_iterations", (("sweep", "MJX: Newton iteration cap (default the model's; docs/method.md §12)"),), int),
+    Flag("ls_iterations", (("sweep", "MJX: line-search iteration cap"),), int),
+    STEPPING)
+
 # rows per resumable sweep chunk; a chunk is one backend call whose slots are a quarter of its rows, and
 # MuJoCo C gains from more slots per controller call (examples/speed_region.toml on 2 cores, back
 # to back: 211 s in chunks of 256 rows, 160 s in chunks of 1,024; docs/method.md §11)
@@ -174,13 +235,15 @@ MUJOCO = register(Backend(
     "mujoco", mujoco_c.run, MujocoOptions, sweep_chunk=1024, whole_grid=False, frame_options=_c_frame_options,
     physics=_physics(("stepping",), lambda cfg, given: {"stepping": "uniform"}),
     rate=lambda options: _bench_rate("cpu", "mujoco_c_backend", 7e4 * (os.cpu_count() or 1), per_core=True,
-                                     gain=("cpu_stepping", "adaptive_over_uniform_rollouts_per_s"), options=options)))
+                                     gain=("cpu_stepping", "adaptive_over_uniform_rollouts_per_s"), options=options),
+    flags=MUJOCO_FLAGS, check_options=mujoco_c.check_options))
 MJX = register(Backend(
     "mjx", mjx.run, MjxOptions, sweep_chunk=262_144, whole_grid=True, frame_options=_mjx_frame_options,
     physics=_physics(("impl", "solver_iterations", "ls_iterations", "stepping"), _mjx_defaults),
     rate=lambda options: _bench_rate("gpu", "refill_mjx", 2e6, per_core=False,
                                      gain=("gpu_mjx_stepping", "adaptive_over_uniform_sim_s_per_wall_s"),
-                                     options=options)))
+                                     options=options),
+    flags=MJX_FLAGS))
 
 
 def enable_compile_cache() -> str | None:
@@ -261,5 +324,5 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), backend: str | None
 run_mujoco = functools.partial(run, backend="mujoco")
 run_mjx = functools.partial(run, backend="mjx")
 
-__all__ = ["Backend", "MjxOptions", "MujocoOptions", "Result", "default_backend", "get", "make_options", "names",
-           "options", "register", "run", "run_mjx", "run_mujoco", "unregister"]
+__all__ = ["Backend", "Flag", "MjxOptions", "MujocoOptions", "Result", "default_backend", "flags", "get",
+           "make_options", "names", "options", "register", "run", "run_mjx", "run_mujoco", "unregister"]

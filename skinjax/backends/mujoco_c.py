@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skinjax import defaults as D, kinematics, rollout, system
+import skinjax.system
+from skinjax import defaults as D, kinematics, rollout
 from skinjax.backends import scheduler
 from skinjax.backends.common import (
     PARK_QPOS,
@@ -29,7 +30,6 @@ from skinjax.backends.common import (
     sensing_torques,
 )
 from skinjax.backends.result import Result
-from skinjax.backends.scheduler import longest_first  # a module global: tests shorten the queue through it
 from skinjax.contacts import set_human
 from skinjax.rollout import HumanCmd, Record, RolloutParams, SimConfig
 
@@ -65,22 +65,22 @@ def _step_fns(cfg: SimConfig):
     a few configs many times, and a config evicted would compile again. Keyed by the System's digest
     too: an edited robot or task file is another model."""
     key = cfg.without_time_limit()
-    return _compiled_for(key, system.build(key).digest)
+    return _compiled_for(key, skinjax.system.build(key).digest)
 
 
 @functools.cache
 def _compiled_for(cfg: SimConfig, digest: str):
-    sys = system.build(cfg)
-    m, meta = sys.model, sys.meta
+    system = skinjax.system.build(cfg)
+    m, meta = system.model, system.meta
     chain = kinematics.ArmChain(m, meta)
-    step = jax.jit(jax.vmap(lambda s, kin, sens, p, limit: rollout.step(s, kin, sens, p, sys, limit),
+    step = jax.jit(jax.vmap(lambda s, kin, sens, p, limit: rollout.step(s, kin, sens, p, system, limit),
                             in_axes=(0, 0, 0, 0, None)))
-    init = jax.jit(jax.vmap(functools.partial(rollout.init, sys=sys)))
+    init = jax.jit(jax.vmap(functools.partial(rollout.init, system=system)))
 
     def kin_update(kin, qpos, qvel, stepped, unstable):
         # float64 as MuJoCo C's (traced and called under enable_x64), handed on in the controller's
-        # dtype; slots not stepped keep theirs
-        new = chain.arrays(qpos, qvel, chains=cfg.paper_compat, xp=jnp)
+        # dtype; slots not stepped keep theirs; the chains' fields only where the estimation reads them
+        new = chain.arrays(qpos, qvel, chains=system.estimation.chains, xp=jnp)
         new["q"] = jnp.where(unstable[:, None], jnp.nan, new["q"])
         pick = lambda old, v: jnp.where(stepped.reshape((-1,) + (1,) * (old.ndim - 1)), v.astype(old.dtype), old)
         return dataclasses.replace(kin, **{k: pick(getattr(kin, k), v) for k, v in new.items()})
@@ -132,6 +132,26 @@ def default_workers(rows: int, nthread: int) -> int:
 def worker_share(slots: int | None, nthread: int, workers: int) -> tuple[int | None, int]:
     """Each worker's slots (None: all its rows) and MuJoCo threads."""
     return (None if slots is None else max(1, -(-slots // workers))), max(1, nthread // workers)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the OS tells it, else all)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def check_options(given: dict) -> None:
+    """The options a sweep was given (``Backend.check_options``), against this machine: ``workers`` at
+    most the cores this process may use (``usable_cores``), since each worker gets its share of the
+    cores, at least one. ``InputError`` naming the option."""
+    from skinjax.errors import InputError
+
+    cores = usable_cores()
+    if given.get("workers", 0) > cores:
+        raise InputError("workers", f"must be at most {cores}, the cores this process may use "
+                                    f"(got {given['workers']})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,19 +276,19 @@ def _run_workers(params: RolloutParams, cfg: SimConfig, opts: MujocoOptions, wor
     import pickle
     import shutil
 
-    from skinjax._c_worker import start_reaper
+    from skinjax._reaper import start_reaper
     from skinjax.errors import InputError
     from skinjax.files import scratch_dir
 
     B = int(np.asarray(params.policy_id).shape[0])
-    order = longest_first(params.task.v_max_m_s, B)
+    order = scheduler.longest_first(params.task.v_max_m_s, B)
     shards = [np.sort(order[w::workers]) for w in range(workers)]
     per_slots, each = worker_share(opts.slots, nthread, workers)
     share = MujocoOptions(nthread=each, slots=per_slots, groups=opts.groups, workers=1, stepping=opts.stepping,
                           coarse_substeps=opts.coarse_substeps)
     reader, env = _ProgressReader(workers, opts.progress), _worker_env()
     # named by its owner (``files.scratch_dir``): removed here on every exit, by its reaper when this
-    # process is killed outright (``_c_worker.start_reaper``), and, as a last resort, by the next
+    # process is killed outright (``_reaper.start_reaper``), and, as a last resort, by the next
     # call's sweep of those whose owner is gone
     tmp = scratch_dir("skinjax-workers")
     reaper = start_reaper(tmp)
@@ -602,7 +622,7 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MujocoOptions
     G = 1 if watched else min(opts.groups or default_groups(S, nthread), S)
     eng = _Engine(params, cfg, opts.stepping, opts.coarse_substeps)
     # rows in the order slots take them; with a slot per row (traces too: slot = row) in row order
-    queue = scheduler.HostQueue(longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B), B,
+    queue = scheduler.HostQueue(scheduler.longest_first(params.task.v_max_m_s, B) if S < B else np.arange(B), B,
                                 eng.record(), opts.progress)
     trace = _Trace() if opts.trace else None
     observers = [f for f in (trace and trace.add, opts.on_tick) if f is not None]

@@ -12,7 +12,7 @@ import numpy as np
 
 from skinjax import defaults as D
 from skinjax.errors import InputError
-from skinjax.model import build, robots
+from skinjax.model import build, robots, tasks
 from skinjax.model.build import MASS_SETS_KG
 from skinjax.model.robots import ROBOTS, RobotDescription
 
@@ -172,7 +172,7 @@ def _model_xml(mass_set: str | None, r: RobotDescription) -> tuple[str, str]:
     if mass_set not in r.mass_sets:
         raise InputError("mass_set", f"unknown {mass_set!r}; choose one of {sorted(r.mass_sets)}")
     if r.mjcf_path is not None and mass_set == r.mass_sets[0]:
-        return mass_set, r.mjcf_path.read_text()
+        return mass_set, tasks.read_text(r.mjcf_path)  # once per version of the file
     return mass_set, (_compiled_xml(mass_set, r.key) if ROBOTS.get(r.key) is r else r.mjcf(mass_set))
 
 

@@ -239,10 +239,10 @@ def from_mapping(d: Mapping) -> RobotDescription:
     if not path.is_file():
         _fail("mjcf", f"no MJCF file at {str(path)!r}")
     try:  # read now, so a binary or unreadable file is refused here rather than when it compiles
-        path.read_text()
+        tasks.read_text(path)  # once per version of the file: the compile reads the same text
     except (OSError, UnicodeDecodeError) as e:
         _fail("mjcf", f"cannot read {str(path)!r} as MJCF text ({getattr(e, 'strerror', None) or type(e).__name__})")
-    kw["mjcf"] = lambda mass_set, path=path: path.read_text()
+    kw["mjcf"] = lambda mass_set, path=path: tasks.read_text(path)
     kw["mjcf_path"] = path
     pads = []
     if not isinstance(d.get("pads", ()), (list, tuple)):
@@ -273,11 +273,10 @@ def from_mapping(d: Mapping) -> RobotDescription:
 
 
 def load_file(path: str | pathlib.Path) -> RobotDescription:
-    """A description from a TOML file (``from_mapping``; its ``mjcf`` relative to the file)."""
-    from skinjax._toml import load_path  # the one TOML reader (Python 3.10: tomli)
-
+    """A description from a TOML file (``from_mapping``; its ``mjcf`` relative to the file), read once
+    per version of the file (``tasks.load_toml``)."""
     path = pathlib.Path(path)
-    data = load_path(path, "robot")
+    data = tasks.load_toml(path, "robot")
     return from_mapping({**data, "base_dir": str(path.parent)})
 
 
@@ -356,9 +355,7 @@ def file_stamp(path: str | pathlib.Path) -> tuple[int, ...]:
     mtime = lambda p: p.stat().st_mtime_ns if p.is_file() else -1
     stamps = [mtime(path)]
     try:
-        from skinjax._toml import load_path
-
-        data = load_path(path, "robot")
+        data = tasks.load_toml(path, "robot")  # read once per version of the file, as ``load_file`` reads it
     except InputError:
         return tuple(stamps)
     for key in ("mjcf", "task"):

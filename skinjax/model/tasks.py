@@ -35,6 +35,53 @@ TASKS_DIR = pathlib.Path(__file__).with_name("tasks")
 SEGMENT_KEYS = {"name", "move_m", "to_m", "speed", "dwell_s", "contacts"}
 
 
+def file_key(path: str | pathlib.Path) -> tuple[str, int, int]:
+    """A file's version: (resolved path, mtime_ns, size); ``OSError`` where it cannot be stat'ed."""
+    p = pathlib.Path(path).resolve()
+    st = p.stat()
+    return str(p), st.st_mtime_ns, st.st_size
+
+
+_READ: dict[tuple, object] = {}  # (kind, file_key) -> the file's text or parsed TOML, one version each
+_READ_MAX = 64
+
+
+def _cached(kind: str, path: pathlib.Path, read):
+    """``read(path)`` once per version of the file (``file_key``); read again once it changes. A
+    file that cannot be stat'ed is read (its error is ``read``'s)."""
+    try:
+        key = (kind, file_key(path))
+    except OSError:
+        return read(path)
+    if key not in _READ:
+        value = read(path)
+        try:
+            same = key[1] == file_key(path)  # not changed while it was read: else not kept
+        except OSError:
+            same = False
+        if not same:
+            return value
+        while len(_READ) >= _READ_MAX:
+            _READ.pop(next(iter(_READ)))
+        _READ[key] = value
+    return _READ[key]
+
+
+def read_text(path: str | pathlib.Path) -> str:
+    """A text file (a robot's MJCF), read once per version of it (``file_key``)."""
+    return _cached("text", pathlib.Path(path), lambda p: p.read_text())
+
+
+def load_toml(path: str | pathlib.Path, field: str) -> dict:
+    """A TOML file parsed (``_toml.load_path``: its errors named ``field``), read once per version
+    of it (``file_key``); each caller gets its own copy."""
+    import copy
+
+    from skinjax._toml import load_path
+
+    return copy.deepcopy(_cached("toml", pathlib.Path(path), lambda p: load_path(p, field)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Segment:
     """One straight TCP line.
@@ -165,10 +212,8 @@ def from_mapping(d: Mapping, field: str = "task") -> Task:
 
 
 def load_file(path: str | pathlib.Path, field: str = "task") -> Task:
-    """A task from a TOML file (``from_mapping``)."""
-    from skinjax._toml import load_path
-
-    return from_mapping(load_path(path, field), field)
+    """A task from a TOML file (``from_mapping``), read once per version of the file (``load_toml``)."""
+    return from_mapping(load_toml(path, field), field)
 
 
 def get(task: str | pathlib.Path | Task) -> Task:

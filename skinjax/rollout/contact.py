@@ -30,9 +30,9 @@ def init() -> ContactState:
     return ContactState(had_contact=no, ended=no, end_t_s=nan, first_t_s=nan, pad=jnp.asarray(-1, jnp.int32))
 
 
-def update(cs: ContactState, inp: Inputs, params: None, sys: System) -> tuple[ContactState, Events]:
+def update(cs: ContactState, inp: Inputs, params: None, system: System) -> tuple[ContactState, Events]:
     sens = inp.sensors
-    in_contact = inp.live & (sens.contact_force_max_n > sys.cfg.contact_threshold_n)
+    in_contact = inp.live & (sens.contact_force_max_n > system.cfg.contact_threshold_n)
     new = in_contact & ~cs.had_contact
     had = cs.had_contact | new
     ends_now = had & ~in_contact & ~cs.ended

@@ -7,18 +7,26 @@ that saturates a pad (``pressure_range_n``). Thresholds are fractions of the ran
 Skin model ``distance`` (``SkinParams.model``, docs/method.md §4.6): the authors' simulated skin,
 a pressure from the pad-to-obstacle distance read by their z-score detector. Both models run on
 every tick; the parameter picks whose firing the rollout sees.
+
+A robot without a skin detects by its external joint torques instead (``update_joint_torque``,
+docs/method.md §15.3); ``SENSINGS`` holds both ``Sensing``s, and the System's (``System.sensing``,
+from the robot description) is the one ``rollout.step`` runs.
 """
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from skinjax import defaults as D
+from skinjax.kinematics import Kinematics
+from skinjax.model.robots import SENSING
 from skinjax.rollout import joint_torque
-from skinjax.rollout.types import DetectionState, SkinModel, SkinParams, ZScoreState
+from skinjax.rollout.common import crossed
+from skinjax.rollout.types import DetectionState, SkinModel, SkinParams, TickSensors, ZScoreState
 
 if TYPE_CHECKING:
     from skinjax.system import System
@@ -144,9 +152,9 @@ def init(n_pads: int) -> DetectionState:
                           zscore=zscore_warm(n_pads))
 
 
-def update(ds: DetectionState, inp: Inputs, params: SkinParams, sys: System) -> tuple[DetectionState, Events]:
+def update(ds: DetectionState, inp: Inputs, params: SkinParams, system: System) -> tuple[DetectionState, Events]:
     comp = compression_fraction(inp.pad_force_n, params.pressure_range_n)
-    pressure = pneumatic_lag(ds.pressure, comp, jnp.float32(sys.dt_s), params.pressure_tau_s)
+    pressure = pneumatic_lag(ds.pressure, comp, jnp.float32(system.dt_s), params.pressure_tau_s)
     key = jax.random.fold_in(jax.random.PRNGKey(params.seed), inp.tick)
     force_sample = readout(pressure, key, params.noise_std)
     k_dist = jax.random.fold_in(key, 1)
@@ -188,3 +196,51 @@ def update_joint_torque(ds: DetectionState, tau_ext_nm, sample_due, t_s, link_pa
         ds, firing=fire, n_detections=ds.n_detections + rising.astype(jnp.int32), detected=ds.detected | rising,
         first_t_s=jnp.where(rising & ~ds.detected, t_s, ds.first_t_s), torque=ts,
     ), Events(fire=fire, rising=rising, pad=pad.astype(jnp.int32))
+
+
+# ----------------------------------------------------------------------------- the sensing, chosen once
+class Tick(NamedTuple):
+    """What a sensing reads of one control tick (``Sensing.detect``)."""
+
+    kin: Kinematics  # at the tick's end
+    sensors: TickSensors  # reduced over the tick's substeps
+    levels: jax.Array  # (P,) current threshold levels
+    tick: jax.Array  # () index of this tick (seeds the noise)
+    t_prev_s: jax.Array  # () start of this tick
+    t_s: jax.Array  # () end of this tick
+
+
+def _init_skin(n_pads: int, n_joints: int) -> DetectionState:
+    return init(n_pads)
+
+
+def detect_skin(ds: DetectionState, inp: Tick, params: SkinParams, system: System) -> tuple[DetectionState, Events]:
+    """The pads (either skin model, ``update``), read at the skin's rate."""
+    kin, sens, meta = inp.kin, inp.sensors, system.meta
+    dist = pad_distance_m(kin.pad_pos, kin.pad_axis, jnp.asarray(meta.pad_half_length_m, jnp.float32),
+                          meta.pad_radius_m, sens.human_pos_m, meta.human_radius_m)
+    return update(ds, Inputs(sens.pad_force_max_n, inp.levels, inp.tick, inp.t_s,
+                             crossed(inp.t_prev_s, inp.t_s, system.cfg.skin_hz), dist), params, system)
+
+
+def detect_joint_torque(ds: DetectionState, inp: Tick, params: SkinParams,
+                        system: System) -> tuple[DetectionState, Events]:
+    """No skin: the external joint torques, polled at 30 Hz (``update_joint_torque``, §15.3)."""
+    return update_joint_torque(ds, inp.sensors.tau_ext_nm, crossed(inp.t_prev_s, inp.t_s, D.JOINT_TORQUE_RATE_HZ),
+                               inp.t_s, system.meta.link_pad)
+
+
+class Sensing(NamedTuple):
+    """How a robot detects contacts (``System.sensing``, from its description): the stage's state at
+    the start, ``init(n_pads, n_joints)``, and one tick's detection, ``detect(ds, Tick, SkinParams,
+    sys) -> (DetectionState, Events)``. ``rollout.step`` calls the System's, with no branch of its own."""
+
+    name: str
+    init: Callable[[int, int], DetectionState]
+    detect: Callable[..., tuple[DetectionState, Events]]
+
+
+SKIN = Sensing("skin", _init_skin, detect_skin)
+JOINT_TORQUE = Sensing("joint_torque", init_joint_torque, detect_joint_torque)
+SENSINGS = {s.name: s for s in (SKIN, JOINT_TORQUE)}  # by ``RobotDescription.sensing`` (robots.SENSING)
+assert set(SENSINGS) == set(SENSING), "a robot description's sensing without a detection stage"

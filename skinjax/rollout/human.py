@@ -131,10 +131,10 @@ def init() -> HumanState:
                       pose=jnp.zeros(7, jnp.float32))
 
 
-def update(hs: HumanState, inp: Inputs, params: HumanParams, sys: System) -> tuple[HumanState, None]:
-    cfg, meta = sys.cfg, sys.meta
+def update(hs: HumanState, inp: Inputs, params: HumanParams, system: System) -> tuple[HumanState, None]:
+    cfg, meta = system.cfg, system.meta
     # paper-compat: a fixed time after the phase began, as the authors' tester.py (docs/method.md §3)
-    due = (inp.phase_time_s >= params.trigger_delay_s - 1e-6) if sys.variant.trigger_by_delay else (
+    due = (inp.phase_time_s >= params.trigger_delay_s - 1e-6) if system.variant.trigger_by_delay else (
         inp.progress >= params.trigger_progress)
     want = ((params.phase >= 0) & (inp.phase == params.phase) & due
             & ~hs.spawned & (inp.mode == Mode.TASK) & ~inp.task_done)

@@ -59,7 +59,7 @@ def init(n_pads: int) -> MetricsState:
                         n_interruptions=jnp.asarray(0, jnp.int32), n_continued=jnp.asarray(0, jnp.int32))
 
 
-def update(ms: MetricsState, inp: Inputs, params: RolloutParams, sys: System) -> tuple[MetricsState, None]:
+def update(ms: MetricsState, inp: Inputs, params: RolloutParams, system: System) -> tuple[MetricsState, None]:
     cp, sens = inp.contact_pad, inp.sensors
     at_impact = lambda new, old: jnp.where(inp.new_contact, new, old)
     # both ISO estimates whatever the policy, so every run can be compared with the closed form

@@ -84,15 +84,15 @@ def next_mode(mode, fire, kind, return_over, stop_over=True, stop_decided=True):
            jnp.where((mode == Mode.AVOID_RETURN) & return_over, Mode.TASK, mode)))).astype(jnp.int32)
 
 
-def update(rs: ReactionState, inp: Inputs, params: ReactionParams, sys: System) -> tuple[ReactionState, None]:
-    cfg = sys.cfg
+def update(rs: ReactionState, inp: Inputs, params: ReactionParams, system: System) -> tuple[ReactionState, None]:
+    cfg = system.cfg
     dt = jnp.float32(cfg.dt_s)
     returned = jnp.max(jnp.abs(inp.q - rs.q_impact)) < D.RETURN_TOLERANCE_RAD
     # Back at the impact point along u. The rate limit often keeps a short AVOID_AWAY (it lasts
     # only while the skin fires) from reversing the arm: the pad is then still beyond p_impact, and
     # a return along +u would only drive it further away until the timeout (out to full reach).
     back = jnp.dot(inp.hit_pos_m - rs.p_impact, rs.u_avoid) >= 0.0
-    v = sys.variant
+    v = system.variant
     if v.avoid_from_detection:
         back = jnp.asarray(False)  # their return ends on the joint tolerance only
     timeout = rs.return_time_s > jnp.maximum(cfg.return_timeout_s, 2.0 * rs.away_time_s + 0.5)
@@ -144,14 +144,14 @@ def chain_twist_command(jacp, jacr, n_joints, v_lin_m_s):
     return jnp.linalg.solve(gram, jac.T @ twist)
 
 
-def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, sys: System, chain: Chain | None = None):
+def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, system: System, chain: Chain | None = None):
     """Joint-velocity command (n,) for the next tick, rate-limited from the previous one.
 
     ``chain``: the pad ``rs.pad``'s (``Chain``), read by paper-compat AVOID only."""
     s_avoid = jnp.maximum(jnp.nan_to_num(rs.speed_m_s), MIN_COMMAND_SPEED_M_S)
-    cfg = sys.cfg
-    lim = sys.robot.velocity_limit_rad_s  # the simulated robot's (§1, §14, §15)
-    if sys.variant.avoid_from_detection:
+    cfg = system.cfg
+    lim = system.robot.velocity_limit_rad_s  # the simulated robot's (§1, §14, §15)
+    if system.variant.avoid_from_detection:
         jacp, jacr, n, v_max = chain
         away = rrmc.limit_joint_speed(chain_twist_command(jacp, jacr, n, -rs.u_avoid * jnp.nan_to_num(rs.speed_m_s)),
                                       lim)
@@ -161,7 +161,8 @@ def command(rs: ReactionState, v_task_m_s, tcp_jac, hit_jacp, qd_prev, sys: Syst
         back = rrmc.rrmc_point(hit_jacp, 0.5 * s_avoid * rs.u_avoid, lim)
     qd = jnp.select(
         [rs.mode == Mode.TASK, rs.mode == Mode.STOPPED, rs.mode == Mode.AVOID_AWAY],
-        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim, sys.robot.tcp_orientation), jnp.zeros(tcp_jac.shape[-1], jnp.float32),
+        [rrmc.rrmc_tcp(tcp_jac, v_task_m_s, lim, system.robot.tcp_orientation),
+         jnp.zeros(tcp_jac.shape[-1], jnp.float32),
          away],
         back,
     )

@@ -91,8 +91,8 @@ class Events(NamedTuple):
     stalled: jax.Array  # () bool, no progress for STALL_TIME_S while doing the task
 
 
-def init(tcp_pos_m, sys: System) -> TaskState:
-    seg = sys.task_arrays
+def init(tcp_pos_m, system: System) -> TaskState:
+    seg = system.task_arrays
     tcp = jnp.asarray(tcp_pos_m, jnp.float32)
     target = segment_target(tcp, 0, seg)
     direction, length = segment_line(tcp, target, 0, seg)
@@ -101,15 +101,15 @@ def init(tcp_pos_m, sys: System) -> TaskState:
                      phase_time_s=jnp.asarray(0.0, jnp.float32), held_s=jnp.asarray(0.0, jnp.float32))
 
 
-def update(ts: TaskState, inp: Inputs, params: TaskParams, sys: System) -> tuple[TaskState, Events]:
+def update(ts: TaskState, inp: Inputs, params: TaskParams, system: System) -> tuple[TaskState, Events]:
     """Advance to the next phase when the current one has ended and its dwell is over (only while
     doing the task); flag a stall when the task has made no progress for a while (``STALL_TIME_S``).
 
     Paper-compat (docs/method.md §2): each target is the previous target plus the phase's offset,
     so all are absolute from the start pose as in the authors' main.py, and no cross-track term."""
-    cfg, seg = sys.cfg, sys.task_arrays
+    cfg, seg = system.cfg, system.task_arrays
     dt = jnp.float32(cfg.dt_s)
-    v = sys.variant
+    v = system.variant
     n_phases = len(seg["vec"])
     remaining = remaining_m(inp.tcp_pos_m, ts)
     at_end = (inp.mode == Mode.TASK) & (remaining < PHASE_END_M)

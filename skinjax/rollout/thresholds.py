@@ -19,9 +19,10 @@ class Inputs(NamedTuple):
     due: jax.Array  # () bool, a policy period starts in this tick
 
 
-def policy_for(params: RolloutParams, sys: System) -> policies.PolicyParams:
-    """The row's policy parameters with the System's estimation quirks (``Variant.policy_quirks``)."""
-    return dataclasses.replace(params.policy, paper_compat=sys.variant.policy_quirks)
+def policy_for(params: RolloutParams, system: System) -> policies.PolicyParams:
+    """The row's policy parameters with the System's estimation rules (``System.estimation``: the
+    default mode's, or paper-compat mode's quirks)."""
+    return dataclasses.replace(params.policy, estimation=system.estimation)
 
 
 def init(n_pads: int) -> ThresholdState:
@@ -30,10 +31,10 @@ def init(n_pads: int) -> ThresholdState:
 
 
 def update(ts: ThresholdState, inp: Inputs, params: RolloutParams,
-           sys: System) -> tuple[ThresholdState, policies.PolicyOutput]:
+           system: System) -> tuple[ThresholdState, policies.PolicyOutput]:
     """The held levels and estimates, and this tick's fresh estimates (what DECIDE judges by).
     DECIDE replaces the thresholds by its decision (docs/method.md §15.4): every pad at level 0."""
-    out = policies.evaluate(params.policy_id, inp.pads, policy_for(params, sys))
+    out = policies.evaluate(params.policy_id, inp.pads, policy_for(params, system))
     pick = lambda new, old: jnp.where(inp.due, new, old)
     levels = jnp.where(params.reaction.kind == Reaction.DECIDE, 0, pick(out.levels, ts.levels)).astype(jnp.int32)
     return ThresholdState(levels=levels, force_n=pick(out.force_n, ts.force_n),

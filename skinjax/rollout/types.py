@@ -128,7 +128,7 @@ class RolloutParams:
 
     Attributes:
       policy_id: () int index into ``policies.POLICIES``.
-      policy: the threshold policy's parameters (its ``paper_compat`` comes from ``SimConfig``).
+      policy: the threshold policy's parameters (its ``estimation`` comes from the ``System``).
       task, human, skin, reaction: the other stages' parameters.
     """
 

@@ -379,16 +379,17 @@ def analyse(out_dir, by: list[str] | None = None, x: str = "tasks_per_hour", y: 
 def write(r: dict) -> dict:
     """Write ``analyse``'s report into ``DIR/pareto``: ``summary.csv``, ``front.csv``, the figure,
     ``answer.csv`` and ``answer.md``, each atomically."""
+    from skinjax.files import atomic_write_text
     from skinjax.sweeps import runner
 
     dest = runner.check_writable(r["dir"], "DIR")
     x, y = r["x"], r["y"]
-    runner.atomic_write_text(r["summary"].to_csv(index=False), dest / "summary.csv")
-    runner.atomic_write_text(r["front"].sort_values(x).to_csv(index=False), dest / "front.csv")
+    atomic_write_text(r["summary"].to_csv(index=False), dest / "summary.csv")
+    atomic_write_text(r["front"].sort_values(x).to_csv(index=False), dest / "front.csv")
     plot(r["summary"], r["fronts"], x, y, r["panel"], dest / f"front_{x}_{y}.png")
-    runner.atomic_write_text(r["answer"].to_csv(index=False), dest / "answer.csv")
-    runner.atomic_write_text(answer_markdown(r["run_dir"], r["answer"], r["rows_done"], x, y, r["progress"],
-                                             r["max_bound"]), dest / "answer.md")
+    atomic_write_text(r["answer"].to_csv(index=False), dest / "answer.csv")
+    atomic_write_text(answer_markdown(r["run_dir"], r["answer"], r["rows_done"], x, y, r["progress"],
+                                      r["max_bound"]), dest / "answer.md")
     return r
 
 

@@ -28,20 +28,17 @@ import time
 
 import pandas as pd
 
-from skinjax import backends, params as P, progress, rollout, system
+import skinjax.system
+from skinjax import backends, params as P, progress, rollout
 from skinjax.errors import InputError
-from skinjax.files import (  # noqa: F401 (the writers re-exported)
-    atomic_write,
-    atomic_write_bytes,
+from skinjax.files import (
     atomic_write_parquet,
-    atomic_write_text,
     check_dir,
     read_parquet,
     remove_stale_temps,
     verify_parquet,
 )
-
-# the writers live in skinjax.files (umask, atomic rename); sweeps and reports import them from here too
+from skinjax.system import System
 
 
 def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
@@ -56,7 +53,7 @@ def check_writable(out_dir: pathlib.Path, field: str = "--out") -> pathlib.Path:
 
 # modules that only read, report or serve rows: editing them does not change a row, so a run resumes
 # across such an edit; every other module of the package is part of ``code_digest``
-READERS = ("cli.py", "live.py", "serve.py", "realtime.py", "paper/figures.py", "paper/report.py",
+READERS = ("cli.py", "run.py", "serve.py", "realtime.py", "paper/figures.py", "paper/report.py",
            "paper/tables.py", "paper/reference.py", "paper/reference_study.py", "sweeps/pareto.py",
            "sweeps/optimize.py", "sweeps/setting.py")
 CODE_KEY = "skinjax_code_digest"  # a chunk's parquet metadata: the code that computed its rows
@@ -168,11 +165,6 @@ def chunk_paths(out_dir: pathlib.Path, n_rows: int, chunk_size: int) -> list[pat
     return [pathlib.Path(out_dir) / "chunks" / f"{c:05d}.parquet" for c in range(-(-n_rows // chunk_size))]
 
 
-def model_digest(sys: system.System) -> str:
-    """What a run simulates (``System.digest``): a resume on another model is refused."""
-    return sys.digest
-
-
 def _physics_options(options: dict | None, cfg: rollout.SimConfig, backend: str | None = None) -> dict:
     """The backend options that change a rollout's numbers (another physics), so a run's grid hash
     holds them, less the backend's defaults (``Backend.physics``): giving a default explicitly is the
@@ -181,34 +173,36 @@ def _physics_options(options: dict | None, cfg: rollout.SimConfig, backend: str 
 
 
 def run_hash(df: pd.DataFrame, cfg: rollout.SimConfig, chunk_size: int, options: dict | None,
-             sys: system.System | None = None, backend: str | None = None) -> str:
+             system: System | None = None, backend: str | None = None) -> str:
     """A run's hash (its grid's): the validated rows, the config, the chunk size, the model and the
     options that change the physics. Uniform stepping and the other defaults add nothing, so runs
     started before adaptive stepping became the default keep their hash (``sweep.resume_options``)."""
-    sys = sys or system.build(cfg)
+    system = system or skinjax.system.build(cfg)
     physics = _physics_options(options, cfg, backend)
-    return grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=model_digest(sys),
+    return grid_hash(df.assign(_cfg=repr(cfg.resolved()), _chunk=chunk_size, _model=system.digest,
                                **({"_options": repr(physics)} if physics else {})))  # none: the hash of before
 
 
 def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.SimConfig, chunk_size: int,
-            options: dict | None = None, backend: str | None = None) -> tuple[P.Validated, list[pathlib.Path]]:
+            options: dict | None = None, backend: str | None = None,
+            system: System | None = None) -> tuple[P.Validated, list[pathlib.Path]]:
     """Validate ``df`` (a ``params.Validated`` one, a spec's, is taken as it is), check ``out_dir``
     holds this run or none, write its grid; returns the frame as it will run with its params
     (``params.Validated``: its chunks run them, nothing is validated again) and the chunk paths.
     Nothing is simulated. ``options``: the backend options, of which those that change its physics
     (``Backend.physics``) are part of the run (a resume with others is refused); ``backend``
-    (default: this host's) is recorded, and a resume on the other one is refused."""
+    (default: this host's) is recorded, and a resume on the other one is refused. ``system``: the
+    ``System`` of ``cfg`` where the caller has it (a spec's), else built here."""
     backend = backends.get(backend).name
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise InputError("chunk_size", f"must be an integer >= 1 (got {chunk_size!r})")
     out_dir = check_writable(out_dir)
-    sys = system.build(cfg)  # the model, loaded once for the run
+    system = system or skinjax.system.build(cfg)  # the model, loaded once for the run
     # everything validated before any compile or simulation, once
-    v = df if isinstance(df, P.Validated) else P.validate(df, sys)
+    v = df if isinstance(df, P.Validated) else P.validate(df, system)
     df = v.frame
     # chunk files are indexed by chunk; the model's digest: a changed robot model is another run
-    h = run_hash(df, cfg, chunk_size, options, sys, backend)
+    h = run_hash(df, cfg, chunk_size, options, system, backend)
     grid_path = out_dir / "grid.parquet"
     if grid_path.exists():
         try:
@@ -238,7 +232,7 @@ def prepare(df: pd.DataFrame | P.Validated, out_dir: pathlib.Path, cfg: rollout.
             atomic_write_parquet(df.assign(grid_hash=h, chunk_size=chunk_size, backend=backend), grid_path,
                                  exclusive=True)
         except FileExistsError:  # the other's grid: checked as a resume's (its run must be this one)
-            return prepare(v, out_dir, cfg, chunk_size, options, backend)
+            return prepare(v, out_dir, cfg, chunk_size, options, backend, system)
     return v, paths
 
 

@@ -195,13 +195,13 @@ def load(path: str, field: str = "SETTING", need_claim: bool = True) -> Setting:
     sim = data.get("sim", {})
     if not isinstance(sim, dict) or any(k not in SETTING_SIM for k in sim):
         raise InputError("sim", f"only {', '.join(SETTING_SIM)} may be given")
-    from skinjax import system
+    import skinjax.system
     from skinjax.sweeps import spec
 
     # a robot or task file relative to the setting file, as a spec's are to the spec; the scenarios
     # are those of the setting's own robot and task, not the default's
     sim = spec.files_from(sim, pathlib.Path(path).resolve().parent)
-    known = system.build(spec.sim_config(sim, None)).scenarios
+    known = skinjax.system.build(spec.sim_config(sim, None)).scenarios
     bad = [s for s in scen if s not in known]
     if bad:
         raise InputError("claim.scenarios", f"unknown scenario {bad[0]!r} for this robot and task; "
@@ -240,12 +240,12 @@ def coverage(s: Setting, contacts: int, seed: int = VERIFY_SEED) -> pd.DataFrame
     """``contacts`` rows of the setting: every pad of each of its scenarios' robot parts in turn
     (``spawn_pad``; the first pad of every scenario, then the second, ...), head-on, each at trigger
     points spread evenly over (0.1, 0.9) of its phase, with fresh seeds (from ``seed``)."""
-    from skinjax import system
+    import skinjax.system
 
     if isinstance(contacts, bool) or not isinstance(contacts, int) or not 1 <= contacts <= 1_000_000:
         raise InputError("--contacts", f"must be an integer in [1, 1000000] (got {contacts!r})")
-    sys = system.build(rollout.SimConfig(**s.sim))
-    pads = {sc: len(sys.pads_of_part(sys.parse_scenario(sc)[1])) for sc in s.scenarios}
+    system = skinjax.system.build(rollout.SimConfig(**s.sim))
+    pads = {sc: len(system.pads_of_part(system.parse_scenario(sc)[1])) for sc in s.scenarios}
     if not all(pads.values()):
         raise InputError("claim.scenarios", f"{min(pads, key=pads.get)!r}: its robot part has no pad")
     # pad by pad across the scenarios, so that a few contacts already reach every scenario
@@ -268,7 +268,8 @@ def verify(path: str, contacts: int = 200, backend: str | None = None, seed: int
     """Re-simulate a setting file over a fresh coverage set. Returns (exit code, report): 0 if the
     95 % bound on P(over the limit) is at most the file's ``max_bound``, 1 if not. ``options``: the
     backend's (``runner.run_frame``), e.g. ``stepping``."""
-    from skinjax import backends, system
+    import skinjax.system
+    from skinjax import backends
     from skinjax.files import atomic_write_text, check_file
     from skinjax.sweeps import runner
 
@@ -279,7 +280,7 @@ def verify(path: str, contacts: int = 200, backend: str | None = None, seed: int
         options["stepping"] = backends.default_stepping(backend or backends.default_backend(), options)
     df = coverage(s, contacts, seed)
     cfg = rollout.SimConfig(**s.sim)
-    v = P.validate(df, system.build(cfg))
+    v = P.validate(df, skinjax.system.build(cfg))
     res = runner.run_frame(v.frame, cfg, backend=backend, progress=progress, params=v.params, options=options)
     res = res.assign(_all="setting")
     summ = pareto.productivity_safety(res, ["_all"]).iloc[0]

@@ -44,7 +44,7 @@ import pathlib
 import numpy as np
 import pandas as pd
 
-from skinjax import _toml, params as P
+from skinjax import _toml, params as P, system as _system
 from skinjax.errors import InputError
 from skinjax.rollout import SimConfig
 from skinjax.rollout.types import RolloutParams
@@ -93,9 +93,14 @@ class Spec:
         return text_hash(self.text)
 
     @property
+    def system(self) -> _system.System:
+        """The ``System`` it simulates: its plan's, built once (``parse_plan``)."""
+        return self.plan.system if self.plan is not None else _system.build(self.cfg)
+
+    @property
     def validated(self) -> P.Validated:
         """The frame and its params, for ``runner.prepare`` (nothing checked again)."""
-        return P.Validated(self.frame, self.params) if self.params is not None else P.validate(self.frame, self.cfg)
+        return P.Validated(self.frame, self.params) if self.params is not None else P.validate(self.frame, self.system)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,18 +262,18 @@ class Plan:
     columns: dict = dataclasses.field(repr=False, compare=False, default=None)
     each_pad: bool = False  # ``spawn_pad = "each"``: every row once per pad of its scenario's part
     coverage: tuple[str, ...] | None = None  # the [coverage] table's axes, the last (fastest); None: no table
+    # the System of ``cfg``, built once by ``parse_plan``: the plan's checks, estimates and run read it
+    system: _system.System = dataclasses.field(repr=False, compare=False, default=None)
 
     @property
     def scenarios(self) -> list[str]:
         """The scenarios the rows take, in axis order: the axis's, else the fixed or default one."""
-        return list(self.axes.get("scenario") or [self.fixed.get("scenario", P.default_scenario(self.cfg))])
+        return list(self.axes.get("scenario") or [self.fixed.get("scenario", P.default_scenario(self.system))])
 
     def pads_per_scenario(self) -> dict[str, int]:
         """With ``each_pad``: each scenario of the plan -> the pads of its robot part (``System``)."""
-        from skinjax import system
-
-        sys = system.of(self.cfg)
-        return {s: len(sys.pads_of_part(sys.parse_scenario(s)[1])) for s in dict.fromkeys(self.scenarios)}
+        system = self.system
+        return {s: len(system.pads_of_part(system.parse_scenario(s)[1])) for s in dict.fromkeys(self.scenarios)}
 
     @property
     def hash(self) -> str:
@@ -359,7 +364,8 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
         if table in doc and not isinstance(doc[table], dict):
             raise InputError(table, "must be a table ([name])")
     cfg = sim_config(doc.get("sim", {}), base_dir)
-    columns = P.columns(cfg)  # the scenario vocabulary is the simulated task's and robot's
+    system = _system.build(cfg)  # built once: every check, estimate and run of the plan reads this one
+    columns = P.columns(system)  # the scenario vocabulary is the simulated task's and robot's
     axes, fixed, cov = doc.get("axes", {}), doc.get("fixed", {}), doc.get("coverage", {})
     _check_coverage(cov, axes, fixed)
     for field in list(axes) + list(fixed):
@@ -395,7 +401,7 @@ def parse_plan(text: str, source: str = "spec", base_dir: pathlib.Path | None = 
         fixed_values[f] = _list_values(f, v, columns)[0]
     plan = Plan(name=name, cfg=cfg, chunk_size=chunk, text=text, reps=reps, axes=lists, sampled=sampled,
                 sample=sample, fixed=fixed_values, columns=columns, each_pad=each_pad,
-                coverage=tuple(cov_axes) if "coverage" in doc else None)
+                coverage=tuple(cov_axes) if "coverage" in doc else None, system=system)
     if each_pad:
         empty = [s for s, n in plan.pads_per_scenario().items() if n == 0]
         if empty:
@@ -469,7 +475,7 @@ def _frame(plan: Plan) -> pd.DataFrame:
 def _each_pad(df: pd.DataFrame, plan: Plan) -> pd.DataFrame:
     """Every row once per pad of its scenario's robot part (``spawn_pad`` 0..k-1, fastest)."""
     pads = plan.pads_per_scenario()
-    scen = df["scenario"] if "scenario" in df else pd.Series([P.default_scenario(plan.cfg)] * len(df))
+    scen = df["scenario"] if "scenario" in df else pd.Series([P.default_scenario(plan.system)] * len(df))
     counts = scen.map(pads).to_numpy(np.int64)
     start = np.cumsum(counts) - counts
     out = df.take(np.repeat(np.arange(len(df)), counts)).reset_index(drop=True)
@@ -481,7 +487,7 @@ def build(plan: Plan) -> Spec:
     """The frame of a ``Plan`` (within ``MAX_ROWS``), validated once (``params.validate``: defaults
     and regions applied, every value checked against its column, the scenarios its task's)."""
     check_rows(plan)
-    v = P.validate(_frame(plan), plan.cfg)
+    v = P.validate(_frame(plan), plan.system)
     return Spec(name=plan.name, frame=v.frame, cfg=plan.cfg, chunk_size=plan.chunk_size, text=plan.text,
                 params=v.params, plan=plan)
 
@@ -528,10 +534,10 @@ def check(plan: Plan) -> str:
     """Validate a plan's values without building more than ``PROBE_ROWS`` rows (``--dry-run``):
     its whole frame when it has no more rows, else a probe (``_probe``). Returns what was checked."""
     if plan.n_rows <= PROBE_ROWS:
-        P.validate(_frame(plan), plan.cfg)
+        P.validate(_frame(plan), plan.system)
         return "every row checked"
     probe = _probe(plan)
-    P.validate(probe, plan.cfg)
+    P.validate(probe, plan.system)
     return (f"every axis value checked in {len(probe)} probe rows"
             f"{' (the first design points)' if plan.sample else ''}; every row is checked when it runs")
 

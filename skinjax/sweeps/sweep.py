@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pandas as pd
 
+from skinjax import files
 from skinjax.errors import InputError
 from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
@@ -43,9 +44,7 @@ def slow_rows_note(plan: S.Plan) -> str | None:
     OVERHEAD_S`` > ``max_time_s``): those rows end timed out, counted at the limit, which understates
     their task time. bench/stalls.py found every time-out of bench/sweep.py's first 768 C rows to be
     one (v_max 0.10-0.11 m/s, still on the task's last line at 20 s)."""
-    from skinjax import system
-
-    limit, length_m = plan.cfg.max_time_s, system.build(plan.cfg).task_length_m
+    limit, length_m = plan.cfg.max_time_s, plan.system.task_length_m
     share = plan.mean("v_max_m_s", lambda v: (length_m / v + OVERHEAD_S > limit).astype(float))
     if share <= 0:
         return None
@@ -61,21 +60,11 @@ def estimate_s(plan: S.Plan | Spec, backend: str, options: dict | None = None) -
     from skinjax import backends
 
     plan = plan.plan if isinstance(plan, Spec) else plan
-    from skinjax import system
-
     cfg = plan.cfg
-    length_m = system.build(cfg).task_length_m  # the task's own (``System.task_length_m``)
+    length_m = plan.system.task_length_m  # the task's own (``System.task_length_m``)
     task_s = plan.mean("v_max_m_s", lambda v: np.minimum(length_m / v + OVERHEAD_S, cfg.max_time_s))
     steps = task_s * plan.n_rows * cfg.control_hz * cfg.substeps
     return steps / backends.get(backend).rate(options or {})
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its affinity where the OS tells it, else all)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def machine_memory_bytes() -> int | None:
@@ -115,7 +104,7 @@ def _flag(option: str) -> str:
 
 def _options(backend: str, options: dict | None) -> dict:
     """The backend options given (None values dropped), each one the backend takes, checked before
-    anything is written."""
+    anything is written (its ``Options``, and its entry's ``check_options`` against this machine)."""
     from skinjax import backends
 
     given = {k: v for k, v in (options or {}).items() if v is not None}
@@ -124,14 +113,12 @@ def _options(backend: str, options: dict | None) -> dict:
             takes = [b for b in backends.names() if k in backends.options(b)]
             raise InputError(_flag(k), f"the {backend} backend does not take it "
                              f"({' and '.join(takes) or 'no backend'} does)")
+    entry = backends.get(backend)
     try:
-        backends.get(backend).Options(**given)
+        entry.Options(**given)
+        entry.check_options(given)
     except InputError as e:  # named by the flag the user typed
         raise InputError(_flag(e.field) if e.field in given else e.field, e.reason) from None
-    cores = usable_cores()
-    if given.get("workers", 0) > cores:  # each worker gets its share of the cores: at least one
-        raise InputError("--workers", f"must be at most {cores}, the cores this process may use "
-                                      f"(got {given['workers']})")
     return given
 
 
@@ -146,9 +133,9 @@ def resume_options(out_dir: pathlib.Path, sp: Spec, backend: str, chunk: int, op
     default = backends.default_stepping(backend, opts)
     was = runner._grid_value(out_dir, "grid_hash") if (out_dir / "grid.parquet").exists() else None
     if was is not None and runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": default},
-                                           backend=backend) != was:
+                                           sp.system, backend=backend) != was:
         other = "uniform" if default == "adaptive" else "adaptive"
-        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}, backend=backend) == was:
+        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}, sp.system, backend=backend) == was:
             print(f"{out_dir}: resuming with --stepping {other}, the stepping this run began with")
             return {**opts, "stepping": other}
     return {**opts, "stepping": default}
@@ -244,8 +231,8 @@ def _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, ch
     _check_dir(out_dir, sp)
     # another run there, another backend's, or a damaged or foreign chunk is refused before anything
     # is written (spec, provenance, grid)
-    prepared = runner.prepare(sp.validated, out_dir, sp.cfg, chunk, opts, b)  # validated by the spec
-    runner.atomic_write_text(sp.text, out_dir / "spec.toml")
+    prepared = runner.prepare(sp.validated, out_dir, sp.cfg, chunk, opts, b, sp.system)  # validated by the spec
+    files.atomic_write_text(sp.text, out_dir / "spec.toml")
     tag = "" if n == 1 else f"-shard{i}of{n}"
     command = " ".join(["skinjax sweep", str(spec_path)] + (["--out", str(out)] if out else [])
                        + (["--backend", b] if backend else []) + (["--shard", shard] if shard else [])
@@ -256,17 +243,17 @@ def _run_locked(spec_path, out, backend, shard, ray, plan, sp, b, opts, i, n, ch
     chunks = _chunk_splits(prov_path)  # where each chunk's time went, earlier invocations' too
     prov = S.provenance(sp, b) | {"shard": f"{i}/{n}", "chunk_size": chunk, "backend_options": opts,
                                   "command": command, "git_revision": runner.git_revision(), "chunks": chunks}
-    runner.atomic_write_text(S.dumps(prov), prov_path)
+    files.atomic_write_text(S.dumps(prov), prov_path)
     t0 = time.perf_counter()
 
     def record_wall(done: bool) -> None:  # wall_s: all invocations; wall_s_parts: each one's own
         mine = round(time.perf_counter() - t0, 1)
         prov.update(wall_s=round(sum(parts) + mine, 1), wall_s_parts=[*parts, mine], interrupted=not done)
-        runner.atomic_write_text(S.dumps(prov), prov_path)
+        files.atomic_write_text(S.dumps(prov), prov_path)
 
     def record_chunk(split: dict) -> None:  # as each chunk is written (runner.chunk_timing)
         chunks.append({"invocation": len(parts), **split})
-        runner.atomic_write_text(S.dumps(prov), prov_path)
+        files.atomic_write_text(S.dumps(prov), prov_path)
 
     try:
         if ray is not None:
@@ -291,7 +278,7 @@ def finish(out_dir: pathlib.Path) -> bool:
     if done < total:
         print(f"{done}/{total} chunks done in {out_dir}; run the other shards, then `skinjax pareto {out_dir}`")
         return False
-    runner.atomic_write_parquet(rows, out_dir / "rollouts.parquet")
+    files.atomic_write_parquet(rows, out_dir / "rollouts.parquet")
     flagged = int(rows["nonfinite"].astype(bool).sum())
     print(f"wrote {len(rows)} rollouts to {out_dir / 'rollouts.parquet'}"
           + (f" ({flagged} non-finite, flagged)" if flagged else ""))
