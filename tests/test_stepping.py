@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from skinjax import backends, params as P, rollout
+from skinjax import backends, params as P, rollout, system
 from skinjax.backends import common, mujoco_c
 from skinjax.errors import InputError
 from skinjax.policies import POLICIES
@@ -216,15 +216,16 @@ def test_mjx_a_contact_free_slot_with_its_body_part_near_the_arm_is_an_error(mon
     from skinjax.backends import mjx
 
     real = mjx._adaptive_fns
-    meta = mjx.system.build(MJX_CFG).meta
+    meta = system.build(MJX_CFG).meta
     a = meta.human_qpos_adr
 
     def unparked(*args, **kw):
         mesh, start, chunk, bank = real(*args, **kw)
 
         def moved(carry, table, limit):
-            d_c = carry[3]
-            return chunk((*carry[:3], d_c.replace(qpos=d_c.qpos.at[:, a:a + 3].set(0.5)), *carry[4:]), table, limit)
+            free = carry.free
+            data = free.data.replace(qpos=free.data.qpos.at[:, a:a + 3].set(0.5))
+            return chunk(carry._replace(free=free._replace(data=data)), table, limit)
 
         return mesh, start, moved, bank
 

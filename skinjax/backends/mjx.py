@@ -7,13 +7,16 @@ import copy
 import dataclasses
 import functools
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from skinjax import contacts, defaults, kinematics, rollout, system
+import skinjax.system
+from skinjax import contacts, defaults, kinematics, rollout
 from skinjax._mjx import mjx as _mjx
 from skinjax.backends import scheduler
 from skinjax.backends.common import (
@@ -139,8 +142,8 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_subst
     (docs/method.md §12). ``coarse_substeps``: the contact-free phase's model and tick instead
     (``common.contact_free_model``, docs/method.md §12.1)."""
     mjx = _mjx()
-    sys = system.build(cfg)
-    m, meta = sys.model, sys.meta
+    system = skinjax.system.build(cfg)
+    m, meta = system.model, system.meta
     if solver:  # on a copy: the System's model is shared
         m = copy.copy(m)
         m.opt.iterations = solver[0] or m.opt.iterations
@@ -167,7 +170,7 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_subst
     def tick_one(mxi, d, cs, p, limit):
         d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits, coarse_substeps)
         kin = kin_of(mxi, d)
-        cs = rollout.step(cs, kin, sens, p, sys, limit)
+        cs = rollout.step(cs, kin, sens, p, system, limit)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
         return d.replace(qpos=qpos, qvel=qvel), cs, rollout.trace_row(cs, kin)
 
@@ -176,12 +179,167 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_subst
             d = mjx.make_data(m, impl="warp", naconmax=n_worlds * per_world, njmax=njmax)
         else:
             d = mjx.make_data(mxi)
-        q0 = jnp.asarray(sys.robot.start_pose_rad, jnp.float32)
+        q0 = jnp.asarray(system.robot.start_pose_rad, jnp.float32)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(q0))
         d = mjx.forward(mxi, d)
-        return d, rollout.init(kin_of(mxi, d), sys)
+        return d, rollout.init(kin_of(mxi, d), system)
 
     return mx, meta, tick_one, initial
+
+
+# -- the engines' carries (pytrees: jit carries them, shard_map splits their leading slot/row axis by
+# device; every shape below is one device's: S its slots, n its queue's rows)
+
+
+class Slots(NamedTuple):
+    """Some slots' physics and controller state, stepped together.
+
+    Attributes:
+        data: MJX ``Data``, each leaf (S, ...) (MJX-Warp's contact buffers: shared by the S worlds).
+        state: the slots' ``rollout.State``, each leaf (S, ...).
+    """
+
+    data: Any
+    state: rollout.State
+
+
+class Pool(NamedTuple):
+    """A fixed set of slots and the rows they run.
+
+    Attributes:
+        data: MJX ``Data``, each leaf (S, ...).
+        state: the slots' ``rollout.State``, each leaf (S, ...); a done slot is frozen.
+        slot_rows: (S,) int32, each slot's row (a position in the device's table), -1 an idle slot.
+    """
+
+    data: Any
+    state: rollout.State
+    slot_rows: jax.Array
+
+
+class RefillCarry(NamedTuple):
+    """What a uniform refill chunk hands the next (``_refill_fns``).
+
+    Attributes:
+        slots: the device's slots, all on one model at ``cfg.substeps`` per tick.
+        queue: the device's ``scheduler.Queue`` over its rows, with the records banked so far.
+    """
+
+    slots: Pool
+    queue: scheduler.Queue
+
+
+class AdaptiveStats(NamedTuple):
+    """The adaptive chunk's counts, slot-ticks each: () int32 per device in a chunk (the carry's
+    ``stats`` stacks them in this order), int64 summed on the host.
+
+    Attributes:
+        contact_slot_ticks: running slots on the contact pool (``stage_s["full_slot_ticks"]``).
+        free_slot_ticks: contact-free slots stepped (not held).
+        held_slot_ticks: contact-free slots held, frozen, for the contact pool.
+        present_slot_ticks: running contact-pool slots with the body part present.
+        unparked_slot_ticks: contact-free slots stepped with the body part not parked; must stay 0
+            (``ContactFreeStepError``).
+    """
+
+    contact_slot_ticks: Any
+    free_slot_ticks: Any
+    held_slot_ticks: Any
+    present_slot_ticks: Any
+    unparked_slot_ticks: Any
+
+
+class AdaptiveCarry(NamedTuple):
+    """What a phase-adaptive chunk hands the next (``_adaptive_fns``).
+
+    Attributes:
+        contact: the contact pool, ``n_contact`` slots on the full model at ``cfg.substeps`` per tick.
+        free: the contact-free pool, ``n_free`` slots on ``common.contact_free_model`` at
+            ``coarse_substeps`` per tick.
+        queue: the device's ``scheduler.Queue`` over its rows, with the records banked so far.
+        stats: (5,) int32, the last chunk's ``AdaptiveStats`` (each chunk starts them at 0).
+        contact_start, free_start: a refilled slot's start on each pool, leaves (1, ...): the start
+            pose at rest, the same for every row.
+    """
+
+    contact: Pool
+    free: Pool
+    queue: scheduler.Queue
+    stats: jax.Array
+    contact_start: Slots
+    free_start: Slots
+
+
+class Engine(NamedTuple):
+    """A slot engine's jitted functions over ``mesh`` (one device per table slice, ``ROWS``).
+
+    Attributes:
+        mesh: the devices, axis ``"d"``.
+        start: ``(table, n_rows) -> carry``: idle slots and an empty queue per device.
+        chunk: ``(carry, table, limit) -> (carry, counts)``: bank, refill and ``chunk_ticks`` ticks;
+            ``counts`` (n_dev * (1 + n_stats),) int32 (``ChunkCounts``). Donates the carry.
+        bank: ``carry -> carry`` with the done slots' records banked. Donates the carry.
+    """
+
+    mesh: Any
+    start: Callable
+    chunk: Callable
+    bank: Callable
+
+
+class ChunkCounts(NamedTuple):
+    """A chunk's counts as the host reads them, summed over the devices in int64 (a run's
+    slot-ticks outgrow int32).
+
+    Attributes:
+        finished: rollouts finished (banked, or done in a slot) on all devices.
+        stats: (n_stats,) int64, the engine's counts of this chunk (the adaptive engine's
+            ``AdaptiveStats`` in order; none for uniform refill).
+    """
+
+    finished: int
+    stats: np.ndarray
+
+    @classmethod
+    def of(cls, counts, n_dev: int) -> ChunkCounts:
+        out = np.asarray(counts).astype(np.int64).reshape(n_dev, -1).sum(axis=0)
+        return cls(int(out[0]), out[1:])
+
+
+ROWS = PartitionSpec("d")  # a leading axis split over the devices: slots, table rows, queue positions
+REPLICATED = PartitionSpec()
+
+
+def _chunk_counts(finished, stats=None):
+    """A chunk's counts beside its carry, per device (``ChunkCounts`` reads them): (1 + n_stats,) int32,
+    the finished count, then ``stats``."""
+    return finished.reshape(1) if stats is None else jnp.concatenate([finished.reshape(1), stats])
+
+
+def _gather(tree, idx):
+    return jax.tree_util.tree_map(lambda x: x[idx], tree)
+
+
+def _bank_pool(queue: scheduler.Queue, pool: Pool) -> tuple[scheduler.Queue, Pool]:
+    """``scheduler.bank`` for a pool: its done slots' records into the queue, those slots freed."""
+    queue, slot_rows = scheduler.bank(queue, pool.slot_rows, pool.state.done, rollout.record(pool.state), xp=jnp)
+    return queue, pool._replace(slot_rows=slot_rows)
+
+
+def _idle_frozen(slots: Slots, slot_rows) -> Slots:
+    """``slots`` with the idle ones (row -1) done: they stay frozen."""
+    return slots._replace(state=dataclasses.replace(slots.state, done=slots.state.done | (slot_rows < 0)))
+
+
+def _sharded(devices: tuple, start, chunk, bank) -> Engine:
+    """``start``, ``chunk`` and ``bank`` jitted over a mesh of ``devices``, each on its own rows. The
+    time limit is replicated: every device's slots run to the same one."""
+    mesh = Mesh(np.asarray(devices), ("d",))
+    smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                                                        check_vma=False)
+    return Engine(mesh, jax.jit(smap(start, (ROWS, ROWS), ROWS)),
+                  jax.jit(smap(chunk, (ROWS, ROWS, (REPLICATED, REPLICATED)), (ROWS, ROWS)), donate_argnums=0),
+                  jax.jit(smap(bank, (ROWS,), ROWS), donate_argnums=0))
 
 
 @functools.lru_cache(maxsize=16)
@@ -197,115 +355,76 @@ def _lockstep_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, trac
         d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=params.policy_id.shape[0]), in_axes=(axes,))(mxb)
         vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
 
-        def tick(c, _):
-            d, cs, row = vtick(mxb, c[0], c[1], params, limit)
-            return (d, cs), (row if trace else None)
+        def tick(slots: Slots, _):
+            d, cs, row = vtick(mxb, slots.data, slots.state, params, limit)
+            return Slots(d, cs), (row if trace else None)
 
         if trace:  # every tick is recorded, so the horizon is fixed (done rollouts stay frozen)
-            (_, cs), rows = jax.lax.scan(tick, (d0, cs0), None, length=cfg.n_ticks)
-            return cs, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rows)
+            end, rows = jax.lax.scan(tick, Slots(d0, cs0), None, length=cfg.n_ticks)
+            return end.state, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rows)
         n_chunks = -(-limit[0] // chunk_ticks)
 
         def chunk(carry):
-            d, cs, i = carry
-            (d, cs), _ = jax.lax.scan(tick, (d, cs), None, length=chunk_ticks)
-            return d, cs, i + 1
+            slots, i = carry
+            slots, _ = jax.lax.scan(tick, slots, None, length=chunk_ticks)
+            return slots, i + 1
 
         def more(carry):
-            return (carry[2] < n_chunks) & ~jnp.all(carry[1].done)
+            slots, i = carry
+            return (i < n_chunks) & ~jnp.all(slots.state.done)
 
-        _, cs, _ = jax.lax.while_loop(more, chunk, (d0, cs0, jnp.asarray(0)))
-        return cs, None
+        end, _ = jax.lax.while_loop(more, chunk, (Slots(d0, cs0), jnp.asarray(0)))
+        return end.state, None
 
     return run_batch
 
 
 @functools.lru_cache(maxsize=8)
 def _refill_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, n_slots: int, devices: tuple,
-                solver: tuple | None = None):
+                solver: tuple | None = None) -> Engine:
     """Slot refill, per device: ``n_slots`` slots run ``chunk_ticks`` ticks per call; at each call's
     start the ``scheduler`` banks the done slots' ``Record``s and refills the free slots from the
     device's queue; MJX resets the refilled slots and advances all of them. Each device owns a
     disjoint slice of the rows (its ``scheduler.Queue`` over its table), so nothing on the hot path
-    is collective; shapes never change, nothing recompiles."""
-    from jax.sharding import Mesh, PartitionSpec
-
+    is collective; shapes never change, nothing recompiles. The carry: ``RefillCarry``."""
     mx, meta, tick_one, initial = _stages(cfg, impl, solver)
-    mesh = Mesh(np.asarray(devices), ("d",))
-    D = PartitionSpec("d")
 
-    def start(table, n_rows):
+    def start(table, n_rows) -> RefillCarry:
         p = jax.tree_util.tree_map(lambda x: x[jnp.arange(n_slots) % x.shape[0]], table)
         mxb, axes = batched_model(mx, meta, p)
         d, cs = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
         cs = dataclasses.replace(cs, done=jnp.ones_like(cs.done))
         rows = table.policy_id.shape[0]  # the device's table is in its queue's order
-        q = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs), xp=jnp)
-        return d, cs, jnp.full(n_slots, -1, jnp.int32), q
+        queue = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs), xp=jnp)
+        return RefillCarry(Pool(d, cs, jnp.full(n_slots, -1, jnp.int32)), queue)
 
-    def bank(carry):
-        d, cs, slot_row, q = carry
-        q, slot_row = scheduler.bank(q, slot_row, cs.done, rollout.record(cs), xp=jnp)
-        return d, cs, slot_row, q
+    def bank(carry: RefillCarry) -> RefillCarry:
+        queue, slots = _bank_pool(carry.queue, carry.slots)
+        return RefillCarry(slots, queue)
 
-    def chunk(carry, table, limit):
-        d, cs, slot_row, q = bank(carry)
-        q, slot_row, take = scheduler.refill(q, slot_row, xp=jnp)
-        p = jax.tree_util.tree_map(lambda x: x[jnp.maximum(slot_row, 0)], table)
+    def chunk(carry: RefillCarry, table, limit):
+        carry = bank(carry)
+        queue, slot_rows, take = scheduler.refill(carry.queue, carry.slots.slot_rows, xp=jnp)
+        p = jax.tree_util.tree_map(lambda x: x[jnp.maximum(slot_rows, 0)], table)
         mxb, axes = batched_model(mx, meta, p)
 
-        def reset(dc):
+        def reset(slots: Slots) -> Slots:
             d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
-            return _select_data(take, d0, dc[0]), _select(take, cs0, dc[1])
+            return Slots(_select_data(take, d0, slots.data), _select(take, cs0, slots.state))
 
-        d, cs = jax.lax.cond(jnp.any(take), reset, lambda dc: dc, (d, cs))
-        cs = dataclasses.replace(cs, done=cs.done | (slot_row < 0))  # idle slots stay frozen
+        slots = jax.lax.cond(jnp.any(take), reset, lambda slots: slots, Slots(carry.slots.data, carry.slots.state))
+        slots = _idle_frozen(slots, slot_rows)
         vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
-        (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], p, limit)[:2], None), (d, cs), None,
-                                  length=chunk_ticks)
-        return (d, cs, slot_row, q), scheduler.n_finished(q, slot_row, cs.done, xp=jnp).reshape(1)
 
-    smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
-                                                        check_vma=False)
-    # the time limit is replicated: every device's slots run to the same one
-    return (mesh, jax.jit(smap(start, (D, D), D)),
-            jax.jit(smap(chunk, (D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
-            jax.jit(smap(bank, (D,), D), donate_argnums=0))
+        def tick(slots: Slots, _):
+            d, cs, _row = vtick(mxb, slots.data, slots.state, p, limit)
+            return Slots(d, cs), None
 
+        slots, _ = jax.lax.scan(tick, slots, None, length=chunk_ticks)
+        return (RefillCarry(Pool(slots.data, slots.state, slot_rows), queue),
+                _chunk_counts(scheduler.n_finished(queue, slot_rows, slots.state.done, xp=jnp)))
 
-def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    local = jax.local_devices()
-    n_dev = opts.devices or len(local)
-    clock = Clock()
-    B = int(np.asarray(params.policy_id).shape[0])
-    order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev, opts.table_rows)
-    n_slots = int(min(opts.slots or DEFAULT_SLOTS, rows))
-    chunk_ticks = opts.chunk_ticks
-    key = cfg.without_time_limit()  # and the System's digest: an edited robot or task file is another model
-    mesh, start, chunk, bank = _refill_fns(key, system.build(key).digest, opts.impl, chunk_ticks, n_slots,
-                                           tuple(local[:n_dev]), opts.solver)
-    limit = rollout.time_limit(cfg)
-    put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
-    table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
-    guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * chunk_ticks)
-    unfinished = lambda carry: scheduler.unfinished(bank(carry)[3].banked, B, order)
-    clock.started()
-    pending = chunk(start(table, put(n_rows)), table, limit)
-    while True:  # one call queued behind the one we wait for: the devices never idle between chunks
-        queued = chunk(pending[0], table, limit)
-        done = int(np.asarray(pending[1]).sum())
-        if opts.progress is not None:
-            opts.progress(done)
-        if done >= B:
-            break
-        guard.update(done, chunk_ticks, lambda q=queued: unfinished(q[0]))
-        pending = queued
-    final = jax.block_until_ready(bank(queued[0]))
-    clock.stepped()
-    out = scheduler.in_row_order(final[3].out, B, order)
-    return Result(out, params, None, timing=clock.split())
+    return _sharded(devices, start, chunk, bank)
 
 
 # what a slot carries from one pool to the other (the rest of MJX's data is recomputed by the
@@ -326,177 +445,232 @@ def _present(cs):
     return cs.human.spawned & ~cs.human.removed
 
 
-def _gather(tree, idx):
-    return jax.tree_util.tree_map(lambda x: x[idx], tree)
-
-
-def migration_order(row_f, done_f, present_f, row_c, done_c, present_c):
+def migration_order(contact_rows, contact_done, contact_present, free_rows, free_done, free_present):
     """Where each slot of the two pools goes at a chunk boundary (docs/method.md §12.1): indices into
-    the contact pool's slots followed by the contact-free pool's, the first ``len(row_f)`` of the
-    result the new contact pool, the rest the new contact-free pool. The contact pool keeps its
+    the contact pool's slots followed by the contact-free pool's, the first ``len(contact_rows)`` of
+    the result the new contact pool, the rest the new contact-free pool. The contact pool keeps its
     rollouts whose body part is present, then takes the held ones (present in the contact-free
     pool), then keeps its other running rollouts, then empty slots; running rollouts without a body
     part fill the contact-free pool. A present rollout never lands in the contact-free pool unless
     the contact pool is full of present ones (it then stays held there)."""
-    run_f, run_c = (row_f >= 0) & ~done_f, (row_c >= 0) & ~done_c
-    key = jnp.concatenate([jnp.where(run_f & present_f, 0, jnp.where(run_f, 2, 3)),
-                           jnp.where(run_c & present_c, 1, jnp.where(run_c, 4, 3))])
+    run_contact, run_free = (contact_rows >= 0) & ~contact_done, (free_rows >= 0) & ~free_done
+    key = jnp.concatenate([jnp.where(run_contact & contact_present, 0, jnp.where(run_contact, 2, 3)),
+                           jnp.where(run_free & free_present, 1, jnp.where(run_free, 4, 3))])
     return jnp.argsort(key, stable=True)
 
 
+class _PoolModel(NamedTuple):
+    """A pool's rows' parameters and their batched model (``batched_model``)."""
+
+    params: RolloutParams
+    model: Any
+    axes: Any
+
+
+class _Ticking(NamedTuple):
+    """The adaptive chunk's scan carry: both pools' slots and this chunk's ``AdaptiveStats`` so far."""
+
+    contact: Slots
+    free: Slots
+    stats: jax.Array
+
+
 @functools.lru_cache(maxsize=8)
-def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_full: int, n_free: int, coarse_substeps: int,
-                  devices: tuple):
-    """Phase-adaptive slot refill (docs/method.md §12.1), per device: a contact pool of ``n_full``
+def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int, n_free: int, coarse_substeps: int,
+                  devices: tuple) -> Engine:
+    """Phase-adaptive slot refill (docs/method.md §12.1), per device: a contact pool of ``n_contact``
     slots on the full model at ``cfg.substeps`` and a contact-free pool of ``n_free`` on
     ``common.contact_free_model`` at ``coarse_substeps``, each a fixed shape in one compiled chunk.
     A contact-free slot whose controller spawns the body part holds, frozen, until the chunk ends;
     at each chunk's start both pools bank, the slots migrate (``migration_order``; qpos, qvel,
     warm start, ... and the controller state carried, the destination's own contact buffers kept)
-    and the free slots refill, contact-free pool first. Returns (mesh, start, chunk, bank)."""
-    from jax.sharding import Mesh, PartitionSpec
-
-    mx, meta, tick_f, initial_f = _stages(cfg, "jax")
-    mxc, _, tick_c, initial_c = _stages(cfg, "jax", coarse_substeps=coarse_substeps)
-    mesh = Mesh(np.asarray(devices), ("d",))
-    D = PartitionSpec("d")
+    and the free slots refill, contact-free pool first. The carry: ``AdaptiveCarry``."""
+    contact_mx, meta, contact_tick, contact_initial = _stages(cfg, "jax")
+    free_mx, _, free_tick, free_initial = _stages(cfg, "jax", coarse_substeps=coarse_substeps)
     human = slice(meta.human_qpos_adr, meta.human_qpos_adr + 3)
     park = jnp.asarray(PARK_QPOS[:3], jnp.float32)
 
-    def models(table, row_f, row_c):
-        p_f = _gather(table, jnp.maximum(row_f, 0))
-        p_c = _gather(table, jnp.maximum(row_c, 0))
-        return (p_f, *batched_model(mx, meta, p_f)), (p_c, *batched_model(mxc, meta, p_c))
+    def models(table, contact_rows, free_rows) -> tuple[_PoolModel, _PoolModel]:
+        contact_p = _gather(table, jnp.maximum(contact_rows, 0))
+        free_p = _gather(table, jnp.maximum(free_rows, 0))
+        return (_PoolModel(contact_p, *batched_model(contact_mx, meta, contact_p)),
+                _PoolModel(free_p, *batched_model(free_mx, meta, free_p)))
 
-    def fresh(init, mxb, axes, n):
-        return jax.vmap(functools.partial(init, n_worlds=n), in_axes=(axes,))(mxb)
+    def fresh(init, pm: _PoolModel, n) -> tuple:
+        return jax.vmap(functools.partial(init, n_worlds=n), in_axes=(pm.axes,))(pm.model)
 
-    def start(table, n_rows):
+    def start(table, n_rows) -> AdaptiveCarry:
         rows = table.policy_id.shape[0]
-        (_, mf, af), (_, mc, ac) = models(table, jnp.arange(n_full) % rows, jnp.arange(n_free) % rows)
-        d_f, cs_f = fresh(initial_f, mf, af, n_full)
-        d_c, cs_c = fresh(initial_c, mc, ac, n_free)
+        contact_pm, free_pm = models(table, jnp.arange(n_contact) % rows, jnp.arange(n_free) % rows)
+        contact = Slots(*fresh(contact_initial, contact_pm, n_contact))
+        free = Slots(*fresh(free_initial, free_pm, n_free))
         # a refilled slot starts from its pool's first slot's start: the start pose, at rest, the
         # same for every row (the body part's mass and spring enter at the first step, which
         # recomputes all but the state), so the chunk needs no forward pass of its own
         first = lambda t: _gather(t, jnp.zeros(1, jnp.int32))
-        start0 = (first(d_f), first(cs_f), first(d_c), first(cs_c))
-        cs_f = dataclasses.replace(cs_f, done=jnp.ones_like(cs_f.done))
-        cs_c = dataclasses.replace(cs_c, done=jnp.ones_like(cs_c.done))
-        q = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs_c), xp=jnp)
-        # stats: slot-ticks on the contact pool, stepped contact-free, held, with the body part
-        # present; and contact-free ticks stepped with the body part not parked (must stay 0)
-        return (d_f, cs_f, jnp.full(n_full, -1, jnp.int32), d_c, cs_c, jnp.full(n_free, -1, jnp.int32), q,
-                jnp.zeros(5, jnp.int32), start0)
+        contact_start = Slots(first(contact.data), first(contact.state))
+        free_start = Slots(first(free.data), first(free.state))
+        idle = lambda s: dataclasses.replace(s.state, done=jnp.ones_like(s.state.done))
+        contact, free = contact._replace(state=idle(contact)), free._replace(state=idle(free))
+        queue = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(free.state), xp=jnp)
+        return AdaptiveCarry(contact=Pool(contact.data, contact.state, jnp.full(n_contact, -1, jnp.int32)),
+                             free=Pool(free.data, free.state, jnp.full(n_free, -1, jnp.int32)), queue=queue,
+                             stats=jnp.zeros(len(AdaptiveStats._fields), jnp.int32),
+                             contact_start=contact_start, free_start=free_start)
 
-    def bank(carry):
-        d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0 = carry
-        q, row_f = scheduler.bank(q, row_f, cs_f.done, rollout.record(cs_f), xp=jnp)
-        q, row_c = scheduler.bank(q, row_c, cs_c.done, rollout.record(cs_c), xp=jnp)
-        return d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0
+    def bank(carry: AdaptiveCarry) -> AdaptiveCarry:
+        queue, contact = _bank_pool(carry.queue, carry.contact)
+        queue, free = _bank_pool(queue, carry.free)
+        return carry._replace(contact=contact, free=free, queue=queue)
 
-    def migrate(d_f, cs_f, row_f, d_c, cs_c, row_c):
-        order = migration_order(row_f, cs_f.done, _present(cs_f), row_c, cs_c.done, _present(cs_c))
-        to_f, to_c = order[:n_full], order[n_full:]
-        cs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), cs_f, cs_c)
-        rows = jnp.concatenate([row_f, row_c])
+    def migrate(contact: Pool, free: Pool) -> tuple[Pool, Pool]:
+        order = migration_order(contact.slot_rows, contact.state.done, _present(contact.state),
+                                free.slot_rows, free.state.done, _present(free.state))
+        to_contact, to_free = order[:n_contact], order[n_contact:]
+        cs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), contact.state, free.state)
+        rows = jnp.concatenate([contact.slot_rows, free.slot_rows])
         # only the rollouts' state moves: each slot keeps its own data (its pool's buffers), and the
         # next step's forward pass recomputes everything else from the state
-        state = {k: jnp.concatenate([getattr(d_f, k), getattr(d_c, k)]) for k in _CARRIED}
-        nd_f = d_f.replace(**{k: v[to_f] for k, v in state.items()})
-        nd_c = d_c.replace(**{k: v[to_c] for k, v in state.items()})
-        return nd_f, _gather(cs, to_f), rows[to_f], nd_c, _gather(cs, to_c), rows[to_c]
+        state = {k: jnp.concatenate([getattr(contact.data, k), getattr(free.data, k)]) for k in _CARRIED}
+        contact_data = contact.data.replace(**{k: v[to_contact] for k, v in state.items()})
+        free_data = free.data.replace(**{k: v[to_free] for k, v in state.items()})
+        return (Pool(contact_data, _gather(cs, to_contact), rows[to_contact]),
+                Pool(free_data, _gather(cs, to_free), rows[to_free]))
 
-    def chunk(carry, table, limit):
-        d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0 = bank(carry)
-        d_f, cs_f, row_f, d_c, cs_c, row_c = migrate(d_f, cs_f, row_f, d_c, cs_c, row_c)
-        q, row_c, take_c = scheduler.refill(q, row_c, xp=jnp)
-        q, row_f, take_f = scheduler.refill(q, row_f, xp=jnp)
-        (p_f, mf, af), (p_c, mc, ac) = models(table, row_f, row_c)
-        d0_f, cs0_f, d0_c, cs0_c = (jax.tree_util.tree_map(lambda x: x[0], t) for t in start0)
-        d_f, cs_f = _select_state(take_f, d0_f, d_f), _select(take_f, cs0_f, cs_f)  # the refilled slots' start
-        d_c, cs_c = _select_state(take_c, d0_c, d_c), _select(take_c, cs0_c, cs_c)
-        cs_f = dataclasses.replace(cs_f, done=cs_f.done | (row_f < 0))  # idle slots stay frozen
-        cs_c = dataclasses.replace(cs_c, done=cs_c.done | (row_c < 0))
-        vtick_f = jax.vmap(tick_f, in_axes=(af, 0, 0, 0, None))
-        vtick_c = jax.vmap(tick_c, in_axes=(ac, 0, 0, 0, None))
+    def chunk(carry: AdaptiveCarry, table, limit):
+        carry = bank(carry)
+        contact, free = migrate(carry.contact, carry.free)
+        queue, free_rows, free_take = scheduler.refill(carry.queue, free.slot_rows, xp=jnp)
+        queue, contact_rows, contact_take = scheduler.refill(queue, contact.slot_rows, xp=jnp)
+        contact_pm, free_pm = models(table, contact_rows, free_rows)
+        first = lambda t: jax.tree_util.tree_map(lambda x: x[0], t)
+        contact_start, free_start = first(carry.contact_start), first(carry.free_start)
+        # the refilled slots' start; idle slots stay frozen
+        contact = Slots(_select_state(contact_take, contact_start.data, contact.data),
+                        _select(contact_take, contact_start.state, contact.state))
+        free = Slots(_select_state(free_take, free_start.data, free.data),
+                     _select(free_take, free_start.state, free.state))
+        contact, free = _idle_frozen(contact, contact_rows), _idle_frozen(free, free_rows)
+        contact_vtick = jax.vmap(contact_tick, in_axes=(contact_pm.axes, 0, 0, 0, None))
+        free_vtick = jax.vmap(free_tick, in_axes=(free_pm.axes, 0, 0, 0, None))
 
-        def tick(c, _):
-            d_f, cs_f, d_c, cs_c, st = c
-            run_f = ~cs_f.done
-            nd_f, ncs_f, _ = vtick_f(mf, d_f, cs_f, p_f, limit)
-            hold = _present(cs_c) & ~cs_c.done  # spawned in this chunk: waits for the contact pool
-            stepping = ~cs_c.done & ~hold
-            unparked = stepping & ~jnp.all(d_c.qpos[:, human] == park, axis=-1)
-            nd_c, ncs_c, _ = vtick_c(mc, d_c, cs_c, p_c, limit)
-            d_c, cs_c = _select_state(~hold, nd_c, d_c), _select(~hold, ncs_c, cs_c)
+        def tick(c: _Ticking, _):
+            contact, free = c.contact, c.free
+            run_contact = ~contact.state.done
+            stepped_contact = Slots(*contact_vtick(contact_pm.model, contact.data, contact.state, contact_pm.params,
+                                                   limit)[:2])
+            hold = _present(free.state) & ~free.state.done  # spawned in this chunk: waits for the contact pool
+            stepping = ~free.state.done & ~hold
+            unparked = stepping & ~jnp.all(free.data.qpos[:, human] == park, axis=-1)
+            stepped_free = Slots(*free_vtick(free_pm.model, free.data, free.state, free_pm.params, limit)[:2])
+            free = Slots(_select_state(~hold, stepped_free.data, free.data),
+                         _select(~hold, stepped_free.state, free.state))
             n = lambda x: x.sum(dtype=jnp.int32)
-            st = st + jnp.stack([n(run_f), n(stepping), n(hold), n(run_f & _present(cs_f)), n(unparked)])
-            return (nd_f, ncs_f, d_c, cs_c, st), None
+            stats = c.stats + jnp.stack(AdaptiveStats(
+                contact_slot_ticks=n(run_contact), free_slot_ticks=n(stepping), held_slot_ticks=n(hold),
+                present_slot_ticks=n(run_contact & _present(contact.state)), unparked_slot_ticks=n(unparked)))
+            return _Ticking(stepped_contact, free, stats), None
 
         # this chunk's counts only (the host sums them in int64: a run's slot-ticks outgrow int32)
-        st = jnp.zeros_like(st)
-        (d_f, cs_f, d_c, cs_c, st), _ = jax.lax.scan(tick, (d_f, cs_f, d_c, cs_c, st), None, length=chunk_ticks)
-        done = scheduler.n_finished(q, row_f, cs_f.done, xp=jnp) + scheduler.finished(row_c, cs_c.done).sum(
-            dtype=jnp.int32)
+        end, _ = jax.lax.scan(tick, _Ticking(contact, free, jnp.zeros_like(carry.stats)), None, length=chunk_ticks)
+        contact = Pool(end.contact.data, end.contact.state, contact_rows)
+        free = Pool(end.free.data, end.free.state, free_rows)
+        finished = scheduler.n_finished(queue, contact_rows, contact.state.done, xp=jnp) + scheduler.finished(
+            free_rows, free.state.done).sum(dtype=jnp.int32)
         # the finished count and the stats apart from the carry, which the next call takes over
-        return (d_f, cs_f, row_f, d_c, cs_c, row_c, q, st, start0), jnp.concatenate([done.reshape(1), st])
+        return (AdaptiveCarry(contact, free, queue, end.stats, carry.contact_start, carry.free_start),
+                _chunk_counts(finished, end.stats))
 
-    smap = lambda f, in_specs, out_specs: jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
-                                                        check_vma=False)
-    return (mesh, jax.jit(smap(start, (D, D), D)),
-            jax.jit(smap(chunk, (D, D, (PartitionSpec(), PartitionSpec())), (D, D)), donate_argnums=0),
-            jax.jit(smap(bank, (D,), D), donate_argnums=0))
+    return _sharded(devices, start, chunk, bank)
 
 
 def pool_sizes(slots: int, contact_slots: int | None) -> tuple[int, int]:
     """(contact pool, contact-free pool) per device from the slots per device: the contact pool
     ``contact_slots`` or ``slots * defaults.CONTACT_POOL_SHARE`` (at least 1), the rest contact-free
     (at least 1)."""
-    n_full = contact_slots or max(1, int(np.ceil(slots * defaults.CONTACT_POOL_SHARE)))
-    n_full = min(n_full, max(slots - 1, 1))
-    return n_full, max(slots - n_full, 1)
+    n_contact = contact_slots or max(1, int(np.ceil(slots * defaults.CONTACT_POOL_SHARE)))
+    n_contact = min(n_contact, max(slots - 1, 1))
+    return n_contact, max(slots - n_contact, 1)
 
 
-def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
-    from jax.sharding import NamedSharding, PartitionSpec
+# -- the host side: one loop drives either engine
 
+
+@dataclasses.dataclass
+class _AdaptiveTally:
+    """The adaptive engine's counts on the host: summed over the chunks, checked after each."""
+
+    n_contact: int
+    n_free: int
+    total: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(len(AdaptiveStats._fields), np.int64))
+
+    def add(self, stats: np.ndarray) -> None:
+        self.total += stats
+        unparked = int(AdaptiveStats(*stats).unparked_slot_ticks)
+        if unparked:  # checked inside the chunk on every tick
+            raise ContactFreeStepError(f"{unparked} contact-free slot-ticks stepped with the body part not parked")
+
+    def stage_s(self) -> dict[str, int]:
+        s = AdaptiveStats(*(int(x) for x in self.total))
+        return {"full_slot_ticks": s.contact_slot_ticks, "free_slot_ticks": s.free_slot_ticks,
+                "held_slot_ticks": s.held_slot_ticks, "present_slot_ticks": s.present_slot_ticks,
+                "contact_slots": self.n_contact, "free_slots": self.n_free}
+
+
+def _run_slots(params: RolloutParams, cfg: SimConfig, opts: MjxOptions,
+               engine_of: Callable[[SimConfig, int, tuple], tuple[Engine, _AdaptiveTally | None]]) -> Result:
+    """The host loop of a slot engine: the devices' queues and table, one chunk queued behind the one
+    waited for (the devices never idle between chunks) until every row is banked, then the records in
+    row order. ``engine_of(key, slots, devices)``: the engine for the config without its time limit,
+    ``slots`` per device, and its tally of the chunks' stats (None: it has none)."""
     local = jax.local_devices()
     n_dev = opts.devices or len(local)
     clock = Clock()
     B = int(np.asarray(params.policy_id).shape[0])
     order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev, opts.table_rows)
-    n_full, n_free = pool_sizes(int(min(opts.slots or DEFAULT_SLOTS, rows)), opts.contact_slots)
-    key = cfg.without_time_limit()
-    mesh, start, chunk, bank = _adaptive_fns(key, system.build(key).digest, opts.chunk_ticks, n_full, n_free,
-                                             opts.coarse_substeps or defaults.COARSE_SUBSTEPS, tuple(local[:n_dev]))
+    key = cfg.without_time_limit()  # and the System's digest: an edited robot or task file is another model
+    (mesh, start, chunk, bank), tally = engine_of(key, int(min(opts.slots or DEFAULT_SLOTS, rows)),
+                                                  tuple(local[:n_dev]))
     limit = rollout.time_limit(cfg)
-    put = lambda x: jax.device_put(x, NamedSharding(mesh, PartitionSpec("d")))
+    put = lambda x: jax.device_put(x, NamedSharding(mesh, ROWS))
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * opts.chunk_ticks)
-    unfinished = lambda carry: scheduler.unfinished(bank(carry)[6].banked, B, order)
+    unfinished = lambda carry: scheduler.unfinished(bank(carry).queue.banked, B, order)
     clock.started()
-    pending = chunk(start(table, put(n_rows)), table, limit)
-    st = np.zeros(5, np.int64)
-    while True:  # one call queued behind the one we wait for, as ``_run_refill``
-        queued = chunk(pending[0], table, limit)
-        out = np.asarray(pending[1]).astype(np.int64).reshape(n_dev, -1).sum(axis=0)
-        done = int(out[0])
-        st += out[1:]
-        if out[5]:  # checked inside the chunk on every tick
-            raise ContactFreeStepError(f"{int(out[5])} contact-free slot-ticks stepped with the body part not parked")
+    carry, counts = chunk(start(table, put(n_rows)), table, limit)
+    while True:  # one call queued behind the one we wait for: the devices never idle between chunks
+        queued, queued_counts = chunk(carry, table, limit)
+        read = ChunkCounts.of(counts, n_dev)
+        if tally is not None:
+            tally.add(read.stats)
         if opts.progress is not None:
-            opts.progress(done)
-        if done >= B:
+            opts.progress(read.finished)
+        if read.finished >= B:
             break
-        guard.update(done, opts.chunk_ticks, lambda q=queued: unfinished(q[0]))
-        pending = queued
-    final = jax.block_until_ready(bank(queued[0]))  # the queued chunk ran on done slots only: no ticks
+        guard.update(read.finished, opts.chunk_ticks, lambda q=queued: unfinished(q))
+        carry, counts = queued, queued_counts
+    final = jax.block_until_ready(bank(queued))  # the queued chunk ran on done slots only: no ticks
     clock.stepped()
-    stage_s = {"full_slot_ticks": int(st[0]), "free_slot_ticks": int(st[1]), "held_slot_ticks": int(st[2]),
-               "present_slot_ticks": int(st[3]), "contact_slots": n_full, "free_slots": n_free}
-    out = scheduler.in_row_order(final[6].out, B, order)
-    return Result(out, params, None, stage_s, timing=clock.split())
+    out = scheduler.in_row_order(final.queue.out, B, order)
+    return Result(out, params, None, tally.stage_s() if tally is not None else None, timing=clock.split())
+
+
+def _run_refill(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
+    def engine_of(key, slots, devices):
+        return _refill_fns(key, skinjax.system.build(key).digest, opts.impl, opts.chunk_ticks, slots, devices,
+                           opts.solver), None
+
+    return _run_slots(params, cfg, opts, engine_of)
+
+
+def _run_adaptive(params: RolloutParams, cfg: SimConfig, opts: MjxOptions) -> Result:
+    def engine_of(key, slots, devices):
+        n_contact, n_free = pool_sizes(slots, opts.contact_slots)
+        engine = _adaptive_fns(key, skinjax.system.build(key).digest, opts.chunk_ticks, n_contact, n_free,
+                               opts.coarse_substeps or defaults.COARSE_SUBSTEPS, devices)
+        return engine, _AdaptiveTally(n_contact, n_free)
+
+    return _run_slots(params, cfg, opts, engine_of)
 
 
 def device_queues(v_max_m_s, B: int, n_dev: int, table_rows: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
@@ -621,7 +795,8 @@ def run(params: RolloutParams, cfg: SimConfig = SimConfig(), opts: MjxOptions | 
     if opts.refill and not opts.trace:
         return _run_refill(params, cfg, opts)
     key = cfg if opts.trace else cfg.without_time_limit()
-    cs, traces = _lockstep_fns(key, system.build(key).digest, opts.impl, opts.chunk_ticks, opts.trace, opts.solver)(
-        jax.tree_util.tree_map(jnp.asarray, params), rollout.time_limit(cfg))
+    run_batch = _lockstep_fns(key, skinjax.system.build(key).digest, opts.impl, opts.chunk_ticks, opts.trace,
+                              opts.solver)
+    cs, traces = run_batch(jax.tree_util.tree_map(jnp.asarray, params), rollout.time_limit(cfg))
     to_np = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return Result(to_np(cs), params, to_np(traces) if opts.trace else None)
