@@ -18,6 +18,7 @@ root with that tree's copy of the script.
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import pathlib
@@ -73,7 +74,8 @@ def main() -> None:
     med = {name: {m: statistics.median(r[m] for r in rs) for m in args.metric} for name, rs in runs.items()}
     payload = {"command": "python bench/trees.py " + " ".join(sys.argv[1:]), "order": order,
                "trees": {name: {"path": str(p), "commit": _commit(p)} for name, p in trees.items()},
-               "cpu": cpu_model(), "cpu_count": os.cpu_count(), "load_avg_1m_end": os.getloadavg()[0],
+               "device": {"device": "cpu", "cpu": cpu_model(), "cpu_count": os.cpu_count(),
+                          "date": datetime.date.today().isoformat()}, "load_avg_1m_end": os.getloadavg()[0],
                "runs": runs, "median": med,
                "after_over_before": {m: med["after"][m] / med["before"][m] for m in args.metric}}
     print(json.dumps(payload["after_over_before"]))

@@ -2,7 +2,7 @@
 
 ``types`` holds the config, the parameters (grouped by stage) and every state; one module per
 stage (``task``, ``contact``, ``thresholds``, ``detection``, ``reaction``, ``human``, ``metrics``)
-has ``init`` and ``update(sub, inputs, params, sys) -> (sub, events)``: ``inputs`` a NamedTuple
+has ``init`` and ``update(sub, inputs, params, system) -> (sub, events)``: ``inputs`` a NamedTuple
 built by name, ``params`` the stage's group of ``RolloutParams`` (None where it has none), ``system``
 the ``skinjax.system.System`` (its ``variant`` says where the authors' behaviour differs, its
 ``estimation`` the policies' rules, its ``sensing`` which detection runs, each chosen once);

@@ -233,7 +233,7 @@ def detect_joint_torque(ds: DetectionState, inp: Tick, params: SkinParams,
 class Sensing(NamedTuple):
     """How a robot detects contacts (``System.sensing``, from its description): the stage's state at
     the start, ``init(n_pads, n_joints)``, and one tick's detection, ``detect(ds, Tick, SkinParams,
-    sys) -> (DetectionState, Events)``. ``rollout.step`` calls the System's, with no branch of its own."""
+    system) -> (DetectionState, Events)``. ``rollout.step`` calls the System's, with no branch of its own."""
 
     name: str
     init: Callable[[int, int], DetectionState]
