@@ -38,7 +38,8 @@ def states(n: int, warm_ticks: int):
     """``n`` slots of the workload (full model) after ``warm_ticks`` lock-step ticks, with their params."""
     cfg = rollout.SimConfig()
     prm = jax.tree_util.tree_map(jnp.asarray, P.to_params(workload(n, seed=1)))
-    mx, meta, tick_one, initial = B._stages(cfg, "jax")
+    stages = B._stages(cfg, "jax")
+    mx, meta, tick_one, initial = stages.model, stages.meta, stages.tick, stages.initial
     mxb, axes = B.batched_model(mx, meta, prm)
     d, cs = jax.jit(jax.vmap(lambda m: initial(m, n_worlds=n), in_axes=(axes,)))(mxb)
     limit = rollout.time_limit(cfg)
@@ -46,8 +47,11 @@ def states(n: int, warm_ticks: int):
 
     @jax.jit
     def run(d, cs):
-        (d, cs), _ = jax.lax.scan(lambda c, _: (vtick(mxb, c[0], c[1], prm, limit)[:2], None), (d, cs), None,
-                                  length=warm_ticks)
+        def tick(c, _):
+            out = vtick(mxb, c[0], c[1], prm, limit)
+            return (out.data, out.state), None
+
+        (d, cs), _ = jax.lax.scan(tick, (d, cs), None, length=warm_ticks)
         return d, cs
 
     d, cs = run(d, cs)
@@ -68,7 +72,8 @@ def timed(f, x, reps: int) -> float:
 def split(n: int, ticks: int, reps: int, coarse: int, warm_ticks: int) -> dict:
     cfg, meta, mxb, axes, prm, d, cs, limit = states(n, warm_ticks)
     sys_ = system.build(cfg)
-    mxc, _, _, initial_c = B._stages(cfg, "jax", coarse_substeps=coarse)
+    coarse_stages = B._stages(cfg, "jax", coarse_substeps=coarse)
+    mxc, initial_c = coarse_stages.model, coarse_stages.initial
     mxc_b, axes_c = B.batched_model(mxc, meta, prm)
     # the contact-free pool's own data (its buffers) with these slots' state, as a migration does
     d_c, _ = jax.jit(jax.vmap(lambda m: initial_c(m, n_worlds=n), in_axes=(axes_c,)))(mxc_b)

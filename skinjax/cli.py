@@ -206,6 +206,13 @@ def cmd_params(args) -> int:
     return 0
 
 
+def _backend_arg(sp: argparse.ArgumentParser) -> None:
+    """``--backend``: a registered entry's name (None: this machine's default, ``backends.default_backend``)."""
+    from skinjax import backends
+
+    sp.add_argument("--backend", default=None, help=backends.backend_help())
+
+
 def _backend_flags(sp: argparse.ArgumentParser, command: str) -> None:
     """The flags of the registered backends' options that ``command`` takes (``backends.Flag``):
     a backend's entry brings its own; each defaults to None, the backend's own."""
@@ -328,7 +335,7 @@ def _simulate_arguments(sp: argparse.ArgumentParser) -> None:
                     help="PHASE:PART, PHASE a segment of the task (the UR10e's: +y,-z,-x); PART upper,lower,hand; "
                     "or none")
     sp.add_argument("--reps", type=int, default=1, help="repetitions of the scenario (default 1)")
-    sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    _backend_arg(sp)
     sp.add_argument("--out", default=None, help="write every rollout to FILE.parquet or FILE.csv")
     sp.add_argument("--v-max", type=float, default=D.V_MAX_M_S, help="TCP speed, m/s")
     sp.add_argument("--human-mass", type=float, default=D.HUMAN_MASS_KG, help="kg")
@@ -422,7 +429,7 @@ def _reproduce_arguments(sp: argparse.ArgumentParser) -> None:
 
     sp.add_argument("--reps", type=int, default=None,
                     help=f"repetitions per scenario (paper: {DEFAULT_REPS}; --study sensitivity: 100 per mode)")
-    sp.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    _backend_arg(sp)
     sp.add_argument("--paper-compat", action="store_true", help="reproduce the authors' code's quirks")
     from skinjax.paper.study import DEFAULT_OUT as STUDY_OUT
 
@@ -481,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="run a TOML sweep spec (resumable, shardable)")
     sw.add_argument("spec", help="the sweep spec (TOML); see examples/")
     sw.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
-    sw.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    _backend_arg(sw)
     sw.add_argument("--shard", default=None, help="i/N: run chunk i, i+N, ... (N processes split one sweep)")
     sw.add_argument("--chunk-size", type=int, default=None,
                     help="rollouts per resumable chunk, >= 1 (default: the run's, the spec's, the backend's)")
@@ -511,7 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
     vf = sub.add_parser("verify", help="re-simulate an exported setting over fresh contacts; exit 0 if its bound holds")
     vf.add_argument("setting", help="SETTING.toml (skinjax pareto --export)")
     vf.add_argument("--contacts", type=int, default=200, help="rollouts, one contact each (default 200)")
-    vf.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    _backend_arg(vf)
     vf.add_argument("--seed", type=int, default=None, help="first seed (default: one no sweep uses)")
     vf.add_argument("--out", default=None, help="also write the report to FILE.json")
     _backend_flags(vf, "verify")
@@ -520,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(CMA-ES over the sweep engine; resumable)")
     op.add_argument("spec", help="the optimize spec (TOML); see examples/optimize_hand.toml")
     op.add_argument("--out", default=None, help="directory (default runs/<spec name>)")
-    op.add_argument("--backend", default=None, help="mujoco (CPU default) | mjx (GPU default)")
+    _backend_arg(op)
     _backend_flags(op, "optimize")
     op.add_argument("--verify-contacts", type=int, default=None,
                     help="fresh contacts each of the found and the best anchor setting is verified on "

@@ -28,6 +28,10 @@ class Variant:
         (theirs, §6); ours: the hit pad's motion at impact.
       policy_quirks: the policies' estimation quirks (a)-(e) (§5.6); the System holds the rules it
         picks (``System.estimation``, a ``policies.Estimation``), the policies read those.
+      contact_types: the contact types ``skinjax reproduce`` runs (§3): theirs the static obstacle
+        alone (a quasi-static contact), ours the free body part (transient) first, then that.
+      skin_model: the skin ``skinjax reproduce`` simulates: theirs their simulated skin ("distance",
+        §14), ours the pads' force ("force").
     """
 
     name: str
@@ -37,12 +41,16 @@ class Variant:
     stop_hold_s: float
     avoid_from_detection: bool
     policy_quirks: bool
+    contact_types: tuple[str, ...]
+    skin_model: str
 
 
 OURS = Variant("ours", cross_track_gain_1_s=5.0, targets_from_previous=False, trigger_by_delay=False,
-               stop_hold_s=0.0, avoid_from_detection=False, policy_quirks=False)
+               stop_hold_s=0.0, avoid_from_detection=False, policy_quirks=False,
+               contact_types=("transient", "quasi_static"), skin_model="force")
 PAPER = Variant("paper_compat", cross_track_gain_1_s=0.0, targets_from_previous=True, trigger_by_delay=True,
-                stop_hold_s=D.PAPER_STOP_HOLD_S, avoid_from_detection=True, policy_quirks=True)
+                stop_hold_s=D.PAPER_STOP_HOLD_S, avoid_from_detection=True, policy_quirks=True,
+                contact_types=("quasi_static",), skin_model="distance")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -109,6 +109,8 @@ class Estimation:
     inputs: (kin, meta) -> (pad Jacobians (P, 3, n), M (n, n) or (P, n, n), moving mass (P,)).
     robot_mass: (Khatib mass (P,), PolicyInputs) -> the mass EFFECTIVE_MASS's estimate uses.
     levels: (speed, force, robot mass, PolicyInputs, PolicyParams) -> (force, levels), the ISO-level rule.
+    twins: the policies' float64 numpy twins (``Policy.live``) compute this estimation, so the live
+      path may call them; False: it calls the jitted function (docs/method.md §13).
     """
 
     name: str
@@ -116,9 +118,10 @@ class Estimation:
     inputs: Callable
     robot_mass: Callable
     levels: Callable
+    twins: bool = False
 
 
-DEFAULT_ESTIMATION = Estimation("default", False, full_arm_inputs, khatib_mass, fail_safe_levels)
+DEFAULT_ESTIMATION = Estimation("default", False, full_arm_inputs, khatib_mass, fail_safe_levels, twins=True)
 PAPER_COMPAT_ESTIMATION = Estimation("paper_compat", True, chain_inputs, plausible_khatib_mass, at_rest_zero_levels)
 
 

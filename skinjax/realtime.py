@@ -219,9 +219,9 @@ class ThresholdEstimator:
         self.live_params = policies.LiveParams(setting.human_mass_kg, setting.stiffness_n_m, limit,
                                                np.asarray(self.body_part_levels, np.int32))
         self.max_age_s = max_age_s
-        # the twins compute the default mode's estimation; paper-compat mode's truncated chains need
-        # every chain body's Jacobian, which the jitted function reads
-        self._live = self.entry.live if use_twin and est == policies.DEFAULT_ESTIMATION else None
+        # the twins compute one estimation (the default mode's); paper-compat mode's truncated chains
+        # need every chain body's Jacobian, which the jitted function reads
+        self._live = self.entry.live if use_twin and est.twins else None
         self.pads = PadKinematics(self.m, meta) if self._live is not None else None
         self._step = _jitted(self.system, self.entry) if self._live is None else None
         self._chains = est.chains  # the fields only the chains' inputs read

@@ -81,11 +81,6 @@ class System:
         return self.robot.sensing
 
     @property
-    def torque_sensing(self) -> bool:
-        """No skin: contacts are detected from external joint torques (docs/method.md §15.3)."""
-        return self.robot.torque_sensing
-
-    @property
     def n_joints(self) -> int:
         return self.meta.n_joints
 

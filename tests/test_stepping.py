@@ -220,14 +220,15 @@ def test_mjx_a_contact_free_slot_with_its_body_part_near_the_arm_is_an_error(mon
     a = meta.human_qpos_adr
 
     def unparked(*args, **kw):
-        mesh, start, chunk, bank = real(*args, **kw)
+        engine = real(*args, **kw)
+        chunk = engine.chunk
 
         def moved(carry, table, limit):
             free = carry.free
             data = free.data.replace(qpos=free.data.qpos.at[:, a:a + 3].set(0.5))
             return chunk(carry._replace(free=free._replace(data=data)), table, limit)
 
-        return mesh, start, moved, bank
+        return engine._replace(chunk=moved)
 
     monkeypatch.setattr(mjx, "_adaptive_fns", unparked)
     with pytest.raises(common.ContactFreeStepError, match="not parked"):

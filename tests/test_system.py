@@ -26,7 +26,7 @@ def test_a_system_is_built_once_per_config_and_hashes_by_it_and_its_digest():
     assert a is b and hash(a) == hash((SimConfig(), a.digest)) and a == b
     assert system.of(a) is a and system.of(None) is a
     iiwa = system.build(SimConfig(robot="iiwa14"))
-    assert iiwa != a and iiwa.robot.key == "iiwa14" and iiwa.torque_sensing and not a.torque_sensing
+    assert iiwa != a and iiwa.robot.key == "iiwa14" and iiwa.sensing == "joint_torque" and a.sensing == "skin"
     assert iiwa.task.name == "pick_place_iiwa14" and a.task.name == "pick_place_ur10e"
     # the task is part of what a run simulates: another task, another digest (a resume is refused)
     other = system.build(SimConfig(task=str(ROOT / "examples" / "robots" / "arm3" / "task.toml")))

@@ -76,6 +76,8 @@ class Backend:
         rate: ``rate() -> float``: physics steps per second on this machine, for ``sweep --dry-run``.
         flags: the command-line flags of its options (``Flag``); one that another entry has too
             (``--stepping``) is the same flag, the first registered entry's.
+        default_on: the JAX platform on which a command without ``--backend`` runs it ("gpu" wins
+            over "cpu" where a GPU is present; ``default_backend``).
         check_options: ``check_options(given)``: the options a sweep was given (None values dropped),
             checked against this machine before anything is written (``InputError`` naming the
             option; MuJoCo C: ``workers`` at most the cores this process may use); ``Options``
@@ -92,6 +94,7 @@ class Backend:
     rate: Callable[[dict], float]  # physics steps/s for --dry-run with these options (stepping among them)
     flags: tuple[Flag, ...] = ()
     check_options: Callable[[dict], None] = lambda given: None
+    default_on: str | None = None  # the JAX platform ("cpu", "gpu") on which it is the default backend
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -236,14 +239,14 @@ MUJOCO = register(Backend(
     physics=_physics(("stepping",), lambda cfg, given: {"stepping": "uniform"}),
     rate=lambda options: _bench_rate("cpu", "mujoco_c_backend", 7e4 * (os.cpu_count() or 1), per_core=True,
                                      gain=("cpu_stepping", "adaptive_over_uniform_rollouts_per_s"), options=options),
-    flags=MUJOCO_FLAGS, check_options=mujoco_c.check_options))
+    flags=MUJOCO_FLAGS, check_options=mujoco_c.check_options, default_on="cpu"))
 MJX = register(Backend(
     "mjx", mjx.run, MjxOptions, sweep_chunk=262_144, whole_grid=True, frame_options=_mjx_frame_options,
     physics=_physics(("impl", "solver_iterations", "ls_iterations", "stepping"), _mjx_defaults),
     rate=lambda options: _bench_rate("gpu", "refill_mjx", 2e6, per_core=False,
                                      gain=("gpu_mjx_stepping", "adaptive_over_uniform_sim_s_per_wall_s"),
                                      options=options),
-    flags=MJX_FLAGS))
+    flags=MJX_FLAGS, default_on="gpu"))
 
 
 def enable_compile_cache() -> str | None:
@@ -284,7 +287,16 @@ enable_compile_cache()
 
 
 def default_backend() -> str:
-    return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "mujoco"
+    """The backend a command without ``--backend`` runs: the entry that is the default on this
+    machine's GPU if it has one, else the CPU's (``Backend.default_on``)."""
+    platform = "gpu" if any(d.platform == "gpu" for d in jax.devices()) else "cpu"
+    return next(b.name for b in _REGISTRY.values() if b.default_on == platform)
+
+
+def backend_help() -> str:
+    """``--backend``'s help: the registered entries, each with the platform it is the default on."""
+    return " | ".join(f"{b.name} ({b.default_on.upper()} default)" if b.default_on else b.name
+                      for b in _REGISTRY.values())
 
 
 def default_stepping(backend: str, given: dict | None = None) -> str:

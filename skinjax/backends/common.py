@@ -10,6 +10,7 @@ from skinjax.backends.scheduler import EngineStalled, ProgressGuard  # noqa: F40
 from skinjax.model import ModelMeta
 from skinjax.model.build import HUMAN_PARK_POS
 from skinjax.rollout import HumanCmd, TickSensors, joint_torque
+from skinjax.rollout.detection import SENSINGS
 
 PARK_QPOS = tuple(HUMAN_PARK_POS) + (1.0, 0.0, 0.0, 0.0)  # free-joint pose of the parked body part
 
@@ -64,8 +65,9 @@ def reduce_sensors(sensordata, meta: ModelMeta, dt_phys_s: float, contact_thresh
 
 
 def sensing_torques(meta: ModelMeta) -> bool:
-    """The robot detects contacts by its external joint torques (no skin, docs/method.md §15.3)."""
-    return meta.description.torque_sensing
+    """The robot's detection stage reads its external joint torques (no skin, docs/method.md §15.3):
+    its ``rollout.detection.Sensing``'s ``joint_torques``, chosen by the robot description."""
+    return SENSINGS[meta.description.sensing].joint_torques
 
 
 def apply_human(qpos, qvel, cmd, pose, meta: ModelMeta, xp=np):

@@ -131,7 +131,38 @@ def warp_drop_bits() -> int:
 IMPLS = ("jax", "warp")
 
 
-def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_substeps: int | None = None):
+class TickOut(NamedTuple):
+    """One rollout's control tick (``Stages.tick``; under ``vmap`` each leaf gains the slot axis).
+
+    Attributes:
+        data: MJX ``Data`` after the tick's physics steps, the body part's command applied.
+        state: the rollout's ``rollout.State`` after ``rollout.step``.
+        row: the tick's ``rollout.trace_row`` (lock-step traces keep it; the slot engines drop it).
+    """
+
+    data: Any
+    state: rollout.State
+    row: Any
+
+
+class Stages(NamedTuple):
+    """What ``_stages`` gives the engines: the model and the per-rollout functions they share.
+
+    Attributes:
+        model: the MJX model (``mjx.put_model``; ``common.contact_free_model``'s with ``coarse_substeps``).
+        meta: the model's ``ModelMeta``.
+        tick: ``(mxi, data, state, params, limit) -> TickOut``: one control tick of one rollout.
+        initial: ``(mxi, n_worlds) -> Slots``: one rollout's start (the start pose after a forward
+            pass, ``rollout.init``'s state).
+    """
+
+    model: Any
+    meta: ModelMeta
+    tick: Callable
+    initial: Callable
+
+
+def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_substeps: int | None = None) -> Stages:
     """The per-rollout functions both schedules share: one control tick and the initial state.
 
     impl ``"warp"``: MJX-Warp steps the physics; the controller's kinematics stay MJX-JAX,
@@ -167,14 +198,14 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_subst
             return kinematics.from_mjx(kin_mx, dj, meta)
         return kinematics.from_mjx(mxi, kinematics.refresh_mjx(mxi, d), meta)
 
-    def tick_one(mxi, d, cs, p, limit):
+    def tick_one(mxi, d, cs, p, limit) -> TickOut:
         d, sens = physics_tick(mxi, d, cs.qd_cmd, cfg, meta, drop_bits, coarse_substeps)
         kin = kin_of(mxi, d)
         cs = rollout.step(cs, kin, sens, p, system, limit)
         qpos, qvel = apply_human(d.qpos, d.qvel, cs.human.cmd, cs.human.pose, meta, xp=jnp)
-        return d.replace(qpos=qpos, qvel=qvel), cs, rollout.trace_row(cs, kin)
+        return TickOut(data=d.replace(qpos=qpos, qvel=qvel), state=cs, row=rollout.trace_row(cs, kin))
 
-    def initial(mxi, n_worlds: int):
+    def initial(mxi, n_worlds: int) -> Slots:
         if impl == "warp":
             d = mjx.make_data(m, impl="warp", naconmax=n_worlds * per_world, njmax=njmax)
         else:
@@ -182,9 +213,9 @@ def _stages(cfg: SimConfig, impl: str, solver: tuple | None = None, coarse_subst
         q0 = jnp.asarray(system.robot.start_pose_rad, jnp.float32)
         d = d.replace(qpos=d.qpos.at[jnp.asarray(meta.joint_qpos_adr)].set(q0))
         d = mjx.forward(mxi, d)
-        return d, rollout.init(kin_of(mxi, d), system)
+        return Slots(data=d, state=rollout.init(kin_of(mxi, d), system))
 
-    return mx, meta, tick_one, initial
+    return Stages(model=mx, meta=meta, tick=tick_one, initial=initial)
 
 
 # -- the engines' carries (pytrees: jit carries them, shard_map splits their leading slot/row axis by
@@ -230,8 +261,8 @@ class RefillCarry(NamedTuple):
 
 
 class AdaptiveStats(NamedTuple):
-    """The adaptive chunk's counts, slot-ticks each: () int32 per device in a chunk (the carry's
-    ``stats`` stacks them in this order), int64 summed on the host.
+    """The adaptive chunk's counts, slot-ticks each: (1,) int32 per device in a chunk, Python ints
+    once the host has summed the devices' (``ChunkCounts.summed``) and the chunks' (``_AdaptiveTally``).
 
     Attributes:
         contact_slot_ticks: running slots on the contact pool (``stage_s["full_slot_ticks"]``).
@@ -248,6 +279,11 @@ class AdaptiveStats(NamedTuple):
     present_slot_ticks: Any
     unparked_slot_ticks: Any
 
+    @classmethod
+    def zeros(cls) -> AdaptiveStats:
+        """Every count 0, one device's: (1,) int32 each."""
+        return cls(**{k: jnp.zeros(1, jnp.int32) for k in cls._fields})
+
 
 class AdaptiveCarry(NamedTuple):
     """What a phase-adaptive chunk hands the next (``_adaptive_fns``).
@@ -257,7 +293,7 @@ class AdaptiveCarry(NamedTuple):
         free: the contact-free pool, ``n_free`` slots on ``common.contact_free_model`` at
             ``coarse_substeps`` per tick.
         queue: the device's ``scheduler.Queue`` over its rows, with the records banked so far.
-        stats: (5,) int32, the last chunk's ``AdaptiveStats`` (each chunk starts them at 0).
+        stats: the last chunk's ``AdaptiveStats`` (each chunk starts them at 0).
         contact_start, free_start: a refilled slot's start on each pool, leaves (1, ...): the start
             pose at rest, the same for every row.
     """
@@ -265,7 +301,7 @@ class AdaptiveCarry(NamedTuple):
     contact: Pool
     free: Pool
     queue: scheduler.Queue
-    stats: jax.Array
+    stats: AdaptiveStats
     contact_start: Slots
     free_start: Slots
 
@@ -277,7 +313,7 @@ class Engine(NamedTuple):
         mesh: the devices, axis ``"d"``.
         start: ``(table, n_rows) -> carry``: idle slots and an empty queue per device.
         chunk: ``(carry, table, limit) -> (carry, counts)``: bank, refill and ``chunk_ticks`` ticks;
-            ``counts`` (n_dev * (1 + n_stats),) int32 (``ChunkCounts``). Donates the carry.
+            ``counts`` the chunk's ``ChunkCounts``, each leaf (n_dev,) int32. Donates the carry.
         bank: ``carry -> carry`` with the done slots' records banked. Donates the carry.
     """
 
@@ -288,32 +324,25 @@ class Engine(NamedTuple):
 
 
 class ChunkCounts(NamedTuple):
-    """A chunk's counts as the host reads them, summed over the devices in int64 (a run's
-    slot-ticks outgrow int32).
+    """A chunk's counts beside its carry (not in it: the next call takes the carry over): each leaf
+    (1,) int32 per device, so (n_dev,) as the host gets them; ``summed`` adds up the devices'.
 
     Attributes:
-        finished: rollouts finished (banked, or done in a slot) on all devices.
-        stats: (n_stats,) int64, the engine's counts of this chunk (the adaptive engine's
-            ``AdaptiveStats`` in order; none for uniform refill).
+        finished: rollouts finished (banked, or done in a slot).
+        stats: the adaptive engine's ``AdaptiveStats`` of this chunk; None for uniform refill.
     """
 
-    finished: int
-    stats: np.ndarray
+    finished: Any
+    stats: AdaptiveStats | None = None
 
-    @classmethod
-    def of(cls, counts, n_dev: int) -> ChunkCounts:
-        out = np.asarray(counts).astype(np.int64).reshape(n_dev, -1).sum(axis=0)
-        return cls(int(out[0]), out[1:])
+    def summed(self) -> ChunkCounts:
+        """The counts as Python ints, each summed over the devices in int64 (a run's slot-ticks
+        outgrow int32); one transfer from the devices."""
+        return jax.tree_util.tree_map(lambda x: int(np.asarray(x).astype(np.int64).sum()), jax.device_get(self))
 
 
 ROWS = PartitionSpec("d")  # a leading axis split over the devices: slots, table rows, queue positions
 REPLICATED = PartitionSpec()
-
-
-def _chunk_counts(finished, stats=None):
-    """A chunk's counts beside its carry, per device (``ChunkCounts`` reads them): (1 + n_stats,) int32,
-    the finished count, then ``stats``."""
-    return finished.reshape(1) if stats is None else jnp.concatenate([finished.reshape(1), stats])
 
 
 def _gather(tree, idx):
@@ -347,20 +376,20 @@ def _lockstep_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, trac
     """Lock-step: the whole batch from start to the end of its slowest rollout. Without traces one
     compiled function serves every time limit (``run_batch(params, limit)``); a trace's horizon is
     its scan's length."""
-    mx, meta, tick_one, initial = _stages(cfg, impl, solver)
+    stages = _stages(cfg, impl, solver)
 
     @jax.jit
     def run_batch(params, limit):
-        mxb, axes = batched_model(mx, meta, params)
-        d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=params.policy_id.shape[0]), in_axes=(axes,))(mxb)
-        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
+        mxb, axes = batched_model(stages.model, stages.meta, params)
+        slots0 = jax.vmap(functools.partial(stages.initial, n_worlds=params.policy_id.shape[0]), in_axes=(axes,))(mxb)
+        vtick = jax.vmap(stages.tick, in_axes=(axes, 0, 0, 0, None))
 
         def tick(slots: Slots, _):
-            d, cs, row = vtick(mxb, slots.data, slots.state, params, limit)
-            return Slots(d, cs), (row if trace else None)
+            out = vtick(mxb, slots.data, slots.state, params, limit)
+            return Slots(out.data, out.state), (out.row if trace else None)
 
         if trace:  # every tick is recorded, so the horizon is fixed (done rollouts stay frozen)
-            end, rows = jax.lax.scan(tick, Slots(d0, cs0), None, length=cfg.n_ticks)
+            end, rows = jax.lax.scan(tick, slots0, None, length=cfg.n_ticks)
             return end.state, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rows)
         n_chunks = -(-limit[0] // chunk_ticks)
 
@@ -373,7 +402,7 @@ def _lockstep_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, trac
             slots, i = carry
             return (i < n_chunks) & ~jnp.all(slots.state.done)
 
-        end, _ = jax.lax.while_loop(more, chunk, (Slots(d0, cs0), jnp.asarray(0)))
+        end, _ = jax.lax.while_loop(more, chunk, (slots0, jnp.asarray(0)))
         return end.state, None
 
     return run_batch
@@ -387,16 +416,17 @@ def _refill_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, n_slot
     device's queue; MJX resets the refilled slots and advances all of them. Each device owns a
     disjoint slice of the rows (its ``scheduler.Queue`` over its table), so nothing on the hot path
     is collective; shapes never change, nothing recompiles. The carry: ``RefillCarry``."""
-    mx, meta, tick_one, initial = _stages(cfg, impl, solver)
+    stages = _stages(cfg, impl, solver)
+    fresh = lambda mxb, axes: jax.vmap(functools.partial(stages.initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
 
     def start(table, n_rows) -> RefillCarry:
         p = jax.tree_util.tree_map(lambda x: x[jnp.arange(n_slots) % x.shape[0]], table)
-        mxb, axes = batched_model(mx, meta, p)
-        d, cs = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
-        cs = dataclasses.replace(cs, done=jnp.ones_like(cs.done))
+        mxb, axes = batched_model(stages.model, stages.meta, p)
+        slots = fresh(mxb, axes)
+        cs = dataclasses.replace(slots.state, done=jnp.ones_like(slots.state.done))
         rows = table.policy_id.shape[0]  # the device's table is in its queue's order
         queue = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(cs), xp=jnp)
-        return RefillCarry(Pool(d, cs, jnp.full(n_slots, -1, jnp.int32)), queue)
+        return RefillCarry(Pool(slots.data, cs, jnp.full(n_slots, -1, jnp.int32)), queue)
 
     def bank(carry: RefillCarry) -> RefillCarry:
         queue, slots = _bank_pool(carry.queue, carry.slots)
@@ -406,23 +436,23 @@ def _refill_fns(cfg: SimConfig, digest: str, impl: str, chunk_ticks: int, n_slot
         carry = bank(carry)
         queue, slot_rows, take = scheduler.refill(carry.queue, carry.slots.slot_rows, xp=jnp)
         p = jax.tree_util.tree_map(lambda x: x[jnp.maximum(slot_rows, 0)], table)
-        mxb, axes = batched_model(mx, meta, p)
+        mxb, axes = batched_model(stages.model, stages.meta, p)
 
         def reset(slots: Slots) -> Slots:
-            d0, cs0 = jax.vmap(functools.partial(initial, n_worlds=n_slots), in_axes=(axes,))(mxb)
-            return Slots(_select_data(take, d0, slots.data), _select(take, cs0, slots.state))
+            new = fresh(mxb, axes)
+            return Slots(_select_data(take, new.data, slots.data), _select(take, new.state, slots.state))
 
         slots = jax.lax.cond(jnp.any(take), reset, lambda slots: slots, Slots(carry.slots.data, carry.slots.state))
         slots = _idle_frozen(slots, slot_rows)
-        vtick = jax.vmap(tick_one, in_axes=(axes, 0, 0, 0, None))
+        vtick = jax.vmap(stages.tick, in_axes=(axes, 0, 0, 0, None))
 
         def tick(slots: Slots, _):
-            d, cs, _row = vtick(mxb, slots.data, slots.state, p, limit)
-            return Slots(d, cs), None
+            out = vtick(mxb, slots.data, slots.state, p, limit)
+            return Slots(out.data, out.state), None
 
         slots, _ = jax.lax.scan(tick, slots, None, length=chunk_ticks)
-        return (RefillCarry(Pool(slots.data, slots.state, slot_rows), queue),
-                _chunk_counts(scheduler.n_finished(queue, slot_rows, slots.state.done, xp=jnp)))
+        finished = scheduler.n_finished(queue, slot_rows, slots.state.done, xp=jnp)
+        return (RefillCarry(Pool(slots.data, slots.state, slot_rows), queue), ChunkCounts(finished.reshape(1)))
 
     return _sharded(devices, start, chunk, bank)
 
@@ -472,7 +502,7 @@ class _Ticking(NamedTuple):
 
     contact: Slots
     free: Slots
-    stats: jax.Array
+    stats: AdaptiveStats
 
 
 @functools.lru_cache(maxsize=8)
@@ -485,25 +515,28 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int,
     at each chunk's start both pools bank, the slots migrate (``migration_order``; qpos, qvel,
     warm start, ... and the controller state carried, the destination's own contact buffers kept)
     and the free slots refill, contact-free pool first. The carry: ``AdaptiveCarry``."""
-    contact_mx, meta, contact_tick, contact_initial = _stages(cfg, "jax")
-    free_mx, _, free_tick, free_initial = _stages(cfg, "jax", coarse_substeps=coarse_substeps)
+    contact_stages = _stages(cfg, "jax")
+    free_stages = _stages(cfg, "jax", coarse_substeps=coarse_substeps)
+    meta = contact_stages.meta
     human = slice(meta.human_qpos_adr, meta.human_qpos_adr + 3)
     park = jnp.asarray(PARK_QPOS[:3], jnp.float32)
 
-    def models(table, contact_rows, free_rows) -> tuple[_PoolModel, _PoolModel]:
-        contact_p = _gather(table, jnp.maximum(contact_rows, 0))
-        free_p = _gather(table, jnp.maximum(free_rows, 0))
-        return (_PoolModel(contact_p, *batched_model(contact_mx, meta, contact_p)),
-                _PoolModel(free_p, *batched_model(free_mx, meta, free_p)))
+    def pool_model(mx, table, slot_rows) -> _PoolModel:
+        p = _gather(table, jnp.maximum(slot_rows, 0))
+        model, axes = batched_model(mx, meta, p)
+        return _PoolModel(params=p, model=model, axes=axes)
 
-    def fresh(init, pm: _PoolModel, n) -> tuple:
+    def models(table, contact_rows, free_rows) -> tuple[_PoolModel, _PoolModel]:
+        return pool_model(contact_stages.model, table, contact_rows), pool_model(free_stages.model, table, free_rows)
+
+    def fresh(init, pm: _PoolModel, n) -> Slots:
         return jax.vmap(functools.partial(init, n_worlds=n), in_axes=(pm.axes,))(pm.model)
 
     def start(table, n_rows) -> AdaptiveCarry:
         rows = table.policy_id.shape[0]
         contact_pm, free_pm = models(table, jnp.arange(n_contact) % rows, jnp.arange(n_free) % rows)
-        contact = Slots(*fresh(contact_initial, contact_pm, n_contact))
-        free = Slots(*fresh(free_initial, free_pm, n_free))
+        contact = fresh(contact_stages.initial, contact_pm, n_contact)
+        free = fresh(free_stages.initial, free_pm, n_free)
         # a refilled slot starts from its pool's first slot's start: the start pose, at rest, the
         # same for every row (the body part's mass and spring enter at the first step, which
         # recomputes all but the state), so the chunk needs no forward pass of its own
@@ -515,7 +548,7 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int,
         queue = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(free.state), xp=jnp)
         return AdaptiveCarry(contact=Pool(contact.data, contact.state, jnp.full(n_contact, -1, jnp.int32)),
                              free=Pool(free.data, free.state, jnp.full(n_free, -1, jnp.int32)), queue=queue,
-                             stats=jnp.zeros(len(AdaptiveStats._fields), jnp.int32),
+                             stats=AdaptiveStats.zeros(),
                              contact_start=contact_start, free_start=free_start)
 
     def bank(carry: AdaptiveCarry) -> AdaptiveCarry:
@@ -551,35 +584,34 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int,
         free = Slots(_select_state(free_take, free_start.data, free.data),
                      _select(free_take, free_start.state, free.state))
         contact, free = _idle_frozen(contact, contact_rows), _idle_frozen(free, free_rows)
-        contact_vtick = jax.vmap(contact_tick, in_axes=(contact_pm.axes, 0, 0, 0, None))
-        free_vtick = jax.vmap(free_tick, in_axes=(free_pm.axes, 0, 0, 0, None))
+        contact_vtick = jax.vmap(contact_stages.tick, in_axes=(contact_pm.axes, 0, 0, 0, None))
+        free_vtick = jax.vmap(free_stages.tick, in_axes=(free_pm.axes, 0, 0, 0, None))
 
         def tick(c: _Ticking, _):
             contact, free = c.contact, c.free
             run_contact = ~contact.state.done
-            stepped_contact = Slots(*contact_vtick(contact_pm.model, contact.data, contact.state, contact_pm.params,
-                                                   limit)[:2])
+            out = contact_vtick(contact_pm.model, contact.data, contact.state, contact_pm.params, limit)
+            stepped_contact = Slots(out.data, out.state)
             hold = _present(free.state) & ~free.state.done  # spawned in this chunk: waits for the contact pool
             stepping = ~free.state.done & ~hold
             unparked = stepping & ~jnp.all(free.data.qpos[:, human] == park, axis=-1)
-            stepped_free = Slots(*free_vtick(free_pm.model, free.data, free.state, free_pm.params, limit)[:2])
-            free = Slots(_select_state(~hold, stepped_free.data, free.data),
-                         _select(~hold, stepped_free.state, free.state))
+            out = free_vtick(free_pm.model, free.data, free.state, free_pm.params, limit)
+            free = Slots(_select_state(~hold, out.data, free.data), _select(~hold, out.state, free.state))
             n = lambda x: x.sum(dtype=jnp.int32)
-            stats = c.stats + jnp.stack(AdaptiveStats(
+            stats = jax.tree_util.tree_map(jnp.add, c.stats, AdaptiveStats(
                 contact_slot_ticks=n(run_contact), free_slot_ticks=n(stepping), held_slot_ticks=n(hold),
                 present_slot_ticks=n(run_contact & _present(contact.state)), unparked_slot_ticks=n(unparked)))
             return _Ticking(stepped_contact, free, stats), None
 
         # this chunk's counts only (the host sums them in int64: a run's slot-ticks outgrow int32)
-        end, _ = jax.lax.scan(tick, _Ticking(contact, free, jnp.zeros_like(carry.stats)), None, length=chunk_ticks)
+        end, _ = jax.lax.scan(tick, _Ticking(contact, free, AdaptiveStats.zeros()), None, length=chunk_ticks)
         contact = Pool(end.contact.data, end.contact.state, contact_rows)
         free = Pool(end.free.data, end.free.state, free_rows)
         finished = scheduler.n_finished(queue, contact_rows, contact.state.done, xp=jnp) + scheduler.finished(
             free_rows, free.state.done).sum(dtype=jnp.int32)
         # the finished count and the stats apart from the carry, which the next call takes over
         return (AdaptiveCarry(contact, free, queue, end.stats, carry.contact_start, carry.free_start),
-                _chunk_counts(finished, end.stats))
+                ChunkCounts(finished.reshape(1), end.stats))
 
     return _sharded(devices, start, chunk, bank)
 
@@ -602,16 +634,18 @@ class _AdaptiveTally:
 
     n_contact: int
     n_free: int
-    total: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(len(AdaptiveStats._fields), np.int64))
+    total: AdaptiveStats = dataclasses.field(
+        default_factory=lambda: AdaptiveStats(**dict.fromkeys(AdaptiveStats._fields, 0)))
 
-    def add(self, stats: np.ndarray) -> None:
-        self.total += stats
-        unparked = int(AdaptiveStats(*stats).unparked_slot_ticks)
+    def add(self, stats: AdaptiveStats) -> None:
+        """One chunk's ``AdaptiveStats`` (``ChunkCounts.summed``'s ints) into the total."""
+        self.total = jax.tree_util.tree_map(lambda a, b: a + int(b), self.total, stats)
+        unparked = int(stats.unparked_slot_ticks)
         if unparked:  # checked inside the chunk on every tick
             raise ContactFreeStepError(f"{unparked} contact-free slot-ticks stepped with the body part not parked")
 
     def stage_s(self) -> dict[str, int]:
-        s = AdaptiveStats(*(int(x) for x in self.total))
+        s = self.total
         return {"full_slot_ticks": s.contact_slot_ticks, "free_slot_ticks": s.free_slot_ticks,
                 "held_slot_ticks": s.held_slot_ticks, "present_slot_ticks": s.present_slot_ticks,
                 "contact_slots": self.n_contact, "free_slots": self.n_free}
@@ -629,18 +663,17 @@ def _run_slots(params: RolloutParams, cfg: SimConfig, opts: MjxOptions,
     B = int(np.asarray(params.policy_id).shape[0])
     order, n_rows, rows = device_queues(params.task.v_max_m_s, B, n_dev, opts.table_rows)
     key = cfg.without_time_limit()  # and the System's digest: an edited robot or task file is another model
-    (mesh, start, chunk, bank), tally = engine_of(key, int(min(opts.slots or DEFAULT_SLOTS, rows)),
-                                                  tuple(local[:n_dev]))
+    engine, tally = engine_of(key, int(min(opts.slots or DEFAULT_SLOTS, rows)), tuple(local[:n_dev]))
     limit = rollout.time_limit(cfg)
-    put = lambda x: jax.device_put(x, NamedSharding(mesh, ROWS))
+    put = lambda x: jax.device_put(x, NamedSharding(engine.mesh, ROWS))
     table = put(jax.tree_util.tree_map(lambda x: np.asarray(x)[np.minimum(order, B - 1)], params))
     guard = scheduler.ProgressGuard(cfg.n_ticks, slack_ticks=2 * opts.chunk_ticks)
-    unfinished = lambda carry: scheduler.unfinished(bank(carry).queue.banked, B, order)
+    unfinished = lambda carry: scheduler.unfinished(engine.bank(carry).queue.banked, B, order)
     clock.started()
-    carry, counts = chunk(start(table, put(n_rows)), table, limit)
+    carry, counts = engine.chunk(engine.start(table, put(n_rows)), table, limit)
     while True:  # one call queued behind the one we wait for: the devices never idle between chunks
-        queued, queued_counts = chunk(carry, table, limit)
-        read = ChunkCounts.of(counts, n_dev)
+        queued, queued_counts = engine.chunk(carry, table, limit)
+        read = counts.summed()
         if tally is not None:
             tally.add(read.stats)
         if opts.progress is not None:
@@ -649,7 +682,7 @@ def _run_slots(params: RolloutParams, cfg: SimConfig, opts: MjxOptions,
             break
         guard.update(read.finished, opts.chunk_ticks, lambda q=queued: unfinished(q))
         carry, counts = queued, queued_counts
-    final = jax.block_until_ready(bank(queued))  # the queued chunk ran on done slots only: no ticks
+    final = jax.block_until_ready(engine.bank(queued))  # the queued chunk ran on done slots only: no ticks
     clock.stepped()
     out = scheduler.in_row_order(final.queue.out, B, order)
     return Result(out, params, None, tally.stage_s() if tally is not None else None, timing=clock.split())

@@ -86,11 +86,6 @@ class RobotDescription:
     def n_joints(self) -> int:
         return len(self.joint_names)
 
-    @property
-    def torque_sensing(self) -> bool:
-        """No skin: contacts are detected from external joint torques (docs/method.md §15.3)."""
-        return self.sensing == "joint_torque"
-
     def pad_body(self, pad: PadSpec) -> str:
         """The chain body a pad is rigid on."""
         return dict(self.frame_bodies).get(pad.parent, pad.parent)

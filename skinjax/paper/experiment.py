@@ -24,9 +24,10 @@ MUJOCO_CHUNK = 144  # rollouts per resumable chunk on the CPU; MJX runs the whol
 
 
 def contact_types(paper_compat: bool) -> tuple[str, ...]:
-    """The paper's static obstacle is a quasi-static contact; the default run reports both types,
-    the free body part (transient) first (docs/method.md §3)."""
-    return ("quasi_static",) if paper_compat else ("transient", "quasi_static")
+    """The contact types a mode's run reports (``config.Variant.contact_types``): the paper's static
+    obstacle is a quasi-static contact; the default run reports both types, the free body part
+    (transient) first (docs/method.md §3)."""
+    return SimConfig(paper_compat=paper_compat).variant.contact_types
 
 
 def check_reps(reps: int) -> None:
@@ -192,9 +193,9 @@ def reproduce(*, reps: int = DEFAULT_REPS, backend: str | None = None, paper_com
     cfg = SimConfig(paper_compat=paper_compat)
     runner.check_writable(out_dir)  # the input is accepted: make the directory
     t0 = time.time()
-    types = contact_types(paper_compat)
+    types = cfg.variant.contact_types
     # paper-compat is the authors' simulation, their simulated skin included (docs/method.md §14)
-    grid = experiment_grid(reps, scens, pols, types, "distance" if paper_compat else "force")
+    grid = experiment_grid(reps, scens, pols, types, cfg.variant.skin_model)
     res = run_experiment(grid, out_dir, cfg, backend_used, chunk_size)
     # the simulation's wall time summed over the invocations that ran chunks (a resumed run that
     # found every chunk on disk adds ~0), kept beside the chunks

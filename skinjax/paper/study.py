@@ -52,10 +52,11 @@ def study_grid(reps: int, speeds: Sequence[float] = SPEEDS_M_S, scenarios: Seque
     leg's contacts clamp (judged against the quasi-static limit), the others are transient. A
     robot without skin (the iiwa) meets the body part with its bare link: no pad compliance."""
     from skinjax.model.robots import get
+    from skinjax.rollout.detection import SENSINGS
 
     df = P.grid(policy=list(MODES.values()), reaction="decide", v_max_m_s=list(speeds), scenario=list(scenarios),
                 rep=list(range(reps)))
-    if get(robot).sensing != "skin":
+    if not SENSINGS[get(robot).sensing].padded:
         df["pad_stiffness_n_m"] = NO_PAD_STIFFNESS_N_M
     clamp = df["scenario"].str.startswith("-z:")
     df["contact_type"] = np.where(clamp, "quasi_static", "transient")

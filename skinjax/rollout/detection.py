@@ -233,14 +233,19 @@ def detect_joint_torque(ds: DetectionState, inp: Tick, params: SkinParams,
 class Sensing(NamedTuple):
     """How a robot detects contacts (``System.sensing``, from its description): the stage's state at
     the start, ``init(n_pads, n_joints)``, and one tick's detection, ``detect(ds, Tick, SkinParams,
-    system) -> (DetectionState, Events)``. ``rollout.step`` calls the System's, with no branch of its own."""
+    system) -> (DetectionState, Events)``; ``joint_torques``: it reads the external joint torques,
+    which the backends then reduce each tick (``TickSensors.tau_ext_nm``). ``rollout.step`` and the
+    backends read the System's, with no branch of their own. ``padded``: the body part meets a
+    compliant pad (the skin's); False: the bare link (no pad compliance in series)."""
 
     name: str
     init: Callable[[int, int], DetectionState]
     detect: Callable[..., tuple[DetectionState, Events]]
+    joint_torques: bool = False
+    padded: bool = True
 
 
 SKIN = Sensing("skin", _init_skin, detect_skin)
-JOINT_TORQUE = Sensing("joint_torque", init_joint_torque, detect_joint_torque)
+JOINT_TORQUE = Sensing("joint_torque", init_joint_torque, detect_joint_torque, joint_torques=True, padded=False)
 SENSINGS = {s.name: s for s in (SKIN, JOINT_TORQUE)}  # by ``RobotDescription.sensing`` (robots.SENSING)
 assert set(SENSINGS) == set(SENSING), "a robot description's sensing without a detection stage"

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pandas as pd
 
-from skinjax import files
+from skinjax import defaults, files
 from skinjax.errors import InputError
 from skinjax.sweeps import runner, spec as S
 from skinjax.sweeps.spec import Spec
@@ -134,10 +134,11 @@ def resume_options(out_dir: pathlib.Path, sp: Spec, backend: str, chunk: int, op
     was = runner._grid_value(out_dir, "grid_hash") if (out_dir / "grid.parquet").exists() else None
     if was is not None and runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": default},
                                            sp.system, backend=backend) != was:
-        other = "uniform" if default == "adaptive" else "adaptive"
-        if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}, sp.system, backend=backend) == was:
-            print(f"{out_dir}: resuming with --stepping {other}, the stepping this run began with")
-            return {**opts, "stepping": other}
+        for other in (s for s in defaults.STEPPINGS if s != default):
+            if runner.run_hash(sp.frame, sp.cfg, chunk, {**opts, "stepping": other}, sp.system,
+                               backend=backend) == was:
+                print(f"{out_dir}: resuming with --stepping {other}, the stepping this run began with")
+                return {**opts, "stepping": other}
     return {**opts, "stepping": default}
 
 
