@@ -72,7 +72,7 @@ def served_system(robot=DEFAULT_ROBOT, mass_set: str | None = None, paper_compat
     if not isinstance(robot, (str, pathlib.Path)):
         raise InputError("robot", f"must be a robot's name or a FILE.toml (got {type(robot).__name__})")
     return skinjax.system.build(SimConfig(robot=str(robot), paper_compat=paper_compat,
-                                  **({} if mass_set is None else {"mass_set": mass_set})))
+                                          **({} if mass_set is None else {"mass_set": mass_set})))
 
 
 @functools.lru_cache(maxsize=32)

@@ -293,7 +293,6 @@ class AdaptiveCarry(NamedTuple):
         free: the contact-free pool, ``n_free`` slots on ``common.contact_free_model`` at
             ``coarse_substeps`` per tick.
         queue: the device's ``scheduler.Queue`` over its rows, with the records banked so far.
-        stats: the last chunk's ``AdaptiveStats`` (each chunk starts them at 0).
         contact_start, free_start: a refilled slot's start on each pool, leaves (1, ...): the start
             pose at rest, the same for every row.
     """
@@ -301,7 +300,6 @@ class AdaptiveCarry(NamedTuple):
     contact: Pool
     free: Pool
     queue: scheduler.Queue
-    stats: AdaptiveStats
     contact_start: Slots
     free_start: Slots
 
@@ -548,7 +546,6 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int,
         queue = scheduler.new_queue(jnp.arange(rows), n_rows, rows, rollout.record(free.state), xp=jnp)
         return AdaptiveCarry(contact=Pool(contact.data, contact.state, jnp.full(n_contact, -1, jnp.int32)),
                              free=Pool(free.data, free.state, jnp.full(n_free, -1, jnp.int32)), queue=queue,
-                             stats=AdaptiveStats.zeros(),
                              contact_start=contact_start, free_start=free_start)
 
     def bank(carry: AdaptiveCarry) -> AdaptiveCarry:
@@ -610,7 +607,7 @@ def _adaptive_fns(cfg: SimConfig, digest: str, chunk_ticks: int, n_contact: int,
         finished = scheduler.n_finished(queue, contact_rows, contact.state.done, xp=jnp) + scheduler.finished(
             free_rows, free.state.done).sum(dtype=jnp.int32)
         # the finished count and the stats apart from the carry, which the next call takes over
-        return (AdaptiveCarry(contact, free, queue, end.stats, carry.contact_start, carry.free_start),
+        return (AdaptiveCarry(contact, free, queue, carry.contact_start, carry.free_start),
                 ChunkCounts(finished.reshape(1), end.stats))
 
     return _sharded(devices, start, chunk, bank)
@@ -639,10 +636,10 @@ class _AdaptiveTally:
 
     def add(self, stats: AdaptiveStats) -> None:
         """One chunk's ``AdaptiveStats`` (``ChunkCounts.summed``'s ints) into the total."""
-        self.total = jax.tree_util.tree_map(lambda a, b: a + int(b), self.total, stats)
-        unparked = int(stats.unparked_slot_ticks)
-        if unparked:  # checked inside the chunk on every tick
-            raise ContactFreeStepError(f"{unparked} contact-free slot-ticks stepped with the body part not parked")
+        self.total = jax.tree_util.tree_map(lambda a, b: a + b, self.total, stats)
+        if stats.unparked_slot_ticks:  # checked inside the chunk on every tick
+            raise ContactFreeStepError(f"{stats.unparked_slot_ticks} contact-free slot-ticks stepped with the body "
+                                       f"part not parked")
 
     def stage_s(self) -> dict[str, int]:
         s = self.total
